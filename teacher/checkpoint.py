@@ -1,0 +1,240 @@
+"""Checkpoints: everything needed to continue a run exactly, written atomically.
+
+Layout of a run directory:
+  checkpoint.msgpack  training state (params, optimiser, normalisers, adaptive lr, key),
+                      counters (iteration, env steps, phase, phase-switch window) and the
+                      env meta (obs keys and sizes, action size and mask, variant fields)
+  env_state.msgpack   the VecEnv state at the same iteration (leaves of the pytree), so
+                      a resumed run continues the very same episodes
+  config.json         the resolved Config
+  metrics.jsonl       one JSON line per iteration
+  curves.png          training curves
+
+Each file is written to a temporary name and moved into place with os.replace, the env
+state first: checkpoint.msgpack is the commit point, and both carry the iteration.
+"""
+
+import dataclasses
+import json
+import os
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import flax.serialization
+import jax
+import numpy as np
+
+from teacher import config as config_lib
+
+FORMAT_VERSION = 1
+CHECKPOINT = "checkpoint.msgpack"
+ENV_STATE = "env_state.msgpack"
+CONFIG = "config.json"
+METRICS = "metrics.jsonl"
+CURVES = "curves.png"
+
+# Env config fields that change what a policy sees or does; must match to reuse a checkpoint.
+VARIANT_FIELDS = ("fixed_camera", "history_length")
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint is missing, unreadable or corrupt."""
+
+
+class CheckpointMismatchError(CheckpointError):
+    """A checkpoint does not fit the env or network it is being loaded into."""
+
+
+class Checkpoint(NamedTuple):
+    """A loaded checkpoint before its arrays are placed into a template."""
+
+    directory: Path
+    config: config_lib.Config
+    training_state: dict  # raw state dict of TrainingState
+    counters: dict  # iteration, env_steps, phase, recent_rewards
+    meta: dict  # see make_meta
+
+
+def atomic_write(path: Path, data: bytes) -> None:
+    """Write `data` to `path` via a temporary file and os.replace."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def make_meta(cfg: config_lib.Config, env: Any, spec: Any) -> dict:
+    """What a checkpoint must agree with in an env: obs keys/sizes, actions, variants."""
+    env_cfg = dataclasses.asdict(env.config) if dataclasses.is_dataclass(env.config) else {}
+    return {
+        "obs_key": cfg.train.obs_key,
+        "obs_size": int(spec.obs_size),
+        "critic_obs_key": cfg.train.critic_obs_key,
+        "critic_obs_size": int(spec.critic_obs_size),
+        "action_size": int(spec.action_size),
+        "action_mask": [float(x) for x in spec.active_mask],
+        "variant": {k: env_cfg[k] for k in VARIANT_FIELDS if k in env_cfg},
+        "advantage_mixing": bool(cfg.ppo.advantage_mixing),
+    }
+
+
+def check_compatible(saved: dict, current: dict, where: str) -> None:
+    """Raise CheckpointMismatchError (one line) where `saved` and `current` meta differ."""
+    problems = []
+    for key in ("obs_key", "obs_size", "critic_obs_key", "critic_obs_size", "action_size"):
+        if saved.get(key) != current.get(key):
+            problems.append(f"{key} {saved.get(key)!r} in the checkpoint, {current.get(key)!r} now")
+    if list(saved.get("action_mask", [])) != list(current.get("action_mask", [])):
+        problems.append("action_mask differs (fixed camera?)")
+    for key, value in saved.get("variant", {}).items():
+        now = current.get("variant", {}).get(key)
+        if now != value:
+            problems.append(f"env.{key}={value!r} in the checkpoint, {now!r} now")
+    if problems:
+        raise CheckpointMismatchError(
+            f"checkpoint {where} does not match the env: " + "; ".join(problems)
+        )
+
+
+def _to_host(tree: Any) -> Any:
+    return jax.tree.map(np.asarray, jax.device_get(tree))
+
+
+def save_checkpoint(
+    directory: str | os.PathLike,
+    cfg: config_lib.Config,
+    training_state: Any,
+    counters: dict,
+    meta: dict,
+    env_state: Any | None = None,
+) -> None:
+    """Write config.json, env_state.msgpack (if given) and checkpoint.msgpack atomically."""
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    atomic_write(directory / CONFIG, config_lib.to_json(cfg).encode())
+    if env_state is not None:
+        leaves = jax.tree.leaves(_to_host(env_state))
+        payload = {
+            "iteration": int(counters["iteration"]),
+            "leaves": {str(i): x for i, x in enumerate(leaves)},
+        }
+        atomic_write(directory / ENV_STATE, flax.serialization.msgpack_serialize(payload))
+    payload = {
+        "format_version": FORMAT_VERSION,
+        "training_state": flax.serialization.to_state_dict(_to_host(training_state)),
+        "counters": {
+            "iteration": int(counters["iteration"]),
+            "env_steps": int(counters["env_steps"]),
+            "phase": int(counters["phase"]),
+            "recent_rewards": np.asarray(counters.get("recent_rewards", []), np.float64),
+        },
+        "meta": meta,
+    }
+    atomic_write(directory / CHECKPOINT, flax.serialization.msgpack_serialize(payload))
+
+
+def load_checkpoint(directory: str | os.PathLike) -> Checkpoint:
+    """Read a run directory's checkpoint and config; CheckpointError if missing/corrupt."""
+    directory = Path(directory)
+    path = directory / CHECKPOINT
+    if not path.is_file():
+        raise CheckpointError(f"no checkpoint at {path}")
+    if not (directory / CONFIG).is_file():
+        raise CheckpointError(f"no {CONFIG} next to {path}")
+    try:
+        raw = flax.serialization.msgpack_restore(path.read_bytes())
+        counters = raw["counters"]
+        version = raw["format_version"]
+        meta = raw["meta"]
+        state = raw["training_state"]
+    except Exception as e:  # msgpack raises several types on truncated/garbled data
+        raise CheckpointError(f"corrupt checkpoint {path}: {type(e).__name__}: {e}") from None
+    if version != FORMAT_VERSION:
+        raise CheckpointError(f"checkpoint {path} has format {version}, expected {FORMAT_VERSION}")
+    try:
+        cfg = config_lib.from_json((directory / CONFIG).read_text())
+    except Exception as e:
+        raise CheckpointError(f"unreadable {directory / CONFIG}: {e}") from None
+    counters = {
+        "iteration": int(counters["iteration"]),
+        "env_steps": int(counters["env_steps"]),
+        "phase": int(counters["phase"]),
+        "recent_rewards": [float(x) for x in np.asarray(counters["recent_rewards"]).ravel()],
+    }
+    meta = dict(meta)
+    meta["action_mask"] = [float(x) for x in np.asarray(meta["action_mask"]).ravel()]
+    return Checkpoint(directory, cfg, state, counters, meta)
+
+
+def restore_into(template: Any, state_dict: dict, what: str, where: Path | str) -> Any:
+    """Place saved arrays into `template`'s structure, checking every shape."""
+    try:
+        restored = flax.serialization.from_state_dict(template, state_dict)
+    except Exception as e:
+        raise CheckpointMismatchError(f"{what} in {where} does not fit: {e}") from None
+    t_leaves = jax.tree_util.tree_leaves_with_path(template)
+    r_leaves = jax.tree.leaves(restored)
+    for (path, t), r in zip(t_leaves, r_leaves, strict=True):
+        if np.shape(t) != np.shape(r):
+            name = jax.tree_util.keystr(path)
+            raise CheckpointMismatchError(
+                f"{what} in {where} does not fit: {name} has shape {np.shape(r)} in the "
+                f"checkpoint, {np.shape(t)} now (network or env changed?)"
+            )
+    return jax.tree.map(lambda t, r: np.asarray(r, dtype=np.asarray(t).dtype), template, restored)
+
+
+def load_env_state(directory: str | os.PathLike, template: Any, iteration: int) -> Any:
+    """The saved VecEnv state in `template`'s structure (shape-dtype structs allowed)."""
+    path = Path(directory) / ENV_STATE
+    if not path.is_file():
+        raise CheckpointError(f"no {ENV_STATE} in {directory}: cannot resume exactly")
+    try:
+        raw = flax.serialization.msgpack_restore(path.read_bytes())
+        saved_iteration = int(raw["iteration"])
+        leaves = [raw["leaves"][str(i)] for i in range(len(raw["leaves"]))]
+    except Exception as e:
+        raise CheckpointError(f"corrupt {path}: {type(e).__name__}: {e}") from None
+    if saved_iteration != iteration:
+        raise CheckpointError(
+            f"{path} is from iteration {saved_iteration}, the checkpoint from {iteration}"
+        )
+    t_leaves, treedef = jax.tree.flatten(template)
+    if len(t_leaves) != len(leaves):
+        raise CheckpointMismatchError(
+            f"{path} has {len(leaves)} arrays, the env state {len(t_leaves)} (env changed?)"
+        )
+    out = []
+    for t, x in zip(t_leaves, leaves, strict=True):
+        if tuple(t.shape) != tuple(np.shape(x)):
+            raise CheckpointMismatchError(
+                f"{path}: an env-state array has shape {np.shape(x)}, the env {tuple(t.shape)}"
+            )
+        out.append(np.asarray(x, dtype=t.dtype))
+    return jax.tree.unflatten(treedef, out)
+
+
+def read_config(directory: str | os.PathLike) -> config_lib.Config:
+    """The resolved Config of a run directory."""
+    path = Path(directory) / CONFIG
+    if not path.is_file():
+        raise CheckpointError(f"no {CONFIG} in {directory}")
+    return config_lib.from_json(path.read_text())
+
+
+def truncate_metrics(directory: str | os.PathLike, iteration: int) -> None:
+    """Drop metrics.jsonl lines past `iteration` (logged by a run killed after its checkpoint)."""
+    path = Path(directory) / METRICS
+    if not path.is_file():
+        return
+    keep = []
+    for line in path.read_text().splitlines():
+        try:
+            if json.loads(line).get("iteration", 0) <= iteration:
+                keep.append(line)
+        except json.JSONDecodeError:
+            continue
+    atomic_write(path, ("\n".join(keep) + ("\n" if keep else "")).encode())

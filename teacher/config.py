@@ -1,0 +1,393 @@
+"""Teacher PPO configuration: frozen dataclasses, presets and dotted overrides.
+
+Every config is built fresh by a function (`smoke_config`, `paper_config`,
+`fast_config`); nothing is mutated after construction. `apply_overrides` takes
+command-line strings such as ``ppo.learning_rate=1e-3 env.obstacles=false`` and
+returns a new config, coercing each value to the field's type. The `env` section
+holds overrides for `pentapede.make_env` (EnvConfig field names) and is checked
+against the env's own config dataclass.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import types
+import typing
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
+
+
+@dataclasses.dataclass(frozen=True)
+class NetworkConfig:
+    actor_hidden: tuple[int, ...] = (256, 128, 64)
+    """Hidden layer widths of the actor MLP."""
+    critic_hidden: tuple[int, ...] = (256, 128, 64)
+    """Hidden layer widths of the critic MLP (a separate network, no shared trunk)."""
+    activation: str = "elu"
+    """Hidden activation: one of elu, tanh, relu, swish."""
+    init_log_std: float = 0.0
+    """Initial state-independent log standard deviation of the Gaussian policy."""
+
+
+@dataclasses.dataclass(frozen=True)
+class PPOConfig:
+    learning_rate: float = 3e-4
+    """Initial Adam learning rate (the adaptive schedule moves it from here)."""
+    lr_schedule: str = "adaptive"
+    """'adaptive' (rl_games/rsl_rl KL-driven) or 'fixed'."""
+    desired_kl: float = 0.008
+    """Target KL(old || new) per minibatch for the adaptive schedule."""
+    lr_factor: float = 1.5
+    """Adaptive schedule: lr /= factor when kl > 2 * target, lr *= factor when kl < target / 2."""
+    lr_min: float = 1e-6
+    """Lower clamp of the adaptive learning rate."""
+    lr_max: float = 1e-2
+    """Upper clamp of the adaptive learning rate."""
+    gamma: float = 0.99
+    """Discount per policy step (50 Hz)."""
+    gae_lambda: float = 0.95
+    """GAE lambda."""
+    clip_eps: float = 0.2
+    """PPO ratio clip range."""
+    clip_value: bool = True
+    """Clip the value update around the rollout's value (rl_games clip_value)."""
+    value_loss_coef: float = 2.0
+    """Weight of the value loss 0.5 * (V - R)^2 (rl_games critic_coef 2 for ANYmal)."""
+    bounds_loss_coef: float = 0.001
+    """Penalty on action means outside [-1.1, 1.1] (rl_games bounds loss), as the env clips."""
+    entropy_coef: float = 0.0
+    """Weight of the entropy bonus."""
+    max_grad_norm: float = 1.0
+    """Global gradient-norm clip (optax.clip_by_global_norm)."""
+    num_epochs: int = 5
+    """Passes over each rollout."""
+    minibatch_size: int = 8192
+    """Samples (env steps) per minibatch, over all devices together."""
+    normalize_advantage: bool = True
+    """Normalise advantages per minibatch (each stream separately under mixing)."""
+    normalize_obs: bool = True
+    """Running mean/variance normalisation of the actor and critic observations."""
+    obs_clip: float = 5.0
+    """Clip normalised observations to [-obs_clip, obs_clip]."""
+    normalize_value: bool = True
+    """Critic predicts normalised returns; running return statistics de-normalise them."""
+    advantage_mixing: bool = False
+    """Fu et al. (DWBC) advantage mixing: leg and arm reward streams, two value heads."""
+    mix_ramp_fraction: float = 0.5
+    """Share of train.total_steps over which the mixing beta ramps linearly 0 -> 1."""
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    num_envs: int = 2048
+    """Parallel environments over all devices."""
+    horizon: int = 24
+    """Policy steps per env per iteration (rollout length)."""
+    total_steps: int = 100_000_000
+    """Env steps to train for (all phases together)."""
+    seed: int = 0
+    """Seed of everything: network init, env resets, action noise, minibatch shuffles."""
+    obs_key: str = "privileged"
+    """Actor observation key in state.obs (e.g. privileged_history for the memory variant)."""
+    critic_obs_key: str = "privileged"
+    """Critic observation key (may see more than the actor)."""
+    phase1_steps: int = 0
+    """Env steps on a stationary ball before switching to the moving ball; 0 = one phase."""
+    phase1_reward: float | None = None
+    """Also switch once the mean per-step reward over the last phase_window iterations reaches
+    this (None = budget only)."""
+    phase_window: int = 20
+    """Iterations averaged for the phase1_reward test."""
+    checkpoint_every: int = 50
+    """Iterations between checkpoints (also written at the end and on --max-minutes)."""
+    eval_every: int = 0
+    """Iterations between deterministic evaluations (eval/ metrics); 0 = none."""
+    eval_steps: int = 500
+    """Policy steps per evaluation, from fresh resets of train.num_envs envs."""
+    num_devices: int = 0
+    """Data-parallel devices (0 = all of jax.local_devices())."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    preset: str = "custom"
+    """Name of the preset this config started from."""
+    env: dict[str, Any] = dataclasses.field(default_factory=dict)
+    """Overrides passed to pentapede.make_env (EnvConfig field names)."""
+    network: NetworkConfig = dataclasses.field(default_factory=NetworkConfig)
+    """Actor and critic networks."""
+    ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
+    """PPO loss and optimiser."""
+    train: TrainConfig = dataclasses.field(default_factory=TrainConfig)
+    """Rollout sizes, budget, phases, checkpoints."""
+
+
+class ConfigError(ValueError):
+    """A bad override key or value, or an inconsistent config."""
+
+
+def paper_config() -> Config:
+    """The original's rl_games ANYmal-style PPO (2048 envs, horizon 24, minibatch 8192)."""
+    return Config(
+        preset="paper",
+        network=NetworkConfig(),
+        ppo=PPOConfig(),
+        train=TrainConfig(
+            num_envs=2048,
+            horizon=24,
+            total_steps=100_000_000,
+            phase1_steps=73_728_000,  # 1500 iterations x 2048 x 24, as the report's 1500 epochs
+            eval_every=200,
+        ),
+    )
+
+
+def fast_config() -> Config:
+    """Tuned for one H100: 8192 envs, horizon 24, four 49152-step minibatches, lr 1e-3."""
+    return Config(
+        preset="fast",
+        network=NetworkConfig(),
+        ppo=PPOConfig(
+            learning_rate=1e-3,
+            minibatch_size=49_152,
+            num_epochs=4,
+            desired_kl=0.01,
+        ),
+        train=TrainConfig(
+            num_envs=8192,
+            horizon=24,
+            total_steps=200_000_000,
+            phase1_steps=100_000_000,
+            checkpoint_every=25,
+            eval_every=200,
+        ),
+    )
+
+
+def smoke_config() -> Config:
+    """CPU check of the whole pipeline in a couple of minutes."""
+    return Config(
+        preset="smoke",
+        env={"obstacles": False, "moving_ball": False},
+        network=NetworkConfig(actor_hidden=(64, 64), critic_hidden=(64, 64)),
+        ppo=PPOConfig(learning_rate=1e-3, minibatch_size=512, num_epochs=4),
+        train=TrainConfig(
+            num_envs=64,
+            horizon=16,
+            total_steps=64 * 16 * 30,
+            checkpoint_every=10,
+        ),
+    )
+
+
+PRESETS: dict[str, Callable[[], Config]] = {
+    "smoke": smoke_config,
+    "paper": paper_config,
+    "fast": fast_config,
+}
+
+
+def make_config(preset: str = "smoke", overrides: Sequence[str] = ()) -> Config:
+    """Preset by name plus dotted `section.field=value` overrides."""
+    if preset not in PRESETS:
+        raise ConfigError(f"unknown preset {preset!r}; choose from {sorted(PRESETS)}")
+    return apply_overrides(PRESETS[preset](), overrides)
+
+
+def _env_config_class() -> type | None:
+    """The env's config dataclass, used to check and coerce `env.*` overrides."""
+    try:
+        import pentapede
+    except ImportError:
+        return None
+    cls = getattr(pentapede, "EnvConfig", None)
+    if cls is None:
+        try:
+            cls = type(pentapede.make_env().config)
+        except Exception:  # the env is not importable yet: accept overrides as parsed
+            return None
+    return cls if dataclasses.is_dataclass(cls) else None
+
+
+_TRUE = {"true", "1", "yes", "on"}
+_FALSE = {"false", "0", "no", "off"}
+
+
+def _coerce(text: str, hint: Any, name: str) -> Any:
+    """Parse `text` as the type `hint` (bool, int, float, str, tuple[int, ...], X | None)."""
+    origin = typing.get_origin(hint)
+    args = typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        if text.lower() in ("none", "null"):
+            if type(None) in args:
+                return None
+        inner = [a for a in args if a is not type(None)]
+        return _coerce(text, inner[0], name)
+    if hint is bool:
+        low = text.lower()
+        if low in _TRUE:
+            return True
+        if low in _FALSE:
+            return False
+        raise ConfigError(f"{name}: expected a bool (true/false), got {text!r}")
+    if hint is int:
+        try:
+            return int(text)
+        except ValueError:
+            pass
+        try:
+            value = float(text)
+        except ValueError:
+            raise ConfigError(f"{name}: expected an int, got {text!r}") from None
+        if not value.is_integer():
+            raise ConfigError(f"{name}: expected an int, got {text!r}")
+        return int(value)
+    if hint is float:
+        try:
+            return float(text)
+        except ValueError:
+            raise ConfigError(f"{name}: expected a float, got {text!r}") from None
+    if hint is str:
+        return text
+    if origin is tuple:
+        body = text.strip().strip("[]()")
+        items = [s for s in (p.strip() for p in body.split(",")) if s]
+        return tuple(_coerce(s, args[0], name) for s in items)
+    raise ConfigError(f"{name}: cannot parse a value of type {hint}")
+
+
+def _guess(text: str) -> Any:
+    """Best-effort value for an env override when the env's dataclass is unavailable."""
+    low = text.lower()
+    if low in ("true", "false"):
+        return low == "true"
+    for cast in (int, float):
+        try:
+            return cast(text)
+        except ValueError:
+            pass
+    return text
+
+
+def _env_hints() -> dict[str, Any] | None:
+    cls = _env_config_class()
+    if cls is None:
+        return None
+    hints = typing.get_type_hints(cls)
+    return {f.name: hints.get(f.name, type(f.default)) for f in dataclasses.fields(cls)}
+
+
+def apply_overrides(cfg: Config, overrides: Sequence[str]) -> Config:
+    """Return `cfg` with each `section.field=value` applied; raise ConfigError if bad."""
+    sections = {f.name for f in dataclasses.fields(cfg) if f.name not in ("preset", "env")}
+    env = dict(cfg.env)
+    changes: dict[str, dict[str, Any]] = {}
+    env_hints: dict[str, Any] | None = None
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"override {item!r} is not of the form section.field=value")
+        key, text = item.split("=", 1)
+        key = key.strip()
+        if "." not in key:
+            raise ConfigError(f"override key {key!r} needs a section: env., network., ppo., train.")
+        section, field = key.split(".", 1)
+        if section == "env":
+            if env_hints is None:
+                env_hints = _env_hints() or {}
+            if env_hints:
+                if field not in env_hints:
+                    raise ConfigError(
+                        f"unknown env override {field!r}; EnvConfig fields: {sorted(env_hints)}"
+                    )
+                env[field] = _coerce(text, env_hints[field], key)
+            else:
+                env[field] = _guess(text)
+            continue
+        if section not in sections:
+            raise ConfigError(
+                f"unknown config section {section!r} in {key!r}; sections: env, "
+                + ", ".join(sorted(sections))
+            )
+        sub = getattr(cfg, section)
+        hints = typing.get_type_hints(type(sub))
+        if field not in hints:
+            raise ConfigError(
+                f"unknown key {key!r}; {section} fields: "
+                + ", ".join(f.name for f in dataclasses.fields(sub))
+            )
+        changes.setdefault(section, {})[field] = _coerce(text, hints[field], key)
+    new = {s: dataclasses.replace(getattr(cfg, s), **c) for s, c in changes.items()}
+    out = dataclasses.replace(cfg, env=env, **new)
+    validate(out)
+    return out
+
+
+def validate(cfg: Config, num_devices: int = 1) -> None:
+    """Raise ConfigError for values the trainer cannot use."""
+    t, p = cfg.train, cfg.ppo
+    if t.num_envs <= 0 or t.horizon <= 0:
+        raise ConfigError("train.num_envs and train.horizon must be positive")
+    if t.num_envs % num_devices:
+        raise ConfigError(f"train.num_envs={t.num_envs} must divide by {num_devices} devices")
+    batch = t.num_envs * t.horizon
+    if p.minibatch_size <= 0 or batch % p.minibatch_size:
+        raise ConfigError(
+            f"ppo.minibatch_size={p.minibatch_size} must divide the rollout "
+            f"train.num_envs * train.horizon = {batch}"
+        )
+    if p.minibatch_size % num_devices:
+        raise ConfigError(f"ppo.minibatch_size must divide by {num_devices} devices")
+    if p.lr_schedule not in ("adaptive", "fixed"):
+        raise ConfigError(f"ppo.lr_schedule must be 'adaptive' or 'fixed', not {p.lr_schedule!r}")
+    if cfg.network.activation not in ("elu", "tanh", "relu", "swish"):
+        raise ConfigError(f"network.activation {cfg.network.activation!r} is not supported")
+    if not 0.0 <= p.mix_ramp_fraction <= 1.0:
+        raise ConfigError("ppo.mix_ramp_fraction must lie in [0, 1]")
+    if t.total_steps <= 0:
+        raise ConfigError("train.total_steps must be positive")
+
+
+def to_dict(cfg: Config) -> dict[str, Any]:
+    """JSON-able dict of the resolved config (tuples become lists)."""
+    return json.loads(json.dumps(dataclasses.asdict(cfg)))
+
+
+def to_json(cfg: Config) -> str:
+    return json.dumps(to_dict(cfg), indent=2, sort_keys=True)
+
+
+def _build(cls: type, data: Mapping[str, Any]) -> Any:
+    hints = typing.get_type_hints(cls)
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in data:
+            continue
+        value = data[f.name]
+        hint = hints[f.name]
+        if dataclasses.is_dataclass(hint):
+            value = _build(hint, value)
+        elif typing.get_origin(hint) is tuple and value is not None:
+            value = tuple(value)
+        elif hint is float and value is not None:
+            value = float(value)
+        kwargs[f.name] = value
+    unknown = set(data) - {f.name for f in dataclasses.fields(cls)}
+    if unknown:
+        raise ConfigError(f"unknown {cls.__name__} keys in saved config: {sorted(unknown)}")
+    return cls(**kwargs)
+
+
+def from_dict(data: Mapping[str, Any]) -> Config:
+    """Inverse of `to_dict`."""
+    return _build(Config, data)
+
+
+def from_json(text: str) -> Config:
+    return from_dict(json.loads(text))
+
+
+def iterations(cfg: Config) -> int:
+    """Training iterations needed to reach train.total_steps."""
+    return math.ceil(cfg.train.total_steps / (cfg.train.num_envs * cfg.train.horizon))

@@ -1,0 +1,347 @@
+"""The teacher training loop: a plain Python loop around the jitted PPO iteration.
+
+It owns what must not be traced: phases (a stationary ball, then the moving ball, each
+its own env and compiled iteration), logging, checkpoints, the wall-clock budget and
+NaN safety. Keys: everything derives from `train.seed`; the training key lives in the
+TrainingState; env resets and evaluations use keys folded from the seed by phase and
+iteration, so no key is used twice and a resumed run draws the same numbers.
+
+Resume exactness: the checkpoint holds the whole TrainingState and the VecEnv state
+itself (env_state.msgpack), so "2 iterations, resume, 2 more" runs the same computation
+as "4 in one go" from the same arrays.
+"""
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import NamedSharding
+from jax.sharding import PartitionSpec as P
+
+from teacher import acting, checkpoint, ppo, report
+from teacher import config as config_lib
+from teacher.schedules import mixing_beta
+
+ProgressFn = Callable[[int, dict[str, float]], None]
+
+
+class TrainingDiverged(RuntimeError):
+    """A loss or the params went non-finite; no checkpoint was written for it."""
+
+
+@dataclasses.dataclass
+class TrainResult:
+    """What `train` leaves behind (host arrays)."""
+
+    training_state: ppo.TrainingState
+    counters: dict
+    history: list[dict]
+    directory: Path | None
+    stopped_early: bool
+
+
+def phase_env_overrides(cfg: config_lib.Config, phase: int) -> dict[str, Any]:
+    """make_env overrides of a phase: phase 1 holds the ball still, phase 2 is cfg.env."""
+    env = dict(cfg.env)
+    if phase == 1:
+        env["moving_ball"] = False
+    return env
+
+
+def _default_env_fns() -> tuple[Callable, Callable]:
+    import pentapede
+
+    return pentapede.make_env, pentapede.VecEnv
+
+
+@dataclasses.dataclass
+class _Phase:
+    """An env and the functions compiled for it."""
+
+    number: int
+    env: Any
+    spec: ppo.EnvSpec
+    vec: Any
+    reset_fn: Callable
+    epoch_fn: Callable
+    eval_fn: Callable | None
+    meta: dict
+
+
+def _make_eval_fn(cfg: config_lib.Config, spec: ppo.EnvSpec, vec: Any, mesh) -> Callable:
+    """jitted (training_state, key) -> eval/ metrics of `train.eval_steps` deterministic steps."""
+    actor, _ = ppo.make_networks(cfg, spec)
+    p, t = cfg.ppo, cfg.train
+    active = jnp.asarray(spec.active_mask)
+
+    def evaluate(ts, key):
+        key = jax.random.fold_in(key, jax.lax.axis_index(ppo.AXIS))
+        state = vec.reset(key)
+
+        def one(s, _):
+            a = acting.deterministic_action(
+                actor.apply,
+                ts.params["actor"],
+                ts.obs_stats["actor"],
+                s.obs[t.obs_key],
+                active,
+                p.normalize_obs,
+                p.obs_clip,
+            )
+            s = vec.step(s, a)
+            return s, {"done": s.done, "reward": s.reward, "metrics": s.metrics}
+
+        _, data = jax.lax.scan(one, state, None, length=t.eval_steps)
+        done = data["done"]
+        n_done = jax.lax.psum(jnp.sum(done), ppo.AXIS)
+        out = {
+            "eval/episodes": n_done,
+            "eval/reward": jax.lax.pmean(jnp.mean(data["reward"]), ppo.AXIS),
+        }
+        for name, v in data["metrics"].items():
+            if name.startswith("episode/"):
+                out[f"eval/{name}"] = jax.lax.psum(jnp.sum(v * done), ppo.AXIS) / jnp.maximum(
+                    n_done, 1.0
+                )
+            else:
+                out[f"eval/{name}"] = jax.lax.pmean(jnp.mean(v), ppo.AXIS)
+        return out
+
+    return jax.jit(
+        jax.shard_map(evaluate, mesh=mesh, in_specs=(P(), P()), out_specs=P(), check_vma=False)
+    )
+
+
+def _build_phase(cfg, number, mesh, make_env_fn, make_vec_fn) -> _Phase:
+    env = make_env_fn(**phase_env_overrides(cfg, number))
+    spec = ppo.env_spec(env, cfg)
+    vec = make_vec_fn(env, cfg.train.num_envs // mesh.devices.size)
+    eval_fn = _make_eval_fn(cfg, spec, vec, mesh) if cfg.train.eval_every > 0 else None
+    return _Phase(
+        number=number,
+        env=env,
+        spec=spec,
+        vec=vec,
+        reset_fn=ppo.make_reset_fn(vec, mesh),
+        epoch_fn=ppo.make_training_epoch(cfg, spec, vec, mesh),
+        eval_fn=eval_fn,
+        meta=checkpoint.make_meta(cfg, env, spec),
+    )
+
+
+def _env_key(cfg: config_lib.Config, phase: int) -> jax.Array:
+    return jax.random.fold_in(jax.random.PRNGKey(cfg.train.seed), 100 + phase)
+
+
+def _eval_key(cfg: config_lib.Config, iteration: int) -> jax.Array:
+    return jax.random.fold_in(jax.random.PRNGKey(cfg.train.seed + 1), iteration)
+
+
+def _fmt_eta(seconds: float) -> str:
+    if not math.isfinite(seconds):
+        return "?"
+    m, s = divmod(int(seconds), 60)
+    h, m = divmod(m, 60)
+    return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
+
+
+def progress_line(it: int, total_it: int, record: dict, eta_s: float) -> str:
+    """One console line per iteration."""
+    ret = record.get("train/episode/return")
+    ret_s = f"{ret:8.2f}" if ret is not None else "       -"
+    return (
+        f"it {it:5d}/{total_it} ph{record['phase']} steps {record['env_steps']:>12,d} "
+        f"| {record['train/env_steps_per_s']:9,.0f} st/s | return {ret_s} "
+        f"| r/step {record['train/reward']:.4f} | in_view {record.get('train/in_view', 0.0):.2f} "
+        f"| kl {record['loss/kl']:.4f} lr {record['train/learning_rate']:.1e} "
+        f"| ETA {_fmt_eta(eta_s)}"
+    )
+
+
+def train(
+    cfg: config_lib.Config,
+    out_dir: str | Path | None = None,
+    *,
+    resume: bool = False,
+    init_from: str | Path | None = None,
+    max_minutes: float | None = None,
+    max_iterations: int | None = None,
+    progress_fn: ProgressFn | None = None,
+    log_fn: Callable[[str], None] | None = print,
+    make_env_fn: Callable | None = None,
+    make_vec_fn: Callable | None = None,
+) -> TrainResult:
+    """Train a teacher; checkpoint to `out_dir` (None = no files).
+
+    resume: continue the run in `out_dir` exactly (its checkpoint and env state).
+    init_from: start from another run's params and normalisers (fresh optimiser, counters).
+    max_minutes: stop with a checkpoint before this much wall time has passed.
+    max_iterations: stop (with a checkpoint) after this many iterations of this call.
+    progress_fn(env_steps, metrics) is called after every iteration.
+    """
+    t_start = time.monotonic()
+    default_env, default_vec = _default_env_fns() if make_env_fn is None else (None, None)
+    make_env_fn = make_env_fn or default_env
+    make_vec_fn = make_vec_fn or default_vec
+    num_dev = cfg.train.num_devices or len(jax.local_devices())
+    config_lib.validate(cfg, num_dev)
+    mesh = ppo.make_mesh(num_dev)
+    out = Path(out_dir) if out_dir is not None else None
+    if resume and out is None:
+        raise ValueError("resume needs out_dir")
+    batch = cfg.train.num_envs * cfg.train.horizon
+    total_it = config_lib.iterations(cfg)
+
+    saved = checkpoint.load_checkpoint(out) if resume else None
+    counters = (
+        dict(saved.counters)
+        if saved
+        else {
+            "iteration": 0,
+            "env_steps": 0,
+            "phase": 1 if cfg.train.phase1_steps > 0 else 2,
+            "recent_rewards": [],
+        }
+    )
+    phase = _build_phase(cfg, counters["phase"], mesh, make_env_fn, make_vec_fn)
+
+    template = ppo.init_training_state(
+        cfg, phase.spec, jax.random.fold_in(jax.random.PRNGKey(cfg.train.seed), 0)
+    )
+    if saved:
+        checkpoint.check_compatible(saved.meta, phase.meta, str(out))
+        ts = checkpoint.restore_into(template, saved.training_state, "training state", out)
+        shapes = jax.eval_shape(phase.reset_fn, _env_key(cfg, phase.number))
+        host_env = checkpoint.load_env_state(out, shapes, counters["iteration"])
+        env_state = jax.device_put(host_env, NamedSharding(mesh, P(ppo.AXIS)))
+        checkpoint.truncate_metrics(out, counters["iteration"])
+    else:
+        ts = template
+        if init_from is not None:
+            src = checkpoint.load_checkpoint(init_from)
+            checkpoint.check_compatible(src.meta, phase.meta, str(init_from))
+            loaded = checkpoint.restore_into(template, src.training_state, "policy", init_from)
+            ts = ts.replace(
+                params=loaded.params, obs_stats=loaded.obs_stats, value_stats=loaded.value_stats
+            )
+        env_state = phase.reset_fn(_env_key(cfg, phase.number))
+        if out is not None:
+            out.mkdir(parents=True, exist_ok=True)
+            (out / checkpoint.METRICS).unlink(missing_ok=True)
+    ts = ppo.replicate(ts, mesh)
+
+    history: list[dict] = []
+    last_ckpt_it = counters["iteration"]
+    iter_times: list[float] = []
+    save_time = 0.0
+    calls = 0
+    stopped_early = False
+
+    def save(ts_dev, env_dev):
+        nonlocal save_time, last_ckpt_it
+        if out is None:
+            return
+        t0 = time.monotonic()
+        checkpoint.save_checkpoint(out, cfg, ts_dev, counters, phase.meta, env_dev)
+        report.plot_curves(out / checkpoint.METRICS, out / checkpoint.CURVES)
+        save_time = time.monotonic() - t0
+        last_ckpt_it = counters["iteration"]
+
+    while counters["env_steps"] < cfg.train.total_steps:
+        if max_iterations is not None and calls >= max_iterations:
+            stopped_early = True
+            break
+        if max_minutes is not None and iter_times:
+            projected = time.monotonic() - t_start + 1.5 * iter_times[-1] + 2 * save_time + 5
+            if projected > 60 * max_minutes:
+                stopped_early = True
+                break
+        if phase.number == 1 and _phase1_done(cfg, counters):
+            old_meta = phase.meta
+            phase = _build_phase(cfg, 2, mesh, make_env_fn, make_vec_fn)
+            checkpoint.check_compatible(old_meta, phase.meta, "of phase 1 (for phase 2)")
+            counters["phase"] = 2
+            counters["recent_rewards"] = []
+            env_state = phase.reset_fn(_env_key(cfg, 2))
+            if log_fn:
+                log_fn(f"phase 2 (moving ball) from env step {counters['env_steps']:,}")
+
+        beta = mixing_beta(counters["env_steps"], cfg.train.total_steps, cfg.ppo.mix_ramp_fraction)
+        t0 = time.monotonic()
+        ts, env_state, metrics = phase.epoch_fn(ts, env_state, jnp.float32(beta))
+        metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
+        dt = time.monotonic() - t0
+        iter_times.append(dt)
+        calls += 1
+        counters["iteration"] += 1
+        counters["env_steps"] += batch
+        it = counters["iteration"]
+
+        bad = [k for k, v in metrics.items() if k.startswith("loss/") and not math.isfinite(v)]
+        if bad or metrics["train/params_finite"] < 1.0:
+            what = ", ".join(bad) if bad else "params"
+            where = f"; last good checkpoint: {out} (iteration {last_ckpt_it})" if out else ""
+            raise TrainingDiverged(f"non-finite {what} at iteration {it}{where}")
+
+        if metrics["train/episodes"] == 0:
+            metrics = {k: v for k, v in metrics.items() if not k.startswith("train/episode/")}
+        counters["recent_rewards"] = (counters["recent_rewards"] + [metrics["train/reward"]])[
+            -cfg.train.phase_window :
+        ]
+        if phase.eval_fn is not None and it % cfg.train.eval_every == 0:
+            ev = jax.device_get(phase.eval_fn(ts, _eval_key(cfg, it)))
+            ev = {k: float(v) for k, v in ev.items()}
+            if ev["eval/episodes"] == 0:
+                ev = {k: v for k, v in ev.items() if not k.startswith("eval/episode/")}
+            metrics.update(ev)
+        metrics["train/env_steps_per_s"] = batch / dt
+        metrics["train/iteration_s"] = dt
+        record = {
+            "iteration": it,
+            "env_steps": counters["env_steps"],
+            "phase": phase.number,
+            "time_s": round(time.monotonic() - t_start, 3),
+            **metrics,
+        }
+        history.append(record)
+        if out is not None:
+            report.append_metrics(out / checkpoint.METRICS, record)
+        if progress_fn is not None:
+            progress_fn(counters["env_steps"], metrics)
+        if log_fn:
+            recent = iter_times[-10:] if len(iter_times) > 1 else iter_times
+            eta = (total_it - it) * float(np.mean(recent[1:] if len(recent) > 1 else recent))
+            log_fn(progress_line(it, total_it, record, eta))
+        if it % cfg.train.checkpoint_every == 0:
+            save(ts, env_state)
+
+    if out is not None and (
+        counters["iteration"] != last_ckpt_it or not (out / checkpoint.CHECKPOINT).exists()
+    ):
+        save(ts, env_state)
+    return TrainResult(
+        training_state=jax.device_get(ts),
+        counters=dict(counters),
+        history=history,
+        directory=out,
+        stopped_early=stopped_early,
+    )
+
+
+def _phase1_done(cfg: config_lib.Config, counters: dict) -> bool:
+    """Switch to the moving ball after the budget, or at the reward level if one is set."""
+    if counters["env_steps"] >= cfg.train.phase1_steps:
+        return True
+    level = cfg.train.phase1_reward
+    recent = counters["recent_rewards"]
+    return (
+        level is not None
+        and len(recent) >= cfg.train.phase_window
+        and (float(np.mean(recent)) >= level)
+    )

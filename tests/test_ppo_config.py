@@ -1,0 +1,68 @@
+"""Config presets, dotted overrides with type coercion, JSON round trip."""
+
+import json
+
+import pytest
+
+from teacher import config
+
+
+def test_presets_resolve_and_validate():
+    for name in config.PRESETS:
+        cfg = config.make_config(name)
+        config.validate(cfg)
+        assert cfg.preset == name
+    paper = config.paper_config()
+    assert paper.train.num_envs == 2048 and paper.train.horizon == 24
+    assert paper.ppo.minibatch_size == 8192 and paper.ppo.num_epochs == 5
+    assert paper.ppo.learning_rate == 3e-4 and paper.ppo.desired_kl == 0.008
+    assert paper.network.actor_hidden == (256, 128, 64) and paper.network.activation == "elu"
+    assert paper.ppo.normalize_obs and paper.ppo.normalize_value and paper.ppo.entropy_coef == 0
+
+
+def test_overrides_are_coerced():
+    cfg = config.make_config(
+        "smoke",
+        [
+            "ppo.learning_rate=1e-3",
+            "train.total_steps=1e5",
+            "ppo.advantage_mixing=true",
+            "network.actor_hidden=32,16",
+            "train.phase1_reward=none",
+            "train.obs_key=privileged_history",
+            "env.obstacles=false",
+        ],
+    )
+    assert cfg.ppo.learning_rate == 1e-3
+    assert cfg.train.total_steps == 100_000 and isinstance(cfg.train.total_steps, int)
+    assert cfg.ppo.advantage_mixing is True
+    assert cfg.network.actor_hidden == (32, 16)
+    assert cfg.train.phase1_reward is None
+    assert cfg.train.obs_key == "privileged_history"
+    assert cfg.env["obstacles"] is False
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("ppo.learnin_rate=1", "unknown key 'ppo.learnin_rate'"),
+        ("foo.bar=1", "unknown config section 'foo'"),
+        ("ppo.learning_rate=fast", "expected a float"),
+        ("train.num_envs=1.5", "expected an int"),
+        ("ppo.clip_value=maybe", "expected a bool"),
+        ("learning_rate=1", "needs a section"),
+        ("ppo.learning_rate", "section.field=value"),
+        ("ppo.minibatch_size=1000", "must divide the rollout"),
+        ("env.no_such_field=1", "unknown env override 'no_such_field'"),
+    ],
+)
+def test_bad_overrides_raise(override, message):
+    with pytest.raises(config.ConfigError, match=message.replace("(", r"\(").replace(".", r"\.")):
+        config.make_config("smoke", [override])
+
+
+def test_json_round_trip():
+    cfg = config.make_config("fast", ["train.phase1_reward=0.5", "env.ball_speed=1.0"])
+    text = config.to_json(cfg)
+    json.loads(text)
+    assert config.from_json(text) == cfg

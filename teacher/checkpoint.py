@@ -34,7 +34,7 @@ METRICS = "metrics.jsonl"
 CURVES = "curves.png"
 
 # Env config fields that change what a policy sees or does; must match to reuse a checkpoint.
-VARIANT_FIELDS = ("fixed_camera", "history_length")
+VARIANT_FIELDS = ("fixed_camera", "history_length", "action_mode")
 
 
 class CheckpointError(RuntimeError):

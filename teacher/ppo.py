@@ -297,7 +297,7 @@ def make_training_epoch(
                     lr, m["loss/kl"], p.desired_kl, p.lr_factor, p.lr_min, p.lr_max
                 )
             updates, opt_state = optimizer.update(grads, opt_state, params)
-            m["loss/grad_norm"] = optax.global_norm(grads)
+            m["loss/grad_norm"] = optax.tree.norm(grads)
             params = optax.apply_updates(params, jax.tree.map(lambda u: -lr * u, updates))
             return (params, opt_state, lr), m
 

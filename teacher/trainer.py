@@ -118,7 +118,29 @@ def _make_eval_fn(cfg: config_lib.Config, spec: ppo.EnvSpec, vec: Any, mesh) -> 
     )
 
 
+_PHASE_CACHE: dict[tuple, _Phase] = {}
+
+
 def _build_phase(cfg, number, mesh, make_env_fn, make_vec_fn) -> _Phase:
+    """The phase's env and compiled functions, shared by train() calls in one process
+    (tests, resume-in-process) when nothing they depend on differs."""
+    t = cfg.train
+    key = (
+        config_lib.to_json(dataclasses.replace(cfg, train=config_lib.TrainConfig())),
+        (t.num_envs, t.horizon, t.obs_key, t.critic_obs_key, t.eval_every > 0, t.eval_steps),
+        number,
+        tuple(d.id for d in mesh.devices.flat),
+        make_env_fn,
+        make_vec_fn,
+    )
+    if key not in _PHASE_CACHE:
+        if len(_PHASE_CACHE) >= 4:
+            _PHASE_CACHE.pop(next(iter(_PHASE_CACHE)))
+        _PHASE_CACHE[key] = _new_phase(cfg, number, mesh, make_env_fn, make_vec_fn)
+    return _PHASE_CACHE[key]
+
+
+def _new_phase(cfg, number, mesh, make_env_fn, make_vec_fn) -> _Phase:
     env = make_env_fn(**phase_env_overrides(cfg, number))
     spec = ppo.env_spec(env, cfg)
     vec = make_vec_fn(env, cfg.train.num_envs // mesh.devices.size)

@@ -1,0 +1,89 @@
+"""Checkpoint round trip, load_policy from the directory alone, mismatches and corruption
+refused. Uses the runs made in test_train_teacher.py (session fixture)."""
+
+import dataclasses
+
+import jax
+import numpy as np
+import pytest
+import test_train_teacher
+
+import pentapede
+from teacher import checkpoint, load_policy, ppo, trainer
+from teacher.checkpoint import CheckpointError, CheckpointMismatchError
+
+tiny_runs = test_train_teacher.tiny_runs  # the session fixture of the training tests
+
+
+def test_round_trip_restores_training_state(tiny_runs):
+    ckpt = checkpoint.load_checkpoint(tiny_runs["b"])
+    assert ckpt.config == tiny_runs["cfg"]
+    assert ckpt.counters["iteration"] == 4 and ckpt.counters["phase"] == 2
+    assert ckpt.counters["env_steps"] == 128
+    env = pentapede.make_env(**trainer.phase_env_overrides(ckpt.config, 2))
+    spec = ppo.env_spec(env, ckpt.config)
+    template = ppo.init_training_state(ckpt.config, spec, jax.random.PRNGKey(123))
+    restored = checkpoint.restore_into(template, ckpt.training_state, "state", ckpt.directory)
+    final = tiny_runs["whole"].training_state
+    for x, y in zip(jax.tree.leaves(restored), jax.tree.leaves(final), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert float(restored.lr) == pytest.approx(float(final.lr))
+
+
+def test_load_policy_from_directory(tiny_runs):
+    policy = load_policy(tiny_runs["b"])
+    assert policy.env_overrides == dict(tiny_runs["cfg"].env)
+    env = policy.make_env()
+    policy.check_env(env)
+    assert policy.obs_key == "privileged"
+    vec = pentapede.VecEnv(env, 3)
+    state = jax.jit(vec.reset)(jax.random.PRNGKey(0))
+    a1 = policy.policy_fn(state.obs)
+    a2 = policy(state.obs)
+    assert a1.shape == (3, 18)
+    assert np.all(np.isfinite(a1)) and np.all(np.abs(a1) <= 1.0)
+    np.testing.assert_array_equal(a1, a2)
+    assert dataclasses.asdict(env.config)["moving_ball"] is True
+
+
+def test_mismatched_env_refused(tiny_runs):
+    with pytest.raises(CheckpointMismatchError, match="history_length"):
+        load_policy(tiny_runs["b"], env=pentapede.make_env(history_length=3))
+    with pytest.raises(CheckpointMismatchError, match="fixed_camera|action_mask"):
+        load_policy(tiny_runs["b"], env=pentapede.make_env(fixed_camera=True))
+    # Resuming with an env variant the checkpoint was not trained on is refused, one line.
+    cfg = trainer.config_lib.apply_overrides(tiny_runs["cfg"], ["env.fixed_camera=true"])
+    with pytest.raises(CheckpointMismatchError) as err:
+        trainer.train(cfg, tiny_runs["a"], resume=True, log_fn=None)
+    assert "\n" not in str(err.value)
+
+
+def test_network_shape_mismatch_refused(tiny_runs, tmp_path):
+    cfg = trainer.config_lib.apply_overrides(tiny_runs["cfg"], ["network.actor_hidden=8,8"])
+    env = pentapede.make_env(**cfg.env)
+    spec = ppo.env_spec(env, cfg)
+    template = ppo.init_training_state(cfg, spec, jax.random.PRNGKey(0))
+    ckpt = checkpoint.load_checkpoint(tiny_runs["b"])
+    with pytest.raises(CheckpointMismatchError, match="shape"):
+        checkpoint.restore_into(template, ckpt.training_state, "state", ckpt.directory)
+
+
+def test_missing_and_corrupt_refused(tiny_runs, tmp_path):
+    with pytest.raises(CheckpointError, match="no checkpoint"):
+        load_policy(tmp_path / "nothing")
+    for name in ("checkpoint.msgpack", "config.json"):
+        (tmp_path / name).write_bytes((tiny_runs["b"] / name).read_bytes())
+    data = (tmp_path / "checkpoint.msgpack").read_bytes()
+    (tmp_path / "checkpoint.msgpack").write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError, match="corrupt"):
+        load_policy(tmp_path)
+    (tmp_path / "checkpoint.msgpack").write_bytes(b"not a checkpoint at all")
+    with pytest.raises(CheckpointError, match="corrupt"):
+        load_policy(tmp_path)
+
+
+def test_atomic_write_leaves_no_temp_files(tmp_path):
+    checkpoint.atomic_write(tmp_path / "x.bin", b"abc")
+    checkpoint.atomic_write(tmp_path / "x.bin", b"defg")
+    assert (tmp_path / "x.bin").read_bytes() == b"defg"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.bin"]

@@ -1,0 +1,178 @@
+"""End-to-end teacher training on the real env (CPU, tiny sizes): exact resume, NaN
+safety, the 2-device data-parallel run, and the smoke preset's learning."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import flax.serialization
+import jax
+import numpy as np
+import pytest
+
+from teacher import config, trainer
+
+REPO = Path(__file__).resolve().parents[1]
+
+# 8 envs x 4 steps per iteration, 4 iterations; small nets. Shared by the tests here and
+# in test_checkpoint.py (the compiled iteration is cached per process).
+TINY = [
+    "env.obstacles=true",
+    "env.moving_ball=true",
+    "train.num_envs=8",
+    "train.horizon=4",
+    "train.total_steps=128",
+    "train.checkpoint_every=100",
+    "train.phase1_steps=64",
+    "ppo.minibatch_size=16",
+    "ppo.num_epochs=2",
+    "network.actor_hidden=16,16",
+    "network.critic_hidden=16,16",
+]
+
+
+def tiny_config(*extra: str) -> config.Config:
+    return config.make_config("smoke", TINY + list(extra))
+
+
+_RUNS: dict = {}
+
+
+@pytest.fixture(scope="session")
+def tiny_runs(tmp_path_factory):
+    """Run A: 2 iterations, then resume for 2 more. Run B: 4 iterations in one go.
+    Made once per session (test_checkpoint.py imports this fixture too)."""
+    if not _RUNS:
+        _RUNS.update(_make_tiny_runs(tmp_path_factory))
+    return _RUNS
+
+
+def _make_tiny_runs(tmp_path_factory):
+    cfg = tiny_config()
+    a_dir = tmp_path_factory.mktemp("run_a")
+    b_dir = tmp_path_factory.mktemp("run_b")
+    first = trainer.train(cfg, a_dir, max_iterations=2, log_fn=None)
+    resumed = trainer.train(cfg, a_dir, resume=True, log_fn=None)
+    whole = trainer.train(cfg, b_dir, log_fn=None)
+    return {"cfg": cfg, "a": a_dir, "b": b_dir, "first": first, "resumed": resumed, "whole": whole}
+
+
+def test_resume_equals_one_go(tiny_runs):
+    first, resumed, whole = tiny_runs["first"], tiny_runs["resumed"], tiny_runs["whole"]
+    assert first.stopped_early and first.counters["iteration"] == 2
+    assert resumed.counters["iteration"] == whole.counters["iteration"] == 4
+    # The run crosses the phase switch (64 steps = 2 iterations) during the resumed part.
+    assert resumed.counters["phase"] == whole.counters["phase"] == 2
+    for x, y in zip(
+        jax.tree.leaves(resumed.training_state), jax.tree.leaves(whole.training_state), strict=True
+    ):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-6, atol=1e-7)
+    log_a = [json.loads(x) for x in (tiny_runs["a"] / "metrics.jsonl").read_text().splitlines()]
+    log_b = [json.loads(x) for x in (tiny_runs["b"] / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in log_a] == [1, 2, 3, 4]
+    for ra, rb in zip(log_a, log_b, strict=True):
+        assert ra["loss/total"] == pytest.approx(rb["loss/total"], rel=1e-5, abs=1e-7)
+        assert ra["phase"] == rb["phase"]
+
+
+def test_run_directory_layout(tiny_runs):
+    for name in ("checkpoint.msgpack", "env_state.msgpack", "config.json", "metrics.jsonl"):
+        assert (tiny_runs["b"] / name).is_file(), name
+    assert (tiny_runs["b"] / "curves.png").stat().st_size > 1000
+    saved = json.loads((tiny_runs["b"] / "config.json").read_text())
+    assert config.from_dict(saved) == tiny_runs["cfg"]
+    rec = json.loads((tiny_runs["b"] / "metrics.jsonl").read_text().splitlines()[-1])
+    for key in (
+        "loss/policy",
+        "loss/value",
+        "loss/approx_kl",
+        "loss/clipfrac",
+        "loss/explained_variance",
+        "train/learning_rate",
+        "train/beta",
+        "train/env_steps_per_s",
+        "train/reward",
+        "train/in_view",
+        "train/xy_distance",
+    ):
+        assert key in rec, key
+    assert any(k.startswith("reward/") for k in rec)
+
+
+def test_nan_params_stop_without_poisoning_checkpoint(tiny_runs, tmp_path):
+    # Copy run B, poison its params (as if the update had diverged), resume: the loop must
+    # stop naming the iteration and leave the last good checkpoint untouched.
+    src = tiny_runs["b"]
+    for name in ("checkpoint.msgpack", "env_state.msgpack", "config.json", "metrics.jsonl"):
+        (tmp_path / name).write_bytes((src / name).read_bytes())
+    payload = flax.serialization.msgpack_restore((tmp_path / "checkpoint.msgpack").read_bytes())
+    kernel = payload["training_state"]["params"]["actor"]["params"]["MLP_0"]["Dense_0"]["kernel"]
+    payload["training_state"]["params"]["actor"]["params"]["MLP_0"]["Dense_0"]["kernel"] = (
+        np.full_like(kernel, np.nan)
+    )
+    (tmp_path / "checkpoint.msgpack").write_bytes(flax.serialization.msgpack_serialize(payload))
+    poisoned = (tmp_path / "checkpoint.msgpack").read_bytes()
+    cfg = config.apply_overrides(tiny_runs["cfg"], ["train.total_steps=256"])
+    with pytest.raises(trainer.TrainingDiverged, match=r"non-finite .* at iteration 5"):
+        trainer.train(cfg, tmp_path, resume=True, log_fn=None)
+    assert (tmp_path / "checkpoint.msgpack").read_bytes() == poisoned
+
+
+TWO_DEVICES = textwrap.dedent(
+    """
+    import sys, jax, numpy as np
+    sys.path.insert(0, {tests!r})
+    from test_train_teacher import tiny_config
+    from teacher import trainer
+    assert len(jax.local_devices()) == 2, jax.local_devices()
+    cfg = tiny_config("train.num_devices=2", "train.phase1_steps=0", "train.total_steps=96")
+    seen = []
+    res = trainer.train(cfg, {out!r}, log_fn=None, progress_fn=lambda s, m: seen.append(m))
+    assert res.counters["iteration"] == 3, res.counters
+    assert all(np.isfinite(np.asarray(x)).all() for x in jax.tree.leaves(res.training_state))
+    assert all(m["train/params_finite"] == 1.0 for m in seen)
+    # replicated params: every device holds the same copy after the pmean'd updates
+    phase = trainer._build_phase(cfg, 2, trainer.ppo.make_mesh(2), *trainer._default_env_fns())
+    ts = trainer.ppo.replicate(res.training_state, trainer.ppo.make_mesh(2))
+    env_state = phase.reset_fn(jax.random.PRNGKey(5))
+    assert len(jax.tree.leaves(env_state)[0].addressable_shards) == 2
+    ts, env_state, m = phase.epoch_fn(ts, env_state, np.float32(0.0))
+    for leaf in jax.tree.leaves(ts.params):
+        a, b = (np.asarray(s.data) for s in leaf.addressable_shards)
+        np.testing.assert_array_equal(a, b)
+    print("OK", float(m["loss/total"]))
+    """
+)
+
+
+def test_two_device_data_parallel(tmp_path):
+    code = TWO_DEVICES.format(tests=str(REPO / "tests"), out=str(tmp_path / "run"))
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    proc = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=900
+    )
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    assert "OK" in proc.stdout
+
+
+def test_smoke_preset_improves(tmp_path):
+    """The real script, smoke preset: the per-step reward of the last iterations beats the
+    first ones (each averaged over several iterations of 64 envs x 16 steps)."""
+    out = tmp_path / "smoke"
+    proc = subprocess.run(
+        [sys.executable, str(REPO / "scripts" / "train_teacher.py"), "--preset", "smoke", "--out",
+         str(out)],
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    records = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    n = max(3, len(records) // 5)
+    first = np.mean([r["train/reward"] for r in records[:n]])
+    last = np.mean([r["train/reward"] for r in records[-n:]])
+    print(f"smoke: reward/step first {first:.4f} last {last:.4f} over {len(records)} iterations")
+    assert last > 1.2 * first + 1e-3, (first, last)

@@ -1,0 +1,127 @@
+"""The task's configuration: a frozen dataclass, validated on construction.
+
+Figures follow ``SPEC.md`` (the report's eq. 1-3); every field is a variant the
+report compares or one of its future-work items.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+REWARDS = ("eq2", "eq3")
+ACTION_MODES = ("absolute", "offset")
+
+# Per-reward defaults of (s_dir, s_pos) from the report.
+REWARD_SCALES = {"eq2": (0.005, 2.0), "eq3": (1.0, 5.0)}
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvConfig:
+    """Everything that defines one variant of the ball-tracking task."""
+
+    obstacles: bool = True
+    """Place the 10 trees (re-drawn at each reset); False removes them and their contacts."""
+    moving_ball: bool = True
+    """Move the ball towards random targets; False keeps it still (the report's phase 1)."""
+    ball_speed: float = 0.5
+    """Ball speed towards its target, m/s."""
+    fixed_camera: bool = False
+    """Lock the arm at its home pose (camera looking ahead); only the legs act."""
+    occlusion: bool = False
+    """A tree between the camera and the ball hides it (alpha = 0). Beyond the report."""
+    reward: str = "eq2"
+    """``eq2`` (the report's default) or ``eq3`` (its obstacle-free runs)."""
+    s_dir: float | None = None
+    """Scale of the camera-direction term; None takes the reward's default (0.005 / 1)."""
+    s_pos: float | None = None
+    """Scale of the XY-position term; None takes the reward's default (2 / 5)."""
+    eq3_a: float = 0.5
+    """Eq. 3's direction width ``a``."""
+    eq3_b: float = 0.1
+    """Eq. 3's position width ``b``, m^2."""
+    tree_contact_scale: float = 0.0
+    """Penalty per robot-tree contact per step (0 keeps the report's reward non-negative)."""
+    action_mode: str = "absolute"
+    """``absolute`` joint targets (the report) or ``offset`` from the home pose."""
+    fov_deg: float = 80.0
+    """Full cone angle of the camera's field of view, degrees (eq. 1)."""
+    arena_half: float = 4.0
+    """Ball start/targets and trees are drawn in a square of this half-width around the start, m."""
+    ball_z_range: tuple[float, float] = (0.5, 2.0)
+    """Ball height range, m."""
+    max_target_distance: float = 4.0
+    """A new ball target is clipped to at most this far from the ball, m."""
+    tree_spacing: float = 1.0
+    """Minimum distance between tree centres, m."""
+    tree_clearance: float = 1.0
+    """Minimum distance of a tree centre from the robot's start, m."""
+    ctrl_dt: float = 0.02
+    """Policy period, s (50 Hz); the physics runs ``ctrl_dt / timestep`` substeps."""
+    episode_seconds: float = 20.0
+    """Time limit, s; reaching it truncates (not a failure)."""
+    max_tilt_deg: float = 60.0
+    """The robot has fallen when its base tilts more than this from upright, degrees."""
+    history_length: int = 1
+    """Steps of privileged observation stacked in ``obs["privileged_history"]`` (1: none)."""
+    max_joint_speed: float = 100.0
+    """Any |qvel| above this (rad/s or m/s) counts as exploded physics: the env is reset."""
+
+    def __post_init__(self):
+        def need(ok: bool, message: str):
+            if not ok:
+                raise ValueError(f"EnvConfig: {message}")
+
+        need(self.reward in REWARDS, f"reward must be one of {REWARDS}, got {self.reward!r}")
+        need(
+            self.action_mode in ACTION_MODES,
+            f"action_mode must be one of {ACTION_MODES}, got {self.action_mode!r}",
+        )
+        need(self.ball_speed >= 0, f"ball_speed must be >= 0 m/s, got {self.ball_speed}")
+        need(0 < self.fov_deg < 180, f"fov_deg must be in (0, 180), got {self.fov_deg}")
+        need(self.arena_half > 0, f"arena_half must be > 0 m, got {self.arena_half}")
+        lo, hi = self.ball_z_range
+        need(0 <= lo <= hi, f"ball_z_range must be 0 <= low <= high, got {self.ball_z_range}")
+        need(self.max_target_distance > 0, "max_target_distance must be > 0 m")
+        need(self.tree_spacing >= 0, "tree_spacing must be >= 0 m")
+        need(self.tree_clearance >= 0, "tree_clearance must be >= 0 m")
+        # 10 discs of diameter `tree_spacing` must fit comfortably in the arena.
+        free_area = (2 * self.arena_half) ** 2 - math.pi * self.tree_clearance**2
+        need(
+            free_area > 10 * 4 * self.tree_spacing**2,
+            "trees cannot be placed: arena too small for tree_spacing/tree_clearance",
+        )
+        need(self.ctrl_dt > 0, f"ctrl_dt must be > 0 s, got {self.ctrl_dt}")
+        need(self.episode_seconds >= self.ctrl_dt, "episode_seconds must be >= ctrl_dt")
+        need(0 < self.max_tilt_deg <= 180, "max_tilt_deg must be in (0, 180]")
+        need(self.history_length >= 1, f"history_length must be >= 1, got {self.history_length}")
+        need(self.max_joint_speed > 0, "max_joint_speed must be > 0")
+        for name in ("s_dir", "s_pos"):
+            value = getattr(self, name)
+            need(value is None or value >= 0, f"{name} must be >= 0 or None, got {value}")
+        need(self.eq3_a > 0 and self.eq3_b > 0, "eq3_a and eq3_b must be > 0")
+        need(self.tree_contact_scale >= 0, "tree_contact_scale must be >= 0 (it is a penalty)")
+
+    @property
+    def scales(self) -> tuple[float, float]:
+        """(s_dir, s_pos) after filling the reward's defaults."""
+        d_dir, d_pos = REWARD_SCALES[self.reward]
+        return (
+            d_dir if self.s_dir is None else self.s_dir,
+            d_pos if self.s_pos is None else self.s_pos,
+        )
+
+    @property
+    def episode_steps(self) -> int:
+        return int(round(self.episode_seconds / self.ctrl_dt))
+
+
+def make_config(**overrides) -> EnvConfig:
+    """A fresh config with ``overrides``; unknown names are rejected with the valid ones."""
+    fields = {f.name for f in dataclasses.fields(EnvConfig)}
+    unknown = sorted(set(overrides) - fields)
+    if unknown:
+        raise ValueError(f"EnvConfig: unknown field(s) {unknown}; valid: {sorted(fields)}")
+    if "ball_z_range" in overrides:
+        overrides["ball_z_range"] = tuple(overrides["ball_z_range"])
+    return EnvConfig(**overrides)

@@ -1,0 +1,358 @@
+"""The ball-tracking task as a pure, jittable MJX env: ``reset(key)`` and ``step(state, action)``.
+
+One env per call; ``pentapede.vec_env.VecEnv`` batches and auto-resets. Static work
+(ids, scales, the start state) is done once in ``__init__``; everything that changes
+within an episode lives in ``State.info``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from flax import struct
+from mujoco import mjx
+
+from pentapede import geometry, model, rewards
+from pentapede.config import EnvConfig
+
+# Privileged observation blocks, in order: (name, width). All vectors in the base frame.
+PRIVILEGED_BLOCKS = (
+    ("alpha", 1),  # 1 if the ball is in the camera's cone (eq. 1), else 0
+    ("ball_from_camera", 3),  # ball - camera, m (0 when alpha = 0)
+    ("ball_from_base", 3),  # ball - base, m (0 when alpha = 0)
+    ("trees_from_base", 3 * model.NUM_TREES),  # tree i - base, m (0 without obstacles)
+    ("prev_action", 18),  # last clipped action in [-1, 1]
+    ("base_linvel", 3),  # m/s
+    ("base_angvel", 3),  # rad/s
+    ("gravity", 3),  # projected gravity, unit vector
+    ("joint_pos", 18),  # rad
+    ("joint_vel", 18),  # rad/s
+)
+PRIVILEGED_SIZE = sum(w for _, w in PRIVILEGED_BLOCKS)  # 100
+BALL_SIZE = 7  # alpha + the two ball displacements: what the student must see for itself
+
+# Action scale per joint: legs to [-pi/2, pi/2]; arm per SPEC.md.
+LEG_SCALE = math.pi / 2
+ARM_SCALE = (math.pi, 1.0, 1.0, math.pi, 1.0, 1.0)
+
+
+def privileged_slices() -> dict[str, slice]:
+    """Name -> slice of each block in ``obs["privileged"]``."""
+    out, start = {}, 0
+    for name, width in PRIVILEGED_BLOCKS:
+        out[name] = slice(start, start + width)
+        start += width
+    return out
+
+
+@struct.dataclass
+class State:
+    """One env's state. ``obs``, ``metrics`` and ``info`` are dicts of arrays."""
+
+    data: mjx.Data
+    obs: dict
+    reward: jax.Array
+    done: jax.Array
+    metrics: dict
+    info: dict
+
+
+def _strong(tree):
+    """Strip weak types (``mjx.put_data`` leaves some) so a fed-back state does not recompile."""
+    return jax.tree.map(lambda x: jnp.asarray(np.asarray(x)), tree)
+
+
+class PentapedeEnv:
+    """ANYmal C + WidowX-250s tracking a red ball among trees (SPEC.md)."""
+
+    def __init__(self, config: EnvConfig):
+        self.config = config
+        self.mj_model = model.load_model(obstacles=config.obstacles)
+        self.mjx_model = mjx.put_model(self.mj_model)
+        m = self.mj_model
+
+        substeps = config.ctrl_dt / m.opt.timestep
+        if abs(substeps - round(substeps)) > 1e-6:
+            raise ValueError(
+                f"EnvConfig: ctrl_dt {config.ctrl_dt} s is not a multiple of the model's "
+                f"timestep {m.opt.timestep} s"
+            )
+        self.substeps = int(round(substeps))
+
+        def body(name):
+            return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name)
+
+        def geom(name):
+            return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name)
+
+        self._base = body("base")
+        self._cam = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, model.CAMERA)
+        self._ball_mocap = int(m.body_mocapid[body("ball")])
+        tree_bodies = [body(f"tree_{i}") for i in range(model.NUM_TREES)]
+        self._tree_mocap = np.array([m.body_mocapid[b] for b in tree_bodies])
+        self._tree_geoms = np.array([geom(f"tree_{i}") for i in range(model.NUM_TREES)])
+        self._floor = geom("floor")
+        self._fall_geoms = np.array([geom(g) for g in ("base", *model.THIGH_GEOMS)])
+
+        # Tree capsule axis relative to its body (vertical): for the line-of-sight test.
+        g0 = self._tree_geoms[0]
+        half = m.geom_size[g0][1]
+        centre = m.geom_pos[g0]
+        self._tree_axis = (
+            centre - np.array([0.0, 0.0, half]),
+            centre + np.array([0.0, 0.0, half]),
+        )
+        self._tree_radius = float(m.geom_size[g0][0])
+
+        joint_qpos = [m.jnt_qposadr[m.joint(j).id] for j in model.JOINTS]
+        joint_dof = [m.jnt_dofadr[m.joint(j).id] for j in model.JOINTS]
+        if joint_qpos != list(range(7, 25)) or joint_dof != list(range(6, 24)):
+            raise ValueError("pentapede.xml: joints must follow the free joint in JOINTS order")
+        actuated = [m.actuator_trnid[i][0] for i in range(m.nu)]
+        if actuated != [m.joint(j).id for j in model.JOINTS]:
+            raise ValueError("pentapede.xml: actuators must drive JOINTS in order")
+
+        home = m.keyframe("home")
+        self._home_ctrl = jnp.asarray(home.ctrl, dtype=jnp.float32)
+        self._action_scale = jnp.asarray((LEG_SCALE,) * 12 + ARM_SCALE, dtype=jnp.float32)
+        self.action_size = m.nu
+        self.action_groups = {"leg": np.arange(12), "arm": np.arange(12, 18)}
+        mask = np.ones(self.action_size, np.float32)
+        if config.fixed_camera:
+            mask[12:] = 0.0
+        self.action_mask = mask
+
+        data = mujoco.MjData(m)
+        mujoco.mj_resetDataKeyframe(m, data, home.id)
+        mujoco.mj_forward(m, data)
+        self._init_data = _strong(mjx.put_data(m, data))
+        self._parked_mocap = jnp.asarray(data.mocap_pos, dtype=jnp.float32)
+        self._cos_half_fov = math.cos(math.radians(config.fov_deg) / 2)
+        self._cos_max_tilt = math.cos(math.radians(config.max_tilt_deg))
+
+        self.observation_sizes = {
+            "privileged": PRIVILEGED_SIZE,
+            "state": PRIVILEGED_SIZE - BALL_SIZE,
+        }
+        if config.history_length > 1:
+            self.observation_sizes["privileged_history"] = PRIVILEGED_SIZE * config.history_length
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, key: jax.Array) -> State:
+        """A fresh episode: the robot at ``home``, a new ball, target and forest."""
+        cfg = self.config
+        key, key_ball, key_target, key_trees = jax.random.split(key, 4)
+        ball = geometry.sample_ball_position(key_ball, cfg.arena_half, cfg.ball_z_range)
+        target = self._draw_target(key_target, ball)
+        mocap = self._parked_mocap.at[self._ball_mocap].set(ball)
+        if cfg.obstacles:
+            trees_xy = geometry.sample_trees(
+                key_trees, model.NUM_TREES, cfg.arena_half, cfg.tree_spacing, cfg.tree_clearance
+            )
+            mocap = mocap.at[self._tree_mocap, :2].set(trees_xy)
+        data = self._init_data.replace(mocap_pos=mocap)
+
+        prev_action = jnp.zeros(self.action_size)
+        obs, aux = self._observe(data, prev_action)
+        info = {
+            "rng": key,
+            "step": jnp.zeros((), jnp.int32),
+            "ball_target": target,
+            "prev_action": prev_action,
+            "episode_return": jnp.zeros(()),
+            "truncation": jnp.zeros(()),
+            "reward_leg": jnp.zeros(()),
+            "reward_arm": jnp.zeros(()),
+            "final_obs": obs,
+        }
+        if cfg.history_length > 1:
+            info["history"] = jnp.tile(obs["privileged"], (cfg.history_length, 1))
+            obs = {**obs, "privileged_history": info["history"].reshape(-1)}
+            info["final_obs"] = obs
+        zero = jnp.zeros(())
+        metrics = self._metrics(aux, {k: zero for k in self._term_names()}, zero, zero, zero)
+        metrics["episode/return"] = zero
+        metrics["episode/length"] = zero
+        return State(data, obs, zero, zero, metrics, info)
+
+    # ------------------------------------------------------------------- step
+    def step(self, state: State, action: jax.Array) -> State:
+        """Apply ``action`` [18] for ``ctrl_dt``, move the ball, observe and score."""
+        cfg = self.config
+        action = jnp.clip(action, -1.0, 1.0) * self.action_mask
+        targets = action * self._action_scale
+        if cfg.action_mode == "offset":
+            targets = targets + self._home_ctrl
+        if cfg.fixed_camera:
+            targets = targets.at[12:].set(self._home_ctrl[12:])
+
+        data = state.data.replace(ctrl=targets)
+        data = jax.lax.fori_loop(0, self.substeps, lambda _, d: mjx.step(self.mjx_model, d), data)
+
+        # Exploded physics: restart this env's robot from `home`; the episode ends.
+        qpos, qvel = data.qpos, data.qvel
+        exploded = ~(jnp.all(jnp.isfinite(qpos)) & jnp.all(jnp.isfinite(qvel)))
+        exploded = exploded | jnp.any(jnp.abs(qvel) > cfg.max_joint_speed)
+        data = data.where(exploded, self._init_data.replace(mocap_pos=data.mocap_pos))
+
+        key, key_target = jax.random.split(state.info["rng"])
+        data, target = self._move_ball(data, state.info["ball_target"], key_target)
+
+        obs, aux = self._observe(data, action)
+        contact = data._impl.contact
+        touching = contact.dist < 0
+        tree_contacts = jnp.sum(touching & jnp.isin(contact.geom, self._tree_geoms).any(-1))
+        tree_contacts = tree_contacts.astype(jnp.float32)
+        ground_hit = touching & (
+            ((contact.geom[:, 0] == self._floor) & jnp.isin(contact.geom[:, 1], self._fall_geoms))
+            | ((contact.geom[:, 1] == self._floor) & jnp.isin(contact.geom[:, 0], self._fall_geoms))
+        )
+        tipped = aux["up_z"] < self._cos_max_tilt
+        fell = (jnp.any(ground_hit) | tipped) & ~exploded
+
+        terms = rewards.reward_terms(
+            cfg, aux["alpha"], aux["b_d"], aux["c_d"], aux["ball_xy"], aux["base_xy"], tree_contacts
+        )
+        terms = {k: jnp.where(exploded, 0.0, v) for k, v in terms.items()}
+        reward_leg, reward_arm = rewards.split_streams(terms)
+        reward = reward_leg + reward_arm
+
+        step = state.info["step"] + 1
+        terminated = fell | exploded
+        truncated = (step >= cfg.episode_steps) & ~terminated
+        done = (terminated | truncated).astype(jnp.float32)
+
+        info = {
+            **state.info,
+            "rng": key,
+            "step": step,
+            "ball_target": target,
+            "prev_action": action,
+            "episode_return": state.info["episode_return"] + reward,
+            "truncation": truncated.astype(jnp.float32),
+            "reward_leg": reward_leg,
+            "reward_arm": reward_arm,
+        }
+        if cfg.history_length > 1:
+            history = jnp.concatenate([obs["privileged"][None], state.info["history"][:-1]])
+            info["history"] = history
+            obs = {**obs, "privileged_history": history.reshape(-1)}
+        info["final_obs"] = obs
+
+        metrics = self._metrics(
+            aux, terms, tree_contacts, fell.astype(jnp.float32), exploded.astype(jnp.float32)
+        )
+        metrics["episode/return"] = info["episode_return"]
+        metrics["episode/length"] = step.astype(jnp.float32)
+        return State(data, obs, reward, done, metrics, info)
+
+    # ---------------------------------------------------------------- helpers
+    def _term_names(self):
+        names = ["direction", "position"]
+        if self.config.tree_contact_scale > 0:
+            names.append("tree_contact")
+        return names
+
+    def _draw_target(self, key, ball):
+        cfg = self.config
+        target = geometry.sample_ball_position(key, cfg.arena_half, cfg.ball_z_range)
+        return geometry.clip_target(ball, target, cfg.max_target_distance)
+
+    def _move_ball(self, data, target, key):
+        """Advance the ball one control period towards its target; draw a new one on arrival."""
+        cfg = self.config
+        if not cfg.moving_ball or cfg.ball_speed == 0:
+            return data, target
+        ball = data.mocap_pos[self._ball_mocap]
+        ball, arrived = geometry.move_towards(ball, target, cfg.ball_speed * cfg.ctrl_dt)
+        target = jnp.where(arrived, self._draw_target(key, ball), target)
+        mocap = data.mocap_pos.at[self._ball_mocap].set(ball)
+        return data.replace(mocap_pos=mocap), target
+
+    def ball_view(self, data: mjx.Data):
+        """Camera position, axis, ball and alpha (occlusion included) from ``data``."""
+        cfg = self.config
+        cam_pos = data.cam_xpos[self._cam]
+        c_d = -data.cam_xmat[self._cam].reshape(3, 3)[:, 2]  # a camera looks along its -z
+        ball = data.mocap_pos[self._ball_mocap]
+        alpha, b_d = geometry.in_cone(cam_pos, c_d, ball, self._cos_half_fov)
+        if cfg.occlusion and cfg.obstacles:
+            trees = data.mocap_pos[self._tree_mocap]
+            blocked = geometry.line_of_sight_blocked(
+                cam_pos,
+                ball,
+                trees + self._tree_axis[0],
+                trees + self._tree_axis[1],
+                self._tree_radius + model.BALL_RADIUS,
+            )
+            alpha = alpha * (1.0 - blocked.astype(jnp.float32))
+        return cam_pos, c_d, ball, alpha, b_d
+
+    def _observe(self, data: mjx.Data, prev_action: jax.Array):
+        """Observation dict and the geometry the reward needs."""
+        cfg = self.config
+        base_pos = data.xpos[self._base]
+        rot = data.xmat[self._base].reshape(3, 3)  # base -> world
+        cam_pos, c_d, ball, alpha, b_d = self.ball_view(data)
+
+        def to_base(v):
+            return v @ rot  # = rot.T @ v for [..., 3]
+
+        if cfg.obstacles:
+            trees = to_base(data.mocap_pos[self._tree_mocap] - base_pos).reshape(-1)
+        else:
+            trees = jnp.zeros(3 * model.NUM_TREES)
+        privileged = jnp.concatenate(
+            [
+                alpha[None],
+                alpha * to_base(ball - cam_pos),
+                alpha * to_base(ball - base_pos),
+                trees,
+                prev_action,
+                to_base(data.qvel[0:3]),  # free joint: linear velocity is in the world frame
+                data.qvel[3:6],  # angular velocity is already in the base frame
+                to_base(jnp.array([0.0, 0.0, -1.0])),
+                data.qpos[7:25],
+                data.qvel[6:24],
+            ]
+        )
+        obs = {"privileged": privileged, "state": privileged[BALL_SIZE:]}
+        aux = {
+            "alpha": alpha,
+            "b_d": b_d,
+            "c_d": c_d,
+            "ball_xy": ball[:2],
+            "base_xy": base_pos[:2],
+            "up_z": rot[2, 2],
+        }
+        return obs, aux
+
+    def _metrics(self, aux, terms, tree_contacts, fell, exploded):
+        cos = jnp.clip(jnp.dot(aux["b_d"], aux["c_d"]), -1.0, 1.0)
+        metrics = {f"reward/{k}": v for k, v in terms.items()}
+        metrics.update(
+            in_view=aux["alpha"],
+            xy_distance=jnp.linalg.norm(aux["ball_xy"] - aux["base_xy"]),
+            direction_error=jnp.arccos(cos),  # rad between camera axis and ball
+            tree_contacts=tree_contacts,
+            fell=fell,
+            nan_reset=exploded,
+        )
+        return metrics
+
+
+def make_env(**overrides) -> PentapedeEnv:
+    """The task with ``EnvConfig`` field overrides, e.g. ``make_env(obstacles=False)``."""
+    from pentapede.config import make_config
+
+    return PentapedeEnv(make_config(**overrides))
+
+
+def config_dict(env: PentapedeEnv) -> dict:
+    """The env's resolved config as a JSON-able dict."""
+    return dataclasses.asdict(env.config)

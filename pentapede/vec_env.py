@@ -1,0 +1,58 @@
+"""A batch of envs that resets each one as its episode ends.
+
+Episodes are re-drawn from each env's own key (new ball, target and forest), so no
+two episodes of an env share a layout. The reset is cheap: the robot always starts
+from the same precomputed ``home`` data, so no physics runs for it.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from pentapede.env import PentapedeEnv, State
+
+
+class VecEnv:
+    """``num_envs`` copies of ``env``; ``reset`` and ``step`` are pure and jittable."""
+
+    def __init__(self, env: PentapedeEnv, num_envs: int):
+        if num_envs < 1:
+            raise ValueError(f"VecEnv: num_envs must be >= 1, got {num_envs}")
+        self.env = env
+        self.num_envs = num_envs
+        self._reset = jax.vmap(env.reset)
+        self._step = jax.vmap(env.step)
+
+    def reset(self, key: jax.Array) -> State:
+        """Batched first states, [num_envs, ...]."""
+        return self._reset(jax.random.split(key, self.num_envs))
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """Step every env with ``action`` [B, 18]; envs whose episode ended start a new one.
+
+        ``reward``, ``done``, ``metrics`` and ``info["final_obs"]`` are those of the step
+        just taken; ``obs``, ``data`` and the rest of ``info`` are the new episode's
+        where ``done``.
+        """
+        nxt = self._step(state, action)
+        keys = jax.vmap(jax.random.split)(nxt.info["rng"])
+        fresh = self._reset(keys[:, 0])
+        nxt = nxt.replace(info={**nxt.info, "rng": keys[:, 1]})
+        done = nxt.done.astype(bool)
+
+        def pick(new, old):
+            return jnp.where(done.reshape(done.shape + (1,) * (old.ndim - 1)), new, old)
+
+        keep = {"final_obs", "truncation", "reward_leg", "reward_arm", "episode_return"}
+        info = {
+            k: (v if k in keep else jax.tree.map(pick, fresh.info[k], v))
+            for k, v in nxt.info.items()
+        }
+        # The finished episode's return stays readable in metrics; the new one starts at 0.
+        info["episode_return"] = jnp.where(done, 0.0, nxt.info["episode_return"])
+        return nxt.replace(
+            data=jax.tree.map(pick, fresh.data, nxt.data),
+            obs=jax.tree.map(pick, fresh.obs, nxt.obs),
+            info=info,
+        )

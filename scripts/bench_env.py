@@ -1,0 +1,103 @@
+"""Env steps/s of the batched, jitted Pentapede step, with and without trees.
+
+Also prints C MuJoCo's single-thread physics steps/s of the same model beside it.
+Each figure times the third call of a jitted ``lax.scan`` over ``--steps`` control
+steps (the first two compile), with actions near the home pose plus noise.
+
+  python scripts/bench_env.py --num-envs 1 64 1024 8192 --steps 100
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+import pentapede
+
+
+def bench_mjx(env, num_envs: int, steps: int, repeats: int = 3) -> float:
+    """Env (control) steps/s of the VecEnv step at ``num_envs``."""
+    vec = pentapede.VecEnv(env, num_envs)
+    home = jnp.asarray(env.mj_model.keyframe("home").ctrl) / env._action_scale
+
+    @jax.jit
+    def run(state, key):
+        def body(s, k):
+            a = home + 0.3 * jax.random.normal(k, (num_envs, env.action_size))
+            return vec.step(s, a), None
+
+        state, _ = jax.lax.scan(body, state, jax.random.split(key, steps))
+        return state
+
+    state = vec.reset(jax.random.PRNGKey(0))
+    times = []
+    for i in range(repeats):
+        t0 = time.perf_counter()
+        state = run(state, jax.random.PRNGKey(i + 1))
+        jax.block_until_ready(state.data.qpos)
+        times.append(time.perf_counter() - t0)
+    return num_envs * steps / times[-1]
+
+
+def bench_c_mujoco(env, seconds: float = 3.0) -> float:
+    """C MuJoCo physics steps/s, one thread, holding the home pose."""
+    m = env.mj_model
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, m.keyframe("home").id)
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        for _ in range(1000):
+            mujoco.mj_step(m, d)
+        n += 1000
+    return n / (time.perf_counter() - t0)
+
+
+def main():
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawTextHelpFormatter
+    )
+    parser.add_argument("--num-envs", type=int, nargs="+", default=[1, 16, 256, 1024])
+    parser.add_argument("--steps", type=int, default=50, help="control steps per timed call")
+    parser.add_argument("--json", help="also write the figures to this JSON file")
+    args = parser.parse_args()
+    if any(n < 1 for n in args.num_envs) or args.steps < 1:
+        parser.error("--num-envs and --steps must be >= 1")
+
+    device = jax.devices()[0]
+    print(f"device: {device.device_kind} ({jax.default_backend()}), jax {jax.__version__}")
+    rows = []
+    for obstacles in (True, False):
+        env = pentapede.make_env(obstacles=obstacles)
+        c_rate = bench_c_mujoco(env)
+        print(f"obstacles={obstacles}: C MuJoCo 1 thread: {c_rate:,.0f} physics steps/s")
+        for n in args.num_envs:
+            rate = bench_mjx(env, n, args.steps)
+            row = {
+                "obstacles": obstacles,
+                "num_envs": n,
+                "env_steps_per_s": rate,
+                "physics_steps_per_s": rate * env.substeps,
+                "c_mujoco_physics_steps_per_s": c_rate,
+            }
+            rows.append(row)
+            print(
+                f"  N={n:6d}  {rate:12,.0f} env steps/s  "
+                f"{rate * env.substeps:12,.0f} physics steps/s",
+                flush=True,
+            )
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(
+                {"device": device.device_kind, "substeps": env.substeps, "rows": rows}, f, indent=1
+            )
+    print("done:", np.round([r["env_steps_per_s"] for r in rows]).tolist())
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,286 @@
+"""The task env on the CPU: shapes, geometry truths, obs against state.data, variants."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pentapede
+from pentapede import geometry, model
+from pentapede.env import BALL_SIZE, PRIVILEGED_SIZE, privileged_slices
+
+# Shared envs and their jitted functions (one compile per variant for the whole suite).
+
+
+@pytest.fixture(scope="session")
+def env():
+    return pentapede.make_env()
+
+
+@pytest.fixture(scope="session")
+def env_fns(env):
+    return jax.jit(env.reset), jax.jit(env.step)
+
+
+@pytest.fixture(scope="session")
+def rollout(env):
+    """A 60-step random-action rollout of 4 auto-resetting envs: (states [T, B], actions)."""
+    vec = pentapede.VecEnv(env, 4)
+
+    @jax.jit
+    def run(key):
+        key_reset, key_act = jax.random.split(key)
+        state = vec.reset(key_reset)
+        actions = jax.random.uniform(key_act, (60, 4, env.action_size), minval=-1.0, maxval=1.0)
+
+        def body(s, a):
+            s = vec.step(s, a)
+            return s, s
+
+        _, states = jax.lax.scan(body, state, actions)
+        return state, states, actions
+
+    return run(jax.random.PRNGKey(0))
+
+
+def place_ball(state, env, pos):
+    mocap = state.data.mocap_pos.at[env._ball_mocap].set(jnp.asarray(pos, jnp.float32))
+    return state.data.replace(mocap_pos=mocap)
+
+
+def camera_frame(state, env):
+    cam_pos = np.asarray(state.data.cam_xpos[env._cam])
+    cam_mat = np.asarray(state.data.cam_xmat[env._cam]).reshape(3, 3)
+    return cam_pos, -cam_mat[:, 2], cam_mat
+
+
+def test_shapes(env, env_fns, rollout):
+    reset, _ = env_fns
+    state = reset(jax.random.PRNGKey(1))
+    assert state.obs["privileged"].shape == (PRIVILEGED_SIZE,) == (100,)
+    assert state.obs["state"].shape == (PRIVILEGED_SIZE - BALL_SIZE,)
+    assert env.action_size == 18
+    first, states, _ = rollout
+    assert states.obs["privileged"].shape == (60, 4, 100)
+    assert states.reward.shape == states.done.shape == (60, 4)
+    for name in ("in_view", "xy_distance", "direction_error", "tree_contacts", "fell"):
+        assert states.metrics[name].shape == (60, 4)
+    assert set(states.info["final_obs"]) == set(states.obs)
+
+
+def test_random_rollout_has_no_nans(rollout):
+    _, states, _ = rollout
+    for leaf in jax.tree.leaves((states.obs, states.reward, states.metrics, states.data.qpos)):
+        assert np.all(np.isfinite(np.asarray(leaf)))
+    assert np.all(np.asarray(states.reward) >= 0), "the default reward is never negative"
+
+
+def test_alpha_in_cone(env, env_fns):
+    reset, _ = env_fns
+    state = reset(jax.random.PRNGKey(2))
+    cam_pos, axis, cam_mat = camera_frame(state, env)
+    side = cam_mat[:, 0]  # camera x: perpendicular to the axis
+
+    def alpha_at(pos):
+        return float(env.ball_view(place_ball(state, env, pos))[3])
+
+    assert alpha_at(cam_pos + 2.0 * axis) == 1.0
+    assert alpha_at(cam_pos - 2.0 * axis) == 0.0
+    for deg, expected in ((39.0, 1.0), (41.0, 0.0)):
+        direction = math.cos(math.radians(deg)) * axis + math.sin(math.radians(deg)) * side
+        assert alpha_at(cam_pos + 2.0 * direction) == expected, deg
+
+
+def test_in_cone_hand_cases():
+    cos40 = math.cos(math.radians(40))
+    origin, x = jnp.zeros(3), jnp.array([1.0, 0.0, 0.0])
+    assert geometry.in_cone(origin, x, jnp.array([3.0, 0.0, 0.0]), cos40)[0] == 1.0
+    assert geometry.in_cone(origin, x, jnp.array([-3.0, 0.0, 0.0]), cos40)[0] == 0.0
+    assert geometry.in_cone(origin, x, jnp.array([1.0, 1.0, 0.0]), cos40)[0] == 0.0  # 45 deg
+
+
+def test_obs_blocks_match_state_data(env, rollout):
+    _, states, _ = rollout
+    t, b = 30, 1
+    s = jax.tree.map(lambda x: np.asarray(x[t, b]), states)
+    obs = s.obs["privileged"]
+    sl = privileged_slices()
+    rot = s.data.xmat[env._base].reshape(3, 3)
+    base = s.data.xpos[env._base]
+    cam = s.data.cam_xpos[env._cam]
+    axis = -s.data.cam_xmat[env._cam].reshape(3, 3)[:, 2]
+    ball = s.data.mocap_pos[env._ball_mocap]
+    b_d = (ball - cam) / np.linalg.norm(ball - cam)
+    alpha = float(axis @ b_d >= math.cos(math.radians(40)))
+    trees = s.data.mocap_pos[env._tree_mocap] - base
+    atol = 1e-4
+    np.testing.assert_allclose(obs[sl["alpha"]], [alpha])
+    np.testing.assert_allclose(obs[sl["ball_from_camera"]], alpha * rot.T @ (ball - cam), atol=atol)
+    np.testing.assert_allclose(obs[sl["ball_from_base"]], alpha * rot.T @ (ball - base), atol=atol)
+    np.testing.assert_allclose(obs[sl["trees_from_base"]], (trees @ rot).reshape(-1), atol=atol)
+    np.testing.assert_allclose(obs[sl["base_linvel"]], rot.T @ s.data.qvel[:3], atol=atol)
+    np.testing.assert_allclose(obs[sl["base_angvel"]], s.data.qvel[3:6], atol=atol)
+    np.testing.assert_allclose(obs[sl["gravity"]], rot.T @ [0, 0, -1.0], atol=atol)
+    np.testing.assert_allclose(obs[sl["joint_pos"]], s.data.qpos[7:25], atol=atol)
+    np.testing.assert_allclose(obs[sl["joint_vel"]], s.data.qvel[6:24], atol=atol)
+    _, _, actions = rollout
+    done_before = np.asarray(states.done[t - 1, b])
+    if not done_before:
+        np.testing.assert_allclose(obs[sl["prev_action"]], np.asarray(actions[t, b]), atol=1e-6)
+    np.testing.assert_allclose(s.obs["state"], obs[BALL_SIZE:])
+
+
+def test_ball_speed_and_target_distance(env, rollout):
+    _, states, _ = rollout
+    ball = np.asarray(states.data.mocap_pos[:, :, env._ball_mocap])  # [T, B, 3]
+    target = np.asarray(states.info["ball_target"])
+    done = np.asarray(states.done).astype(bool)
+    step = np.linalg.norm(ball[1:] - ball[:-1], axis=-1)
+    moving = ~done[1:] & ~done[:-1]
+    expected = env.config.ball_speed * env.config.ctrl_dt
+    # A step is shorter only when the ball reaches its target.
+    assert np.all(step[moving] <= expected + 1e-5)
+    assert np.mean(np.isclose(step[moving], expected, atol=1e-5)) > 0.9
+    assert np.all(np.linalg.norm(target - ball, axis=-1) <= env.config.max_target_distance + 1e-4)
+    half = env.config.arena_half
+    lo, hi = env.config.ball_z_range
+    first = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(3), 256))
+    start = np.asarray(first.data.mocap_pos[:, env._ball_mocap])
+    assert np.all(np.abs(start[:, :2]) <= half) and np.all(
+        (start[:, 2] >= lo) & (start[:, 2] <= hi)
+    )
+
+
+def test_tree_spacing_over_many_resets(env):
+    states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(4), 2000))
+    xy = np.asarray(states.data.mocap_pos[:, env._tree_mocap, :2])  # [N, 10, 2]
+    gaps = np.linalg.norm(xy[:, :, None] - xy[:, None, :], axis=-1)
+    gaps[:, np.arange(10), np.arange(10)] = np.inf
+    assert gaps.min() >= env.config.tree_spacing
+    assert np.linalg.norm(xy, axis=-1).min() >= env.config.tree_clearance
+    assert np.abs(xy).max() <= env.config.arena_half
+    assert np.std(xy[:, 0, 0]) > 1.0, "trees are re-drawn at each reset"
+
+
+def test_action_scaling_into_targets(env, env_fns):
+    reset, step = env_fns
+    state = reset(jax.random.PRNGKey(5))
+    action = jnp.linspace(-1.5, 1.5, 18)  # some beyond [-1, 1]: clipped
+    ctrl = np.asarray(step(state, action).data.ctrl)
+    clipped = np.clip(np.asarray(action), -1, 1)
+    np.testing.assert_allclose(ctrl[:12], clipped[:12] * math.pi / 2, atol=1e-6)
+    arm_scale = np.array([math.pi, 1, 1, math.pi, 1, 1])
+    np.testing.assert_allclose(ctrl[12:], clipped[12:] * arm_scale, atol=1e-6)
+
+
+def test_fixed_camera_ignores_arm_actions():
+    env = pentapede.make_env(fixed_camera=True, obstacles=False)
+    step = jax.jit(env.step)
+    state = env.reset(jax.random.PRNGKey(6))
+    legs = jnp.full(12, 0.1)
+    a = step(state, jnp.concatenate([legs, jnp.full(6, -0.9)]))
+    b = step(state, jnp.concatenate([legs, jnp.full(6, 0.9)]))
+    np.testing.assert_array_equal(np.asarray(a.data.qpos), np.asarray(b.data.qpos))
+    np.testing.assert_array_equal(np.asarray(a.obs["privileged"]), np.asarray(b.obs["privileged"]))
+    home_arm = env.mj_model.keyframe("home").ctrl[12:]
+    np.testing.assert_allclose(np.asarray(a.data.ctrl[12:]), home_arm, atol=1e-6)
+    assert env.action_mask[:12].all() and not env.action_mask[12:].any()
+    np.testing.assert_allclose(
+        np.asarray(a.obs["privileged"][privileged_slices()["trees_from_base"]]), 0
+    )
+
+
+def test_occlusion_hides_ball_behind_tree():
+    env = pentapede.make_env(occlusion=True)
+    state = env.reset(jax.random.PRNGKey(7))
+    cam_pos, axis, _ = camera_frame(state, env)
+    ball = cam_pos + 3.0 * axis
+    data = place_ball(state, env, ball)
+    mocap = np.asarray(data.mocap_pos).copy()
+    mocap[env._tree_mocap, :2] = [[30.0 + 3 * i, 30.0] for i in range(model.NUM_TREES)]
+    clear = data.replace(mocap_pos=jnp.asarray(mocap))
+    assert float(env.ball_view(clear)[3]) == 1.0
+    mocap[env._tree_mocap[0], :2] = (cam_pos + 1.5 * axis)[
+        :2
+    ]  # a trunk halfway along the sight line
+    blocked = data.replace(mocap_pos=jnp.asarray(mocap))
+    if ball[2] < env._tree_axis[1][2] + mocap[env._tree_mocap[0], 2]:
+        assert float(env.ball_view(blocked)[3]) == 0.0
+    # Without occlusion the same tree is transparent (the report's assumption).
+    plain = pentapede.make_env()
+    assert float(plain.ball_view(blocked)[3]) == 1.0
+
+
+def test_segment_distance_hand_cases():
+    d = geometry.segment_distance(
+        jnp.array([0.0, -1.0, 0.5]),
+        jnp.array([0.0, 1.0, 0.5]),
+        jnp.array([0.3, 0.0, 0.0]),
+        jnp.array([0.3, 0.0, 1.0]),
+    )
+    assert abs(float(d) - 0.3) < 1e-6  # crossing lines 0.3 apart
+    d = geometry.segment_distance(
+        jnp.array([0.0, 0.0, 2.0]),
+        jnp.array([1.0, 0.0, 2.0]),
+        jnp.array([0.5, 0.0, 0.0]),
+        jnp.array([0.5, 0.0, 1.0]),
+    )
+    assert abs(float(d) - 1.0) < 1e-6  # passes 1 m above the top
+
+
+def test_exploded_physics_is_reset_and_counted(env, env_fns):
+    reset, step = env_fns
+    state = reset(jax.random.PRNGKey(8))
+    bad = state.replace(data=state.data.replace(qvel=state.data.qvel.at[8].set(jnp.nan)))
+    out = step(bad, jnp.zeros(18))
+    assert float(out.metrics["nan_reset"]) == 1.0 and float(out.done) == 1.0
+    assert float(out.info["truncation"]) == 0.0, "a reset after NaNs is not a time limit"
+    assert np.all(np.isfinite(np.asarray(out.obs["privileged"])))
+    assert np.all(np.isfinite(np.asarray(out.data.qpos)))
+    assert float(out.reward) == 0.0
+
+
+def test_time_limit_is_truncation_not_termination():
+    env = pentapede.make_env(episode_seconds=0.1, obstacles=False, moving_ball=False)
+    vec = pentapede.VecEnv(env, 2)
+    state = vec.reset(jax.random.PRNGKey(9))
+    step = jax.jit(vec.step)
+    action = jnp.tile(jnp.asarray(env.mj_model.keyframe("home").ctrl / env._action_scale), (2, 1))
+    dones, truncs = [], []
+    for _ in range(6):
+        state = step(state, action)
+        dones.append(np.asarray(state.done))
+        truncs.append(np.asarray(state.info["truncation"]))
+    dones, truncs = np.array(dones), np.array(truncs)
+    assert dones[4].all() and truncs[4].all(), "5 steps of 0.02 s hit the 0.1 s limit"
+    assert not dones[:4].any() and not dones[5].any()
+    assert np.all(np.asarray(state.info["step"]) == 1), "the auto-reset started a new episode"
+
+
+def test_stationary_ball_stays_put():
+    env = pentapede.make_env(moving_ball=False, obstacles=False)
+    state = env.reset(jax.random.PRNGKey(10))
+    out = jax.jit(env.step)(state, jnp.zeros(18))
+    np.testing.assert_allclose(
+        np.asarray(out.data.mocap_pos[env._ball_mocap]),
+        np.asarray(state.data.mocap_pos[env._ball_mocap]),
+    )
+
+
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        ({"reward": "eq4"}, "reward must be one of"),
+        ({"ball_speed": -1.0}, "ball_speed must be >= 0"),
+        ({"fov_deg": 200.0}, "fov_deg"),
+        ({"history_length": 0}, "history_length"),
+        ({"tree_spacing": 5.0}, "trees cannot be placed"),
+        ({"ctrl_dt": 0.013}, "not a multiple"),
+        ({"obstacle": False}, "unknown field"),
+    ],
+)
+def test_bad_config_is_rejected(overrides, message):
+    with pytest.raises(ValueError, match=message):
+        pentapede.make_env(**overrides)

@@ -1,0 +1,73 @@
+"""The evaluation's metrics on scripted policies whose answers are known."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pentapede
+from pentapede import evaluation
+
+EPISODES = 6
+
+
+@pytest.fixture(scope="module")
+def still_env():
+    # Stationary ball, no trees, 6 s episodes: a robot that holds `home` stays put, so
+    # every metric follows from the first state.
+    return pentapede.make_env(obstacles=False, moving_ball=False, episode_seconds=6.0)
+
+
+def hold_home(env):
+    home = jnp.asarray(env.mj_model.keyframe("home").ctrl) / env._action_scale
+    return lambda state: jnp.broadcast_to(home, (state.reward.shape[0], env.action_size))
+
+
+def test_metrics_of_a_robot_holding_still(still_env):
+    env = still_env
+    seed = 3
+    metrics = evaluation.evaluate(env, hold_home(env), EPISODES, seed)
+
+    first = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(seed), EPISODES))
+    alpha = np.asarray(first.obs["privileged"][:, 0])
+    dist = np.asarray(first.metrics["xy_distance"])
+    steps = env.config.episode_steps
+    s_dir, s_pos = env.config.scales
+    # The direction term is tiny (s_dir = 0.005); the position term dominates the return.
+    expected_return = np.mean(alpha * s_pos / (1 + dist**2)) * steps
+
+    assert metrics["episodes"] == EPISODES
+    assert metrics["episode_length"] == steps
+    assert metrics["fall_rate"] == 0.0
+    assert metrics["tree_collision_rate"] == 0.0
+    assert metrics["in_view"] == pytest.approx(alpha.mean(), abs=0.02)
+    assert metrics["xy_distance"] == pytest.approx(dist.mean(), abs=0.05)
+    assert metrics["return"] == pytest.approx(expected_return, rel=0.05, abs=s_dir * steps)
+
+
+def test_a_collapsing_robot_falls_every_episode(still_env):
+    env = still_env
+
+    def collapse(state):
+        # Hips spread out and knees straight: the base drops to the floor.
+        a = jnp.zeros(env.action_size).at[jnp.array([0, 3, 6, 9])].set(jnp.array([1, -1, 1, -1.0]))
+        a = a.at[jnp.array([1, 4])].set(1.0).at[jnp.array([7, 10])].set(-1.0)
+        return jnp.broadcast_to(a, (state.reward.shape[0], env.action_size))
+
+    metrics = evaluation.evaluate(env, collapse, EPISODES, seed=4)
+    assert metrics["fall_rate"] == 1.0
+    assert metrics["episode_length"] < env.config.episode_steps
+
+
+def test_python_loop_matches_jitted_scan(still_env):
+    env = still_env
+    policy = hold_home(env)
+    jitted = evaluation.evaluate(env, policy, 2, seed=5)
+    looped = evaluation.evaluate(env, policy, 2, seed=5, jittable=False)
+    for key in ("return", "in_view", "xy_distance", "fall_rate"):
+        assert looped[key] == pytest.approx(jitted[key], rel=1e-4, abs=1e-5)
+
+
+def test_zero_episodes_is_an_error(still_env):
+    with pytest.raises(ValueError, match="episodes must be >= 1"):
+        evaluation.evaluate(still_env, hold_home(still_env), 0, seed=0)

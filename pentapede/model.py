@@ -1,0 +1,55 @@
+"""Locate and load the Pentapede MJCF (ANYmal C + WidowX-250s + hand camera).
+
+qpos layout: [0:7] free joint of `base` (x y z qw qx qy qz), [7:19] `LEG_JOINTS`,
+[19:25] `ARM_JOINTS`. qvel: [0:6] free joint, [6:18] legs, [18:24] arm.
+Actuators are position servos in `JOINTS` order; keyframe `home` is the stand.
+"""
+
+from pathlib import Path
+
+import mujoco
+
+MODEL_PATH = Path(__file__).resolve().parent.parent / "assets" / "pentapede.xml"
+
+LEGS = ("LF", "RF", "LH", "RH")
+LEG_JOINTS = tuple(f"{leg}_{j}" for leg in LEGS for j in ("HAA", "HFE", "KFE"))
+ARM_JOINTS = (
+    "waist",
+    "shoulder",
+    "elbow",
+    "forearm_roll",
+    "wrist_angle",
+    "wrist_rotate",
+)
+JOINTS = LEG_JOINTS + ARM_JOINTS
+
+BASE_GEOM = "base"
+FLOOR_GEOM = "floor"
+FOOT_GEOMS = tuple(f"{leg}_foot" for leg in LEGS)
+THIGH_GEOMS = tuple(f"{leg}_thigh" for leg in LEGS)
+SHANK_GEOMS = tuple(f"{leg}_shank" for leg in LEGS)
+
+NUM_TREES = 10
+TREE_RADIUS = 0.2  # m
+TREE_HEIGHT = 1.5  # m, top of the capsule above the floor; tree bodies sit at z = 0
+TREE_BODIES = tuple(f"tree_{i}" for i in range(NUM_TREES))  # geoms share the names
+BALL = "ball"  # mocap body and its geom
+BALL_RADIUS = 0.1  # m
+
+CAMERA = "hand_camera"  # looks along its local -z, i.e. the gripper's +x
+CAMERA_FOVY = 80.0  # deg
+HOME_KEY = "home"
+
+
+def load_model(obstacles: bool = True) -> mujoco.MjModel:
+    """Compile the model; with obstacles=False drop the tree contact pairs.
+
+    The tree bodies stay (so indices don't change), but MJX no longer pays for
+    their collisions.
+    """
+    spec = mujoco.MjSpec.from_file(str(MODEL_PATH))
+    if not obstacles:
+        for pair in list(spec.pairs):
+            if pair.name.startswith("tree_"):
+                spec.delete(pair)
+    return spec.compile()

@@ -1,0 +1,188 @@
+"""The Pentapede MJCF: names, order, figures from Menagerie, contacts, standing."""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from pentapede import model as pm
+
+# Joint ranges (rad) from Menagerie's anymal_c_mjx.xml and wx250s.xml.
+HFE_KFE = (-9.42478, 9.42478)
+EXPECTED_RANGES = {
+    "LF_HAA": (-0.72, 0.49),
+    "RF_HAA": (-0.49, 0.72),
+    "LH_HAA": (-0.72, 0.49),
+    "RH_HAA": (-0.49, 0.72),
+    **{f"{leg}_{j}": HFE_KFE for leg in pm.LEGS for j in ("HFE", "KFE")},
+    "waist": (-3.14158, 3.14158),
+    "shoulder": (-1.88496, 1.98968),
+    "elbow": (-2.14675, 1.6057),
+    "forearm_roll": (-3.14158, 3.14158),
+    "wrist_angle": (-1.74533, 2.14675),
+    "wrist_rotate": (-3.14158, 3.14158),
+}
+STAND_SECONDS = 10.0
+
+
+@pytest.fixture(scope="module")
+def model():
+    return pm.load_model()
+
+
+def _home_data(m):
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, m.key(pm.HOME_KEY).id)
+    mujoco.mj_forward(m, d)
+    return d
+
+
+def _pair_names(m):
+    names = set()
+    for i in range(m.npair):
+        g1, g2 = m.pair_geom1[i], m.pair_geom2[i]
+        names.add(frozenset((m.geom(g1).name, m.geom(g2).name)))
+    return names
+
+
+def test_sizes_and_layout(model):
+    m = model
+    assert (m.nq, m.nv, m.nu) == (25, 24, 18)
+    assert m.jnt_type[0] == mujoco.mjtJoint.mjJNT_FREE
+    assert m.body(m.jnt_bodyid[0]).name == "base"
+    for i, name in enumerate(pm.JOINTS):
+        assert m.joint(name).qposadr[0] == 7 + i
+        assert m.joint(name).dofadr[0] == 6 + i
+
+
+def test_actuators_in_joint_order(model):
+    m = model
+    for i, name in enumerate(pm.JOINTS):
+        assert m.actuator(i).name == name
+        assert m.joint(m.actuator_trnid[i, 0]).name == name
+        assert m.actuator_gaintype[i] == mujoco.mjtGain.mjGAIN_FIXED
+        assert m.actuator_biasprm[i, 1] == -m.actuator_gainprm[i, 0]  # position servo
+
+
+def test_joint_ranges_match_menagerie(model):
+    m = model
+    for i, name in enumerate(pm.JOINTS):
+        np.testing.assert_allclose(m.joint(name).range, EXPECTED_RANGES[name])
+        np.testing.assert_allclose(m.actuator_ctrlrange[i], EXPECTED_RANGES[name])
+
+
+def test_named_things_exist(model):
+    m = model
+    cam = m.camera(pm.CAMERA)
+    assert cam.fovy[0] == pytest.approx(pm.CAMERA_FOVY)
+    assert m.camera("track").mode[0] == mujoco.mjtCamLight.mjCAMLIGHT_TRACKCOM
+    assert m.body("base").id == 1
+    for name in (pm.FLOOR_GEOM, pm.BASE_GEOM, *pm.FOOT_GEOMS, *pm.THIGH_GEOMS, *pm.SHANK_GEOMS):
+        m.geom(name)
+    ball = m.geom(pm.BALL)
+    assert ball.size[0] == pytest.approx(pm.BALL_RADIUS)
+    assert m.body_mocapid[m.body(pm.BALL).id] >= 0
+    assert len(pm.TREE_BODIES) == pm.NUM_TREES
+    for name in pm.TREE_BODIES:
+        assert m.body_mocapid[m.body(name).id] >= 0
+        assert m.geom(name).type[0] == mujoco.mjtGeom.mjGEOM_CAPSULE
+
+
+def test_masses_from_menagerie(model):
+    m = model
+    anymal = m.body_subtreemass[1] - m.body_subtreemass[m.body("arm_base").id]
+    assert anymal == pytest.approx(19.2035 + 4 * (2.781 + 3.071 + 0.58842), rel=1e-6)
+    arm = 0.538736 + 0.480879 + 0.430811 + 0.234589 + 0.220991 + 0.084957 + 0.110084 + 2 * 0.016246
+    assert m.body_subtreemass[m.body("arm_base").id] == pytest.approx(arm, rel=1e-6)
+
+
+def test_tree_and_ball_geometry(model):
+    m = model
+    d = _home_data(m)
+    for name in pm.TREE_BODIES:
+        g = m.geom(name)
+        assert g.size[0] == pytest.approx(pm.TREE_RADIUS)
+        assert d.xpos[m.body(name).id][2] == pytest.approx(0.0)
+        top = d.geom_xpos[g.id][2] + g.size[1] + g.size[0]
+        assert top == pytest.approx(pm.TREE_HEIGHT)
+    red = m.geom_rgba[m.geom(pm.BALL).id]
+    assert red[0] > 0.9 and red[1] < 0.1 and red[2] < 0.1
+
+
+def test_contacts_are_only_the_listed_pairs(model):
+    m = model
+    assert not m.geom_contype.any() and not m.geom_conaffinity.any()
+    robot = {pm.BASE_GEOM, *pm.FOOT_GEOMS, *pm.SHANK_GEOMS}
+    expected = {
+        frozenset((pm.FLOOR_GEOM, g)) for g in (pm.BASE_GEOM, *pm.FOOT_GEOMS, *pm.THIGH_GEOMS)
+    }
+    expected |= {frozenset((t, g)) for t in pm.TREE_BODIES for g in robot}
+    assert _pair_names(model) == expected
+    assert m.npair == len(expected)
+
+
+def test_no_tree_pairs_without_obstacles():
+    m = pm.load_model(obstacles=False)
+    assert m.npair == 9
+    assert not any(name.startswith("tree_") for pair in _pair_names(m) for name in pair)
+    assert m.body(pm.TREE_BODIES[0]).id > 0  # trees still exist as bodies
+
+
+def test_home_ctrl_is_home_pose(model):
+    key = model.key(pm.HOME_KEY)
+    np.testing.assert_allclose(key.ctrl, key.qpos[7:])
+
+
+def test_hand_camera_looks_forward_at_home(model):
+    m = model
+    d = _home_data(m)
+    cam = m.camera(pm.CAMERA).id
+    axis = -d.cam_xmat[cam].reshape(3, 3)[:, 2]
+    assert axis[0] > 0.95  # forward
+    assert -0.35 < axis[2] <= 0.05  # level to slightly down
+    assert abs(axis[1]) < 1e-6
+    up = d.cam_xmat[cam].reshape(3, 3)[:, 1]
+    assert up[2] > 0.9  # image upright
+
+
+def _check_stand(qpos0, qpos):
+    assert np.isfinite(qpos).all()
+    assert abs(qpos[2] - qpos0[2]) < 0.04  # base height within 4 cm of home
+    assert np.linalg.norm(qpos[:2] - qpos0[:2]) < 0.02  # horizontal drift
+    w, x, y, z = qpos[3:7] / np.linalg.norm(qpos[3:7])
+    assert 1 - 2 * (x * x + y * y) > 0.995  # base z axis stays vertical
+    np.testing.assert_allclose(qpos[7:], qpos0[7:], atol=0.15)
+
+
+def test_stands_in_c_mujoco(model):
+    m = model
+    d = _home_data(m)
+    qpos0 = d.qpos.copy()
+    for _ in range(int(round(STAND_SECONDS / m.opt.timestep))):
+        mujoco.mj_step(m, d)
+    _check_stand(qpos0, d.qpos)
+    assert abs(d.qpos[2] - 0.54) < 0.01  # settled height
+
+
+def test_stands_in_mjx(model):
+    m = model
+    d = _home_data(m)
+    qpos0 = d.qpos.copy()
+    mx = mjx.put_model(m)
+    dx = mjx.put_data(m, d)
+    steps = int(round(STAND_SECONDS / m.opt.timestep))
+
+    @jax.jit
+    def rollout(dx):
+        def body(dx, _):
+            dx = mjx.step(mx, dx)
+            return dx, dx.qpos[2]
+
+        return jax.lax.scan(body, dx, None, length=steps)
+
+    dx, heights = rollout(dx)
+    assert dx.qpos.dtype == jnp.float32
+    _check_stand(qpos0, np.asarray(dx.qpos))
+    assert np.asarray(heights).min() > qpos0[2] - 0.05

@@ -3,7 +3,8 @@
 MuJoCo reads ``MUJOCO_GL`` once, when ``mujoco`` is imported
 (``mujoco/rendering/classic/gl_context.py``), and its EGL and OSMesa modules fix
 ``PYOPENGL_PLATFORM`` to match. So the choice is made here, from a module that
-imports nothing heavy and that ``pentapede/__init__.py`` imports first.
+``pentapede/__init__.py`` imports first; if ``mujoco`` came first anyway, its
+context class is replaced (see :func:`configure`).
 
 The rule (an explicit ``MUJOCO_GL`` always wins):
   1. a GPU device node (``/dev/nvidia*``, ``/dev/dri/renderD*``): ``egl`` (hardware);
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import ctypes.util
 import glob
+import importlib
 import os
 import sys
 
@@ -49,19 +51,42 @@ def choose_backend() -> tuple[str, str]:
 
 
 def configure() -> str:
-    """Set ``MUJOCO_GL`` (and a matching ``PYOPENGL_PLATFORM``) unless set; return it.
+    """Make MuJoCo use :func:`choose_backend`'s backend; return the one in force.
 
-    Must run before ``import mujoco``; after it, the value already in force is
-    returned unchanged (MuJoCo would ignore a change).
+    Before ``import mujoco`` this sets ``MUJOCO_GL`` (and a matching
+    ``PYOPENGL_PLATFORM``). If ``mujoco`` was imported first without ``MUJOCO_GL``
+    (isort puts ``import mujoco`` above first-party imports), MuJoCo has picked GLFW,
+    which needs a display; its context class is then swapped for the EGL or OSMesa
+    one, which works as long as PyOpenGL has not loaded another platform yet.
     """
     global REASON
-    if "mujoco" in sys.modules:
-        REASON = "mujoco was imported before pentapede.gl: its choice stands"
-        return os.environ.get("MUJOCO_GL", "").strip().lower() or "glfw"
+    explicit = os.environ.get("MUJOCO_GL", "").strip().lower()
     backend, REASON = choose_backend()
-    os.environ.setdefault("MUJOCO_GL", backend)
-    if backend in ("egl", "osmesa"):
-        os.environ.setdefault("PYOPENGL_PLATFORM", backend)
+    if "mujoco" not in sys.modules:
+        os.environ.setdefault("MUJOCO_GL", backend)
+        if backend in ("egl", "osmesa"):
+            os.environ.setdefault("PYOPENGL_PLATFORM", backend)
+        return backend
+    if explicit or backend not in ("egl", "osmesa"):
+        return explicit or "glfw"
+    platform = os.environ.get("PYOPENGL_PLATFORM", "").lower()
+    if "OpenGL.platform" in sys.modules and platform != backend:
+        REASON += f"; mujoco and PyOpenGL ({platform or 'default'}) were loaded first: left as is"
+        return platform or "glfw"
+    os.environ["MUJOCO_GL"] = backend  # render workers (spawned) take the plain path
+    os.environ.setdefault("PYOPENGL_PLATFORM", backend)
+    import mujoco
+    from mujoco.rendering.classic import gl_context
+
+    try:
+        context = importlib.import_module(f"mujoco.{backend}").GLContext
+    except (ImportError, OSError, AttributeError) as err:
+        REASON += f"; mujoco was imported first and mujoco.{backend} failed to load: {err}"
+        return "glfw"
+    gl_context.GLContext = context
+    if hasattr(mujoco, "GLContext"):
+        mujoco.GLContext = context
+    REASON += "; mujoco was imported first: its GLContext was swapped"
     return backend
 
 

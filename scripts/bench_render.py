@@ -1,0 +1,117 @@
+"""Measure hand-camera rendering against the physics-only batched rollout, in one run.
+
+  python scripts/bench_render.py                       # all cores, batch 256
+  python scripts/bench_render.py --num-envs 4096 --steps 10 --workers 16   # a GPU host
+
+For each image size and worker count it reports:
+  render frames/s   frames drawn per second from a fixed batch of states
+  pixels steps/s    env steps per second of a rollout that renders every step (the
+                    next jitted step is dispatched before the current frames are drawn)
+  ratio             time with pixels / time state-only, at the same batch size
+The physics-only figure is the jitted ``VecEnv.step`` alone (zero actions).
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+import time
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    from pentapede.render import default_workers
+
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--num-envs", type=int, default=256, help="batch size B (default 256)")
+    p.add_argument("--steps", type=int, default=10, help="timed steps per measurement (default 10)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=default_workers(),
+        help="render processes for the multi-worker rows (default: all cores)",
+    )
+    p.add_argument("--sizes", default="64,128", help="square image sizes, px (default 64,128)")
+    p.add_argument("--no-obstacles", action="store_true", help="bench without the trees")
+    return p.parse_args(argv)
+
+
+def _timed(fn, repeats: int) -> float:
+    start = time.perf_counter()
+    for _ in range(repeats):
+        fn()
+    return time.perf_counter() - start
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    import jax
+    import jax.numpy as jnp
+
+    import pentapede
+    from pentapede import gl
+    from pentapede.render import HandCameraRenderer
+
+    n, steps = args.num_envs, args.steps
+    env = pentapede.make_env(obstacles=not args.no_obstacles)
+    vec = pentapede.VecEnv(env, n)
+    action = jnp.zeros((n, env.action_size))
+    step_fn = jax.jit(lambda s: vec.step(s, action))
+    t0 = time.perf_counter()
+    state = jax.jit(vec.reset)(jax.random.PRNGKey(0))
+    for _ in range(3):  # compile, and the recompile a fed-back state can cause
+        state = jax.block_until_ready(step_fn(state))
+    compile_s = time.perf_counter() - t0
+
+    def physics():
+        nonlocal state
+        state = step_fn(state)
+
+    t_state = _timed(physics, steps)
+    jax.block_until_ready(state)
+    t_state = _timed(physics, steps) if t_state < 0.5 else t_state  # warm caches once
+    jax.block_until_ready(state)
+    state_rate = n * steps / t_state
+
+    print(
+        f"machine: {platform.node()}, {platform.processor() or platform.machine()}, "
+        f"jax {jax.default_backend()} ({jax.devices()[0].device_kind}); {gl.describe()}"
+    )
+    print(f"batch {n} envs, {steps} timed steps; step compile {compile_s:.0f} s")
+    print(f"physics only: {state_rate:,.0f} env steps/s ({1e3 * t_state / steps:.1f} ms per step)")
+
+    sizes = [int(s) for s in args.sizes.split(",")]
+    worker_counts = sorted({1, max(1, args.workers)})
+    header = (
+        f"{'size':>7} {'workers':>7} {'render frames/s':>15} {'pixels steps/s':>14} {'ratio':>6}"
+    )
+    print(header)
+    print("-" * len(header))
+    rows = []
+    for size in sizes:
+        for workers in worker_counts:
+            with HandCameraRenderer(env, size, size, workers=workers) as renderer:
+                renderer.render(state)  # warm: first frame allocates buffers
+                t_render = _timed(lambda r=renderer: r.render(state), max(1, steps // 2))
+                render_rate = n * max(1, steps // 2) / t_render
+
+                def pixels(r=renderer):
+                    nonlocal state
+                    current = state
+                    state = step_fn(current)  # dispatched before drawing ``current``
+                    r.render(current)
+
+                t_pix = _timed(pixels, steps)
+                jax.block_until_ready(state)
+            ratio = t_pix / t_state
+            rows.append((size, workers, render_rate, n * steps / t_pix, ratio))
+            print(
+                f"{size:>4}x{size:<3}{workers:>7} {render_rate:>15,.0f} "
+                f"{n * steps / t_pix:>14,.0f} {ratio:>6.2f}",
+                flush=True,
+            )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,107 @@
+"""Collect hand-camera images with a teacher driving: shards + manifest.json in --out.
+
+  python scripts/collect_images.py runs/teacher --out data/images --num-shards 8 \\
+      --num-envs 256 --steps-per-shard 1000 --render-every 5 --action-noise 0.1
+
+Re-running the same command resumes: finished shards (checked by sha256) are kept,
+the rest are collected again from their own seeds; a larger --num-shards extends
+the dataset. ``--verify DIR`` only checks an existing dataset.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    from student.collect import CollectConfig
+
+    d = CollectConfig()
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("policy_dir", nargs="?", help="teacher run directory (checkpoint.msgpack)")
+    p.add_argument("--out", help="dataset directory")
+    p.add_argument("--verify", metavar="DIR", help="verify the dataset in DIR and exit")
+    p.add_argument("--num-shards", type=int, default=d.num_shards)
+    p.add_argument("--num-envs", type=int, default=d.num_envs)
+    p.add_argument("--steps-per-shard", type=int, default=d.steps_per_shard)
+    p.add_argument("--render-every", type=int, default=d.render_every)
+    p.add_argument("--warmup-steps", type=int, default=d.warmup_steps)
+    p.add_argument("--action-noise", type=float, default=d.action_noise)
+    p.add_argument("--width", type=int, default=d.width)
+    p.add_argument("--height", type=int, default=d.height)
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--workers", type=int, default=d.workers, help="render processes (0: all cores)")
+    p.add_argument(
+        "--env",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="env override on top of the checkpoint's, e.g. --env occlusion=True",
+    )
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    from student import dataset
+
+    if args.verify:
+        try:
+            manifest = dataset.verify(args.verify)
+        except dataset.DatasetError as err:
+            print(f"collect_images: {err}", file=sys.stderr)
+            return 1
+        print(
+            f"collect_images: {args.verify}: {manifest['total_frames']} frames in "
+            f"{len(manifest['shards'])} shard(s), all checksums good"
+        )
+        return 0
+    if not args.policy_dir or not args.out:
+        print("collect_images: give POLICY_DIR and --out (or --verify DIR)", file=sys.stderr)
+        return 2
+
+    import teacher
+    from student.collect import CollectConfig, Collector, checkpoint_hash, collect, parse_overrides
+
+    try:
+        cfg = CollectConfig(
+            num_shards=args.num_shards,
+            num_envs=args.num_envs,
+            steps_per_shard=args.steps_per_shard,
+            render_every=args.render_every,
+            warmup_steps=args.warmup_steps,
+            action_noise=args.action_noise,
+            width=args.width,
+            height=args.height,
+            seed=args.seed,
+            workers=args.workers,
+        )
+        policy = teacher.load_policy(args.policy_dir)
+        overrides = {**policy.env_overrides, **parse_overrides(args.env)}
+        env = policy.make_env(**overrides)
+        policy.check_env(env)
+    except (OSError, ValueError, RuntimeError, KeyError) as err:
+        print(f"collect_images: {_one_line(err)}", file=sys.stderr)
+        return 2
+    collector = Collector(env, policy.policy_fn, cfg)
+    try:
+        manifest = collect(
+            args.out, collector, checkpoint_hash(args.policy_dir), overrides, args.policy_dir
+        )
+    except dataset.DatasetError as err:
+        print(f"collect_images: {_one_line(err)}", file=sys.stderr)
+        return 1
+    print(
+        f"collect_images: {manifest['total_frames']} frames in {len(manifest['shards'])} "
+        f"shard(s) in {args.out}"
+    )
+    return 0
+
+
+def _one_line(err: BaseException) -> str:
+    return " ".join(str(err).split())
+
+
+if __name__ == "__main__":
+    sys.exit(main())

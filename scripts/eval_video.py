@@ -1,0 +1,63 @@
+"""Write an offscreen video of a trained teacher: third-person view, hand camera inset, overlays.
+
+  python scripts/eval_video.py runs/teacher --out teacher.mp4 --seconds 10
+
+Works on the CPU (software OpenGL; see pentapede/gl.py). The env is the one the
+checkpoint was trained on (its phase's overrides), plus any ``--env name=value``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("policy_dir", help="teacher run directory (holds checkpoint.msgpack)")
+    p.add_argument("--out", required=True, help="output video file (.mp4, mp4v codec)")
+    p.add_argument("--seconds", type=float, default=10.0, help="video length, s (default 10)")
+    p.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
+    p.add_argument("--width", type=int, default=640, help="frame width, px (default 640)")
+    p.add_argument("--height", type=int, default=480, help="frame height, px (default 480)")
+    p.add_argument("--inset", type=int, default=0, help="hand-camera inset size, px (0: height/3)")
+    p.add_argument(
+        "--env",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="env config override on top of the checkpoint's, e.g. --env occlusion=True",
+    )
+    return p.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    import teacher
+    from pentapede.render import write_video
+    from student.collect import parse_overrides
+
+    try:
+        policy = teacher.load_policy(args.policy_dir)
+        env = policy.make_env(**parse_overrides(args.env))
+        policy.check_env(env)
+    except (OSError, ValueError, RuntimeError, KeyError) as err:
+        message = " ".join(str(err).split())
+        print(f"eval_video: cannot use checkpoint {args.policy_dir}: {message}", file=sys.stderr)
+        return 2
+    frames = write_video(
+        env,
+        policy.policy_fn,
+        args.out,
+        args.seconds,
+        args.seed,
+        args.width,
+        args.height,
+        args.inset or None,
+    )
+    print(f"eval_video: wrote {frames} frames to {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,293 @@
+"""The student's image dataset: a teacher drives batched MJX envs; the hand camera is rendered.
+
+Each shard is an independent, seeded rollout: shard ``i`` resets ``num_envs`` envs from
+``fold_in(PRNGKey(seed), i)``, rolls ``warmup_steps + steps_per_shard`` control steps
+(``VecEnv`` auto-resets finished episodes) and keeps every ``render_every``-th state:
+its hand-camera image, ``obs["state"]``, the 7 privileged ball values and the
+teacher's deterministic action (the label; the executed action may carry Gaussian
+noise, for coverage). So a resumed collection skips finished shards and redoes the
+rest bit for bit, and a larger ``num_shards`` extends a dataset.
+
+The physics of the next ``render_every`` steps (one jitted ``lax.scan``) is
+dispatched before the current frames are rendered, so on a GPU host the env steps
+while the CPU workers draw.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import hashlib
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pentapede import VecEnv
+from pentapede.env import BALL_SIZE, config_dict
+from pentapede.render import HandCameraRenderer, default_workers
+from student import dataset
+
+EPISODE_STRIDE = 1 << 20  # episode id = (shard * num_envs + env) * EPISODE_STRIDE + local count
+
+
+@dataclasses.dataclass(frozen=True)
+class CollectConfig:
+    """How much to collect and how."""
+
+    num_shards: int = 8
+    """Shards to produce; each is one independent seeded rollout."""
+    num_envs: int = 256
+    """Parallel envs per shard."""
+    steps_per_shard: int = 1000
+    """Recorded control steps per env and shard (1000 = one 20 s episode at 50 Hz)."""
+    render_every: int = 5
+    """Keep every k-th control step: a shard holds num_envs * steps_per_shard / k frames."""
+    warmup_steps: int = 0
+    """Steps rolled (not kept) before recording, so shards do not all start at reset."""
+    action_noise: float = 0.0
+    """Std of Gaussian noise added to the teacher's action before the env clips it."""
+    width: int = 64
+    """Image width, px."""
+    height: int = 64
+    """Image height, px."""
+    seed: int = 0
+    """Shard i uses jax.random.fold_in(PRNGKey(seed), i)."""
+    workers: int = 0
+    """Render processes; 0 takes every core of this machine, 1 renders in-process."""
+
+    def __post_init__(self):
+        def need(ok, message):
+            if not ok:
+                raise ValueError(f"CollectConfig: {message}")
+
+        need(self.num_shards >= 1, f"num_shards must be >= 1, got {self.num_shards}")
+        need(self.num_envs >= 1, f"num_envs must be >= 1, got {self.num_envs}")
+        need(self.render_every >= 1, f"render_every must be >= 1, got {self.render_every}")
+        need(
+            self.steps_per_shard >= self.render_every
+            and self.steps_per_shard % self.render_every == 0,
+            f"steps_per_shard ({self.steps_per_shard}) must be a positive multiple of "
+            f"render_every ({self.render_every})",
+        )
+        need(
+            self.warmup_steps >= 0 and self.warmup_steps % self.render_every == 0,
+            f"warmup_steps ({self.warmup_steps}) must be a multiple of render_every",
+        )
+        need(self.steps_per_shard + self.warmup_steps < EPISODE_STRIDE, "too many steps per shard")
+        need(self.action_noise >= 0, f"action_noise must be >= 0, got {self.action_noise}")
+        need(self.width >= 1 and self.height >= 1, "width and height must be >= 1")
+        need(self.workers >= 0, f"workers must be >= 0, got {self.workers}")
+
+    @property
+    def frames_per_shard(self) -> int:
+        return self.num_envs * (self.steps_per_shard // self.render_every)
+
+    def identity(self) -> dict:
+        """The fields that define the data (a resumed run must match them)."""
+        out = dataclasses.asdict(self)
+        for name in ("num_shards", "workers"):  # more shards extend; workers change nothing
+            out.pop(name)
+        return out
+
+
+def parse_overrides(items: list[str]) -> dict:
+    """``["obstacles=false", "ball_speed=1.0"]`` -> ``{"obstacles": False, "ball_speed": 1.0}``."""
+    out = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or not name:
+            raise ValueError(f"env override must be NAME=VALUE, got {item!r}")
+        lowered = text.strip().lower()
+        if lowered in ("true", "false"):
+            out[name] = lowered == "true"
+            continue
+        try:
+            out[name] = ast.literal_eval(text)
+        except (ValueError, SyntaxError):
+            out[name] = text
+    return out
+
+
+def checkpoint_hash(path: str | Path) -> str:
+    """sha256 of a teacher checkpoint: of the file, or of a directory's files (names and bytes)."""
+    path = Path(path)
+    if path.is_file():
+        return dataset.sha256_file(path)
+    if not path.is_dir():
+        raise FileNotFoundError(f"teacher checkpoint {path} does not exist")
+    main = path / "checkpoint.msgpack"
+    if main.is_file():  # teacher/checkpoint.py's commit point: params and normalisers
+        return dataset.sha256_file(main)
+    digest = hashlib.sha256()
+    for f in sorted(p for p in path.rglob("*") if p.is_file()):
+        digest.update(str(f.relative_to(path)).encode() + b"\0")
+        digest.update(dataset.sha256_file(f).encode())
+    return digest.hexdigest()
+
+
+def _strong(tree):
+    """Strip weak types so the first fed-back state does not compile the step again."""
+    return jax.tree.map(lambda x: jnp.asarray(np.asarray(x)), tree)
+
+
+class Collector:
+    """Jitted rollout pieces for one env, policy and collection config; reuse it across runs.
+
+    ``policy_fn(obs_dict) -> action [B, 18]`` must be jittable (``TeacherPolicy`` is).
+    """
+
+    def __init__(self, env, policy_fn: Callable, config: CollectConfig):
+        self.env, self.policy_fn, self.config = env, policy_fn, config
+        self.vec = VecEnv(env, config.num_envs)
+        self._reset = jax.jit(self.vec.reset)
+        self._chunk = jax.jit(self._make_chunk())
+
+    def _make_chunk(self):
+        vec, policy_fn, cfg = self.vec, self.policy_fn, self.config
+
+        def one_step(carry, key):
+            state, episodes = carry
+            clean = policy_fn(state.obs)
+            noisy = clean + cfg.action_noise * jax.random.normal(key, clean.shape)
+            state = vec.step(state, noisy if cfg.action_noise > 0 else clean)
+            return (state, episodes + state.done.astype(jnp.int32)), clean
+
+        def chunk(state, episodes, key):
+            """Record ``state``, then roll ``render_every`` steps: (state, episodes, record)."""
+            record = {
+                "qpos": state.data.qpos,
+                "mocap_pos": state.data.mocap_pos,
+                "mocap_quat": state.data.mocap_quat,
+                "state": state.obs["state"],
+                "ball": state.obs["privileged"][:, :BALL_SIZE],
+                "step": state.info["step"],
+                "local_episode": episodes,
+            }
+            keys = jax.random.split(key, cfg.render_every)
+            (state, episodes), actions = jax.lax.scan(one_step, (state, episodes), keys)
+            record["action"] = actions[0]
+            return state, episodes, record
+
+        return chunk
+
+    def rollout_shard(self, index: int, renderer) -> dict[str, np.ndarray]:
+        """The arrays of shard ``index`` (deterministic in the seed and the index)."""
+        cfg = self.config
+        key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), index)
+        key_reset, key_noise = jax.random.split(key)
+        state = _strong(self._reset(key_reset))
+        episodes = jnp.zeros(cfg.num_envs, jnp.int32)
+        skip = cfg.warmup_steps // cfg.render_every
+        total = skip + cfg.steps_per_shard // cfg.render_every
+        pending = self._chunk(state, episodes, jax.random.fold_in(key_noise, 0))
+        parts = []
+        for j in range(total):
+            state, episodes, record = pending
+            if j + 1 < total:  # dispatch the next physics before rendering this frame
+                pending = self._chunk(state, episodes, jax.random.fold_in(key_noise, j + 1))
+            if j < skip:
+                continue
+            record = jax.device_get(record)
+            record["images"] = renderer.render_arrays(
+                record.pop("qpos"), record.pop("mocap_pos"), record.pop("mocap_quat")
+            )
+            parts.append(record)
+        out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+        envs = np.tile(np.arange(cfg.num_envs, dtype=np.int64), len(parts))
+        local = out.pop("local_episode").astype(np.int64)
+        out["episode"] = (index * cfg.num_envs + envs) * EPISODE_STRIDE + local
+        return out
+
+
+def collect(
+    out_dir: str | Path,
+    collector: Collector,
+    teacher_sha256: str,
+    env_overrides: dict,
+    teacher_path: str = "",
+    renderer=None,
+    progress_fn: Callable[[str], None] = print,
+) -> dict:
+    """Collect (or resume) ``config.num_shards`` shards in ``out_dir``; return the manifest.
+
+    Finished shards whose sha256 matches the manifest are skipped; a shard that is
+    missing or fails its checksum is collected again. A directory collected with
+    another config, env or teacher is refused.
+    """
+    cfg = collector.config
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    header = _jsonish(
+        {
+            "format": dataset.FORMAT_VERSION,
+            "config": {"collect": cfg.identity(), "env_overrides": dict(env_overrides)},
+            "env_config": config_dict(collector.env),
+            "teacher": {"path": str(teacher_path), "sha256": teacher_sha256},
+            "image_shape": [cfg.height, cfg.width, 3],
+            "fields": list(dataset.SHARD_FIELDS),
+        }
+    )
+    done: dict[int, dict] = {}
+    if (out / dataset.MANIFEST).exists():
+        old = dataset.read_manifest(out)
+        for name in ("config", "teacher", "image_shape"):
+            if _jsonish(old.get(name)) != _jsonish(header[name]):
+                raise dataset.DatasetError(
+                    f"{out}: collected with a different {name} ({old.get(name)!r} vs "
+                    f"{header[name]!r}); collect into a new directory"
+                )
+        for entry in old.get("shards", []):
+            try:
+                dataset.verify_shard(out, entry)
+            except dataset.DatasetError as err:
+                progress_fn(f"collect: {err}; collecting it again")
+                continue
+            done[entry["index"]] = entry
+
+    def manifest():
+        shards = [done[i] for i in sorted(done)]
+        return {
+            **header,
+            "num_shards": cfg.num_shards,
+            "shards": shards,
+            "total_frames": sum(s["count"] for s in shards),
+            "complete": all(i in done for i in range(cfg.num_shards)),
+        }
+
+    todo = [i for i in range(cfg.num_shards) if i not in done]
+    if done:
+        progress_fn(f"collect: resuming, {len(done)} shard(s) done, {len(todo)} to go")
+    own = renderer is None and bool(todo)
+    if own:
+        workers = cfg.workers or default_workers()
+        renderer = HandCameraRenderer(collector.env, cfg.width, cfg.height, workers=workers)
+    try:
+        for i in todo:
+            start = time.perf_counter()
+            arrays = collector.rollout_shard(i, renderer)
+            name = dataset.shard_name(i)
+            digest = dataset.write_shard(out / name, arrays)
+            count = len(arrays["images"])
+            done[i] = {"index": i, "file": name, "count": count, "sha256": digest}
+            dataset.write_manifest(out, manifest())
+            seconds = time.perf_counter() - start
+            progress_fn(
+                f"collect: shard {i + 1}/{cfg.num_shards}: {count} frames in {seconds:.1f} s "
+                f"({count / seconds:.0f} frames/s, in view {arrays['ball'][:, 0].mean():.2f})"
+            )
+    finally:
+        if own:
+            renderer.close()
+    result = manifest()
+    dataset.write_manifest(out, result)
+    return result
+
+
+def _jsonish(x):
+    """``x`` as it reads back from JSON (tuples become lists), for comparisons."""
+    return json.loads(json.dumps(x))

@@ -167,16 +167,21 @@ def fast_config() -> Config:
 
 
 def smoke_config() -> Config:
-    """CPU check of the whole pipeline in a couple of minutes."""
+    """CPU check of the whole pipeline in a few minutes: 128 envs, 40 iterations.
+
+    The easiest variant that still learns visibly in 80k steps: no trees, a still ball,
+    eq. 3's dense direction reward, joint targets as offsets from the home pose and a
+    small initial action noise.
+    """
     return Config(
         preset="smoke",
-        env={"obstacles": False, "moving_ball": False},
-        network=NetworkConfig(actor_hidden=(64, 64), critic_hidden=(64, 64)),
-        ppo=PPOConfig(learning_rate=1e-3, minibatch_size=512, num_epochs=4),
+        env={"obstacles": False, "moving_ball": False, "reward": "eq3", "action_mode": "offset"},
+        network=NetworkConfig(actor_hidden=(64, 64), critic_hidden=(64, 64), init_log_std=-1.0),
+        ppo=PPOConfig(learning_rate=1e-3, minibatch_size=1024, num_epochs=4),
         train=TrainConfig(
-            num_envs=64,
+            num_envs=128,
             horizon=16,
-            total_steps=64 * 16 * 30,
+            total_steps=128 * 16 * 40,
             checkpoint_every=10,
         ),
     )

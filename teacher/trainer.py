@@ -280,7 +280,9 @@ def train(
             stopped_early = True
             break
         if max_minutes is not None and iter_times:
-            projected = time.monotonic() - t_start + 1.5 * iter_times[-1] + 2 * save_time + 5
+            # min over recent iterations: a compile (first call, phase switch) is no guide
+            step_s = min(iter_times[-3:])
+            projected = time.monotonic() - t_start + 1.5 * step_s + 2 * save_time + 5
             if projected > 60 * max_minutes:
                 stopped_early = True
                 break

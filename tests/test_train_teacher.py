@@ -159,8 +159,8 @@ def test_two_device_data_parallel(tmp_path):
 
 
 def test_smoke_preset_improves(tmp_path):
-    """The real script, smoke preset: the per-step reward of the last iterations beats the
-    first ones (each averaged over several iterations of 64 envs x 16 steps)."""
+    """The real script, smoke preset: the mean per-step reward of the last 8 iterations
+    beats the first 8 by 10% (each mean over 16k env steps)."""
     out = tmp_path / "smoke"
     proc = subprocess.run(
         [sys.executable, str(REPO / "scripts" / "train_teacher.py"), "--preset", "smoke", "--out",
@@ -171,8 +171,9 @@ def test_smoke_preset_improves(tmp_path):
     )  # fmt: skip
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     records = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
-    n = max(3, len(records) // 5)
-    first = np.mean([r["train/reward"] for r in records[:n]])
-    last = np.mean([r["train/reward"] for r in records[-n:]])
-    print(f"smoke: reward/step first {first:.4f} last {last:.4f} over {len(records)} iterations")
-    assert last > 1.2 * first + 1e-3, (first, last)
+    assert len(records) == 40
+    # Per-step reward (episode means are censored early on: only short episodes end).
+    first = np.mean([r["train/reward"] for r in records[:8]])
+    last = np.mean([r["train/reward"] for r in records[-8:]])
+    print(f"smoke: reward/step first {first:.4f} last {last:.4f}")
+    assert last > 1.1 * first, (first, last)

@@ -14,9 +14,19 @@ from pentapede.env import BALL_SIZE, PRIVILEGED_SIZE, privileged_slices
 # Shared envs and their jitted functions (one compile per variant for the whole suite).
 
 
+EPISODE_STEPS = 25  # 0.5 s episodes: the 60-step rollout crosses two time limits
+
+
 @pytest.fixture(scope="session")
 def env():
-    return pentapede.make_env()
+    return pentapede.make_env(episode_seconds=EPISODE_STEPS * 0.02)
+
+
+@pytest.fixture(scope="session")
+def still_env():
+    """No trees, a still ball, the arm locked: one compiled step for several variants."""
+    env = pentapede.make_env(fixed_camera=True, obstacles=False, moving_ball=False)
+    return env, jax.jit(env.step)
 
 
 @pytest.fixture(scope="session")
@@ -26,14 +36,17 @@ def env_fns(env):
 
 @pytest.fixture(scope="session")
 def rollout(env):
-    """A 60-step random-action rollout of 4 auto-resetting envs: (states [T, B], actions)."""
+    """A 60-step rollout of 4 auto-resetting envs: (first state, states [T, B], actions)."""
     vec = pentapede.VecEnv(env, 4)
 
     @jax.jit
     def run(key):
         key_reset, key_act = jax.random.split(key)
         state = vec.reset(key_reset)
-        actions = jax.random.uniform(key_act, (60, 4, env.action_size), minval=-1.0, maxval=1.0)
+        # Envs 0-1 hold the home pose with a little noise; envs 2-3 act at random.
+        noise = jax.random.uniform(key_act, (60, 4, env.action_size), minval=-1.0, maxval=1.0)
+        home = jnp.asarray(env.mj_model.keyframe("home").ctrl) / env._action_scale
+        actions = jnp.concatenate([home + 0.05 * noise[:, :2], noise[:, 2:]], axis=1)
 
         def body(s, a):
             s = vec.step(s, a)
@@ -128,7 +141,7 @@ def test_obs_blocks_match_state_data(env, rollout):
     _, _, actions = rollout
     done_before = np.asarray(states.done[t - 1, b])
     if not done_before:
-        np.testing.assert_allclose(obs[sl["prev_action"]], np.asarray(actions[t, b]), atol=1e-6)
+        np.testing.assert_allclose(obs[sl["prev_action"]], np.clip(actions[t, b], -1, 1), atol=1e-6)
     np.testing.assert_allclose(s.obs["state"], obs[BALL_SIZE:])
 
 
@@ -175,9 +188,8 @@ def test_action_scaling_into_targets(env, env_fns):
     np.testing.assert_allclose(ctrl[12:], clipped[12:] * arm_scale, atol=1e-6)
 
 
-def test_fixed_camera_ignores_arm_actions():
-    env = pentapede.make_env(fixed_camera=True, obstacles=False)
-    step = jax.jit(env.step)
+def test_fixed_camera_ignores_arm_actions(still_env):
+    env, step = still_env
     state = env.reset(jax.random.PRNGKey(6))
     legs = jnp.full(12, 0.1)
     a = step(state, jnp.concatenate([legs, jnp.full(6, -0.9)]))
@@ -242,27 +254,26 @@ def test_exploded_physics_is_reset_and_counted(env, env_fns):
     assert float(out.reward) == 0.0
 
 
-def test_time_limit_is_truncation_not_termination():
-    env = pentapede.make_env(episode_seconds=0.1, obstacles=False, moving_ball=False)
-    vec = pentapede.VecEnv(env, 2)
-    state = vec.reset(jax.random.PRNGKey(9))
-    step = jax.jit(vec.step)
-    action = jnp.tile(jnp.asarray(env.mj_model.keyframe("home").ctrl / env._action_scale), (2, 1))
-    dones, truncs = [], []
-    for _ in range(6):
-        state = step(state, action)
-        dones.append(np.asarray(state.done))
-        truncs.append(np.asarray(state.info["truncation"]))
-    dones, truncs = np.array(dones), np.array(truncs)
-    assert dones[4].all() and truncs[4].all(), "5 steps of 0.02 s hit the 0.1 s limit"
-    assert not dones[:4].any() and not dones[5].any()
-    assert np.all(np.asarray(state.info["step"]) == 1), "the auto-reset started a new episode"
+def test_time_limit_is_truncation_not_termination(rollout):
+    _, states, _ = rollout
+    done = np.asarray(states.done).astype(bool)
+    trunc = np.asarray(states.info["truncation"]).astype(bool)
+    fell = np.asarray(states.metrics["fell"]).astype(bool)
+    step = np.asarray(states.info["step"])
+    assert not (trunc & fell).any(), "a fall is a termination, never a truncation"
+    assert np.all(trunc <= done)
+    standing = ~fell[: 2 * EPISODE_STEPS].any(0)  # envs that never fell in two episodes
+    assert standing.any(), "some env must stand through its episodes"
+    for b in np.flatnonzero(standing):
+        np.testing.assert_array_equal(np.flatnonzero(trunc[: 2 * EPISODE_STEPS, b]), [24, 49])
+        # After the auto-reset the step counter restarts for the new episode.
+        assert step[24, b] == 0 and step[25, b] == 1
 
 
-def test_stationary_ball_stays_put():
-    env = pentapede.make_env(moving_ball=False, obstacles=False)
+def test_stationary_ball_stays_put(still_env):
+    env, step = still_env
     state = env.reset(jax.random.PRNGKey(10))
-    out = jax.jit(env.step)(state, jnp.zeros(18))
+    out = step(state, jnp.zeros(18))
     np.testing.assert_allclose(
         np.asarray(out.data.mocap_pos[env._ball_mocap]),
         np.asarray(state.data.mocap_pos[env._ball_mocap]),

@@ -102,6 +102,10 @@ class TrainConfig:
     """Iterations averaged for the phase1_reward test."""
     checkpoint_every: int = 50
     """Iterations between checkpoints (also written at the end and on --max-minutes)."""
+    save_env_state: str = "final"
+    """When to save the VecEnv state (about 60 kB per env): 'final' (at a stop: the end,
+    --max-minutes, max_iterations; resuming from there is exact), 'always' (also every
+    checkpoint), 'never'. A resume without a matching env state restarts the envs."""
     eval_every: int = 0
     """Iterations between deterministic evaluations (eval/ metrics); 0 = none."""
     eval_steps: int = 500
@@ -350,6 +354,8 @@ def validate(cfg: Config, num_devices: int = 1) -> None:
         raise ConfigError(f"network.activation {cfg.network.activation!r} is not supported")
     if not 0.0 <= p.mix_ramp_fraction <= 1.0:
         raise ConfigError("ppo.mix_ramp_fraction must lie in [0, 1]")
+    if t.save_env_state not in ("final", "always", "never"):
+        raise ConfigError("train.save_env_state must be 'final', 'always' or 'never'")
     if t.total_steps <= 0:
         raise ConfigError("train.total_steps must be positive")
 

@@ -240,8 +240,16 @@ def train(
         checkpoint.check_compatible(saved.meta, phase.meta, str(out))
         ts = checkpoint.restore_into(template, saved.training_state, "training state", out)
         shapes = jax.eval_shape(phase.reset_fn, _env_key(cfg, phase.number))
-        host_env = checkpoint.load_env_state(out, shapes, counters["iteration"])
-        env_state = jax.device_put(host_env, NamedSharding(mesh, P(ppo.AXIS)))
+        try:
+            host_env = checkpoint.load_env_state(out, shapes, counters["iteration"])
+            env_state = jax.device_put(host_env, NamedSharding(mesh, P(ppo.AXIS)))
+        except checkpoint.CheckpointError as e:
+            if isinstance(e, checkpoint.CheckpointMismatchError):
+                raise
+            if log_fn:
+                log_fn(f"warning: {e}; envs restart (this resume is not exact)")
+            key = jax.random.fold_in(_env_key(cfg, phase.number), counters["iteration"])
+            env_state = phase.reset_fn(key)
         checkpoint.truncate_metrics(out, counters["iteration"])
     else:
         ts = template
@@ -260,20 +268,28 @@ def train(
 
     history: list[dict] = []
     last_ckpt_it = counters["iteration"]
+    last_env_it = counters["iteration"] if resume else -1
     iter_times: list[float] = []
     save_time = 0.0
     calls = 0
     stopped_early = False
 
-    def save(ts_dev, env_dev):
-        nonlocal save_time, last_ckpt_it
+    def save(ts_dev, env_dev, final):
+        nonlocal save_time, last_ckpt_it, last_env_it
         if out is None:
             return
         t0 = time.monotonic()
+        mode = cfg.train.save_env_state
+        keep_env = mode == "always" or (mode == "final" and final)
+        env_dev = env_dev if keep_env else None
         checkpoint.save_checkpoint(out, cfg, ts_dev, counters, phase.meta, env_dev)
+        if keep_env:
+            last_env_it = counters["iteration"]
         report.plot_curves(out / checkpoint.METRICS, out / checkpoint.CURVES)
         save_time = time.monotonic() - t0
         last_ckpt_it = counters["iteration"]
+
+    last_env_it = counters["iteration"] if resume else -1
 
     while counters["env_steps"] < cfg.train.total_steps:
         if max_iterations is not None and calls >= max_iterations:
@@ -343,12 +359,19 @@ def train(
             eta = (total_it - it) * float(np.mean(recent[1:] if len(recent) > 1 else recent))
             log_fn(progress_line(it, total_it, record, eta))
         if it % cfg.train.checkpoint_every == 0:
-            save(ts, env_state)
+            last = counters["env_steps"] >= cfg.train.total_steps
+            save(
+                ts,
+                env_state,
+                final=last or (max_iterations is not None and calls >= max_iterations),
+            )
 
     if out is not None and (
-        counters["iteration"] != last_ckpt_it or not (out / checkpoint.CHECKPOINT).exists()
+        counters["iteration"] != last_ckpt_it
+        or not (out / checkpoint.CHECKPOINT).exists()
+        or (cfg.train.save_env_state == "final" and last_env_it != counters["iteration"])
     ):
-        save(ts, env_state)
+        save(ts, env_state, final=True)
     return TrainResult(
         training_state=jax.device_get(ts),
         counters=dict(counters),

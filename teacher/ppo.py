@@ -250,10 +250,12 @@ def make_training_epoch(
                 "critic": update_stats(obs_stats["critic"], data["critic_obs"], AXIS),
             }
 
-        # GAE in reward units: values de-normalised with the statistics used so far.
-        values = values_of(ts.params, obs_stats["critic"], ts.value_stats, data["critic_obs"])
+        # GAE in reward units. Observations are normalised with the statistics the rollout
+        # acted with (ts.obs_stats), so the update's first ratios are exactly 1; the
+        # updated statistics take over from the next iteration.
+        values = values_of(ts.params, ts.obs_stats["critic"], ts.value_stats, data["critic_obs"])
         next_values = values_of(
-            ts.params, obs_stats["critic"], ts.value_stats, data["final_critic_obs"]
+            ts.params, ts.obs_stats["critic"], ts.value_stats, data["final_critic_obs"]
         )
         if p.advantage_mixing:
             rewards = jnp.stack([data["reward_leg"], data["reward_arm"]], axis=-1)
@@ -272,8 +274,8 @@ def make_training_epoch(
             values = normalize(value_stats, values, jnp.inf)
 
         batch = {
-            "obs": norm_obs(obs_stats["actor"], data["obs"]),
-            "critic_obs": norm_obs(obs_stats["critic"], data["critic_obs"]),
+            "obs": norm_obs(ts.obs_stats["actor"], data["obs"]),
+            "critic_obs": norm_obs(ts.obs_stats["critic"], data["critic_obs"]),
             "action": data["action"],
             "logp": data["logp"],
             "mean": data["mean"],

@@ -273,7 +273,8 @@ def test_time_limit_is_truncation_not_termination(rollout):
 def test_stationary_ball_stays_put(still_env):
     env, step = still_env
     state = env.reset(jax.random.PRNGKey(10))
-    out = step(state, jnp.zeros(18))
+    # Built like the fixed-camera test's actions (weakly typed), so the same compile serves.
+    out = step(state, jnp.concatenate([jnp.full(12, 0.1), jnp.full(6, 0.5)]))
     np.testing.assert_allclose(
         np.asarray(out.data.mocap_pos[env._ball_mocap]),
         np.asarray(state.data.mocap_pos[env._ball_mocap]),

@@ -371,7 +371,7 @@ def compose_frame(main: np.ndarray, inset: np.ndarray, lines: list[str]) -> np.n
     cv2.rectangle(frame, (x0 - 1, margin - 1), (x0 + w, margin + h), (255, 255, 255), 1)
     scale = max(0.4, frame.shape[0] / 900)
     for i, text in enumerate(lines):
-        org = (margin, margin + int((i + 1) * 28 * scale))
+        org = (margin, margin + int((i + 1) * (30 * scale + 4)))
         cv2.putText(frame, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, (0, 0, 0), 3, cv2.LINE_AA)
         cv2.putText(
             frame, text, org, cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 1, cv2.LINE_AA

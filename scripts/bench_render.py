@@ -33,13 +33,20 @@ def parse_args(argv=None) -> argparse.Namespace:
     )
     p.add_argument("--sizes", default="64,128", help="square image sizes, px (default 64,128)")
     p.add_argument("--no-obstacles", action="store_true", help="bench without the trees")
+    p.add_argument(
+        "--render-only",
+        action="store_true",
+        help="skip the physics (no step compile): frames/s of reset states only",
+    )
     return p.parse_args(argv)
 
 
-def _timed(fn, repeats: int) -> float:
+def _timed(fn, repeats: int, sync=lambda: None) -> float:
+    """Seconds for ``repeats`` calls of ``fn``, ``sync()`` (waiting for async work) included."""
     start = time.perf_counter()
     for _ in range(repeats):
         fn()
+    sync()
     return time.perf_counter() - start
 
 
@@ -59,18 +66,23 @@ def main(argv=None) -> int:
     step_fn = jax.jit(lambda s: vec.step(s, action))
     t0 = time.perf_counter()
     state = jax.jit(vec.reset)(jax.random.PRNGKey(0))
-    for _ in range(3):  # compile, and the recompile a fed-back state can cause
-        state = jax.block_until_ready(step_fn(state))
-    compile_s = time.perf_counter() - t0
+    t_state = compile_s = float("nan")
 
-    def physics():
-        nonlocal state
-        state = step_fn(state)
+    def sync():
+        jax.block_until_ready(state)
 
-    t_state = _timed(physics, steps)
-    jax.block_until_ready(state)
-    t_state = _timed(physics, steps) if t_state < 0.5 else t_state  # warm caches once
-    jax.block_until_ready(state)
+    if not args.render_only:
+        for _ in range(3):  # compile, and the recompile a fed-back state can cause
+            state = jax.block_until_ready(step_fn(state))
+        compile_s = time.perf_counter() - t0
+
+        def physics():
+            nonlocal state
+            state = step_fn(state)
+
+        t_state = _timed(physics, steps, sync)
+        if t_state < 0.5:  # too short to trust: once more, warm
+            t_state = _timed(physics, steps, sync)
     state_rate = n * steps / t_state
 
     print(
@@ -87,13 +99,12 @@ def main(argv=None) -> int:
     )
     print(header)
     print("-" * len(header))
-    rows = []
     for size in sizes:
         for workers in worker_counts:
             with HandCameraRenderer(env, size, size, workers=workers) as renderer:
                 renderer.render(state)  # warm: first frame allocates buffers
-                t_render = _timed(lambda r=renderer: r.render(state), max(1, steps // 2))
-                render_rate = n * max(1, steps // 2) / t_render
+                t_render = _timed(lambda r=renderer: r.render(state), steps)
+                render_rate = n * steps / t_render
 
                 def pixels(r=renderer):
                     nonlocal state
@@ -101,10 +112,10 @@ def main(argv=None) -> int:
                     state = step_fn(current)  # dispatched before drawing ``current``
                     r.render(current)
 
-                t_pix = _timed(pixels, steps)
-                jax.block_until_ready(state)
+                t_pix = float("nan")
+                if not args.render_only:
+                    t_pix = _timed(pixels, steps, sync)
             ratio = t_pix / t_state
-            rows.append((size, workers, render_rate, n * steps / t_pix, ratio))
             print(
                 f"{size:>4}x{size:<3}{workers:>7} {render_rate:>15,.0f} "
                 f"{n * steps / t_pix:>14,.0f} {ratio:>6.2f}",

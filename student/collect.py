@@ -276,9 +276,10 @@ def collect(
             done[i] = {"index": i, "file": name, "count": count, "sha256": digest}
             dataset.write_manifest(out, manifest())
             seconds = time.perf_counter() - start
+            note = ", with the jit compile" if i == todo[0] else ""
             progress_fn(
                 f"collect: shard {i + 1}/{cfg.num_shards}: {count} frames in {seconds:.1f} s "
-                f"({count / seconds:.0f} frames/s, in view {arrays['ball'][:, 0].mean():.2f})"
+                f"({count / seconds:.0f} frames/s{note}; in view {arrays['ball'][:, 0].mean():.2f})"
             )
     finally:
         if own:

@@ -1,0 +1,52 @@
+"""Export a trained student to ONNX (image + state -> action, ball values) and check parity.
+
+  python scripts/export_onnx.py runs/student --out runs/student/student.onnx
+  python scripts/export_onnx.py runs/student --out student_f32.onnx --image-dtype float32
+
+Inputs: ``image`` [N, H, W, 3k] uint8 (or float32 holding 0..255) and ``state`` [N, 93]
+float32 (obs["state"]); outputs: ``action`` [N, 18], ``ball`` [N, 7] (alpha probability,
+ball - camera, ball - base; base frame, m) and ``alpha_logit`` [N, 1]. After writing,
+onnxruntime and JAX are compared on random inputs (max abs difference, must be <= 1e-4).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+TOLERANCE = 1e-4
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("student_dir", help="student directory (student.msgpack + config.json)")
+    p.add_argument("--out", help="ONNX file to write (default: STUDENT_DIR/student.onnx)")
+    p.add_argument("--image-dtype", choices=("uint8", "float32"), default="uint8")
+    p.add_argument("--check-batch", type=int, default=8, help="random inputs for the parity check")
+    args = p.parse_args(argv)
+
+    from student import export, policy
+
+    try:
+        student = policy.load_student(args.student_dir)
+    except policy.CheckpointError as err:
+        print(f"export_onnx: {' '.join(str(err).split())}", file=sys.stderr)
+        return 1
+    out = Path(args.out) if args.out else Path(args.student_dir) / "student.onnx"
+    export.export_onnx(student, out, args.image_dtype)
+    diff = export.parity(student, out, args.check_batch, args.image_dtype)
+    size = out.stat().st_size
+    print(
+        f"export_onnx: wrote {out} ({size / 1024:.0f} KiB); onnxruntime vs JAX on "
+        f"{args.check_batch} random inputs: max abs diff action {diff['action']:.2e}, "
+        f"ball {diff['ball']:.2e}"
+    )
+    if max(diff.values()) > TOLERANCE:
+        print(f"export_onnx: parity check failed (> {TOLERANCE})", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

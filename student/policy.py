@@ -1,0 +1,333 @@
+"""Student checkpoints and the loaded policy: ``save_checkpoint``, ``load_student(DIR)``.
+
+Layout of a student directory:
+  config.json       the resolved config: network sizes, image size, frame stack and
+                    stride, obs sizes, env overrides and config, teacher sha256,
+                    dataset, training config and counters
+  student.msgpack   params + state normaliser + the same config (flax.serialization);
+                    the commit point, written last
+  metrics.jsonl     one JSON line per logged training step / DAgger round
+  dagger/           the DAgger rounds' samples (``student.dataset`` shards)
+
+Both files are written atomically (temporary name + ``os.replace``). A directory is a
+student's when it holds ``student.msgpack`` (a teacher's holds ``checkpoint.msgpack``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+import flax.serialization
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from pentapede.env import BALL_SIZE
+from student import networks
+from teacher.checkpoint import CheckpointError, CheckpointMismatchError, atomic_write
+
+FORMAT_VERSION = 1
+CHECKPOINT = "student.msgpack"
+CONFIG = "config.json"
+METRICS = "metrics.jsonl"
+# Env config fields that change what the policy sees or does (as the teacher's checkpoint).
+VARIANT_FIELDS = ("fixed_camera", "history_length", "action_mode")
+
+
+class StudentCheckpointError(CheckpointError):
+    """A student checkpoint is missing, unreadable or corrupt."""
+
+
+class StudentMismatchError(CheckpointMismatchError):
+    """A student checkpoint does not fit the images, obs or env it is given."""
+
+
+def is_student_dir(path: str | Path) -> bool:
+    """Whether ``path`` is a student checkpoint directory (it holds student.msgpack)."""
+    return (Path(path) / CHECKPOINT).is_file()
+
+
+def _host(tree: Any) -> Any:
+    return jax.tree.map(lambda x: np.asarray(x), jax.device_get(tree))
+
+
+def save_checkpoint(directory: str | Path, params: Any, normalizer: dict, config: dict) -> None:
+    """Write config.json, then student.msgpack (the commit point), both atomically.
+
+    ``config`` must hold ``network`` (a ``NetworkConfig`` dict) and is JSON-serialisable.
+    """
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    config = {"format_version": FORMAT_VERSION, **config}
+    text = json.dumps(config, indent=1, sort_keys=True)
+    atomic_write(directory / CONFIG, text.encode())
+    payload = {
+        "format_version": FORMAT_VERSION,
+        "params": flax.serialization.to_state_dict(_host(params)),
+        "normalizer": {k: np.asarray(v, np.float32) for k, v in normalizer.items()},
+        "config": text,
+    }
+    atomic_write(directory / CHECKPOINT, flax.serialization.msgpack_serialize(payload))
+
+
+def _check_image_shape(config: networks.NetworkConfig, shape: tuple, where: str) -> None:
+    expected = tuple(config.image_shape)
+    if tuple(shape[-3:]) != expected:
+        h, w, c = (tuple(shape[-3:]) + (None, None, None))[:3]
+        raise StudentMismatchError(
+            f"{where}: images are {h}x{w} with {c} channels, the student takes "
+            f"{expected[0]}x{expected[1]} with {expected[2]} (frame_stack {config.frame_stack} "
+            "x RGB)"
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class StudentPolicy:
+    """A loaded student: ``act(images, state) -> action [B, 18]``, ``predict_ball(images)``.
+
+    ``images`` uint8 [B, H, W, 3k] (k = frame_stack stacked frames, oldest first; see
+    ``FrameStacker``), ``state`` obs["state"] [B, 93]. The ball values are the alpha
+    probability, ball - camera and ball - base (base frame, m).
+    """
+
+    network: networks.NetworkConfig
+    params: Any
+    normalizer: dict
+    config: dict
+    directory: Path | None = None
+
+    def __post_init__(self):
+        apply = networks.make_apply_fn(self.network)
+        net = networks.StudentNetwork(self.network)
+
+        def ball(params, images):
+            latent = net.apply(params, networks.image_to_float(images), method="encode")
+            return networks.ball_from_aux(net.apply(params, latent, method="aux"))
+
+        object.__setattr__(self, "_infer", jax.jit(apply))
+        object.__setattr__(self, "_ball", jax.jit(ball))
+
+    @property
+    def env_overrides(self) -> dict:
+        return dict(self.config.get("env_overrides", {}))
+
+    def infer(self, images, state) -> tuple[jax.Array, jax.Array]:
+        """(action [B, 18], ball [B, 7]) in one call."""
+        self._check(images, state)
+        return self._infer(self.params, self.normalizer, jnp.asarray(images), jnp.asarray(state))
+
+    def act(self, images, state) -> jax.Array:
+        return self.infer(images, state)[0]
+
+    def predict_ball(self, images) -> jax.Array:
+        _check_image_shape(self.network, np.shape(images), "student.predict_ball")
+        return self._ball(self.params, jnp.asarray(images))
+
+    def _check(self, images, state) -> None:
+        _check_image_shape(self.network, np.shape(images), "student.act")
+        if np.shape(state)[-1] != self.network.state_size:
+            raise StudentMismatchError(
+                f"student.act: state obs has {np.shape(state)[-1]} values, the student takes "
+                f"{self.network.state_size}"
+            )
+
+    def make_env(self, **extra: Any):
+        """``pentapede.make_env`` with the student's env overrides (plus ``extra``)."""
+        import pentapede
+
+        return pentapede.make_env(**{**self.env_overrides, **extra})
+
+    def check_env(self, env) -> None:
+        """Raise StudentMismatchError if ``env`` gives other obs/actions than the student's."""
+        problems = []
+        size = env.observation_sizes.get("state")
+        if size != self.network.state_size:
+            problems.append(
+                f"obs['state'] has {size} values, the student takes {self.network.state_size}"
+            )
+        if env.action_size != self.network.action_size:
+            problems.append(
+                f"{env.action_size} actions, the student gives {self.network.action_size}"
+            )
+        saved = self.config.get("env_config", {})
+        now = dataclasses.asdict(env.config)
+        for key in VARIANT_FIELDS:
+            if key in saved and saved[key] != now.get(key):
+                problems.append(f"env.{key}={saved[key]!r} in the checkpoint, {now.get(key)!r} now")
+        if problems:
+            raise StudentMismatchError("student does not fit the env: " + "; ".join(problems))
+
+    def make_stacker(self, num_envs: int) -> FrameStacker:
+        return FrameStacker(num_envs, self.network.frame_stack, self.network.frame_stride)
+
+
+def load_student(
+    directory: str | Path,
+    env=None,
+    image_size: tuple[int, int] | None = None,
+    frame_stack: int | None = None,
+) -> StudentPolicy:
+    """Rebuild the student of ``directory``; optionally check it against an env / image size.
+
+    Raises StudentCheckpointError (missing, corrupt) or StudentMismatchError (params that
+    do not fit the config, or an env / image size / frame stack other than the student's).
+    """
+    directory = Path(directory)
+    path = directory / CHECKPOINT
+    if not path.is_file():
+        raise StudentCheckpointError(f"no student checkpoint at {path}")
+    try:
+        raw = flax.serialization.msgpack_restore(path.read_bytes())
+        version = raw["format_version"]
+        config = json.loads(raw["config"])
+        saved_params = raw["params"]
+        normalizer = {k: np.asarray(raw["normalizer"][k], np.float32) for k in ("mean", "std")}
+    except Exception as e:  # msgpack raises several types on truncated or garbled data
+        raise StudentCheckpointError(
+            f"corrupt student checkpoint {path}: {type(e).__name__}: {e}"
+        ) from None
+    if version != FORMAT_VERSION:
+        raise StudentCheckpointError(
+            f"{path} has format {version}, this code reads {FORMAT_VERSION}"
+        )
+    try:
+        network = networks.NetworkConfig.from_dict(config["network"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise StudentCheckpointError(f"{path}: unusable network config: {e}") from None
+    template = jax.eval_shape(lambda: networks.init_params(network, jax.random.PRNGKey(0)))
+    try:
+        params = flax.serialization.from_state_dict(template, saved_params)
+    except Exception as e:
+        raise StudentMismatchError(
+            f"student params in {path} do not fit its network config: {e}"
+        ) from None
+    for (kp, t), r in zip(
+        jax.tree_util.tree_leaves_with_path(template), jax.tree.leaves(params), strict=True
+    ):
+        if tuple(t.shape) != tuple(np.shape(r)):
+            raise StudentMismatchError(
+                f"student params in {path}: {jax.tree_util.keystr(kp)} has shape {np.shape(r)}, "
+                f"the network config needs {tuple(t.shape)}"
+            )
+    params = jax.tree.map(lambda r: jnp.asarray(r, jnp.float32), params)
+    if normalizer["mean"].shape != (network.state_size,):
+        raise StudentMismatchError(
+            f"{path}: normaliser has {normalizer['mean'].shape[0]} values, obs['state'] "
+            f"{network.state_size}"
+        )
+    student = StudentPolicy(network, params, normalizer, config, directory)
+    if image_size is not None and tuple(image_size) != (network.image_height, network.image_width):
+        raise StudentMismatchError(
+            f"student {directory} takes {network.image_height}x{network.image_width} images, "
+            f"not {image_size[0]}x{image_size[1]}"
+        )
+    if frame_stack is not None and frame_stack != network.frame_stack:
+        raise StudentMismatchError(
+            f"student {directory} stacks {network.frame_stack} frame(s), not {frame_stack}"
+        )
+    if env is not None:
+        student.check_env(env)
+    return student
+
+
+class FrameStacker:
+    """The last frames of each env, stacked along channels as the student was trained.
+
+    ``push(frames [B, H, W, 3], new_episode [B] bool) -> [B, H, W, 3k]``: frames at lags
+    ``(k-1)*stride, ..., stride, 0`` control steps, oldest first. An env starting an
+    episode has its history filled with its first frame (as the dataset repeats an
+    episode's earliest frame), so k = 1 returns ``frames`` unchanged.
+    """
+
+    def __init__(self, num_envs: int, frame_stack: int, stride: int):
+        self.num_envs, self.k, self.stride = num_envs, frame_stack, stride
+        self.length = (frame_stack - 1) * stride + 1
+        self._history: np.ndarray | None = None  # [L, B, H, W, 3], index 0 newest
+
+    def push(self, frames: np.ndarray, new_episode) -> np.ndarray:
+        frames = np.asarray(frames)
+        if self.k == 1:
+            return frames
+        new = np.asarray(new_episode, bool).reshape(-1)
+        if self._history is None:
+            self._history = np.repeat(frames[None], self.length, axis=0)
+        else:
+            self._history = np.roll(self._history, 1, axis=0)
+            self._history[0] = frames
+            self._history[:, new] = frames[new][None]
+        lags = range((self.k - 1) * self.stride, -1, -self.stride)
+        return np.concatenate([self._history[lag] for lag in lags], axis=-1)
+
+
+class ClosedLoopStudent:
+    """The student as an ``evaluate`` policy: renders each step, acts, scores its ball head.
+
+    ``__call__(state) -> action [B, 18]`` renders the hand camera of a batched
+    ``State``, stacks frames and runs the student; ``observe(state, alive)`` (called by
+    ``pentapede.evaluation.evaluate`` after each act) compares the ball prediction of
+    that state with ``obs["privileged"][:, :7]``; ``summary()`` gives
+    ball_position_rmse (m, |predicted - true ball - base| over the steps where the
+    ball is visible and the episode alive), ball_camera_rmse and ball_alpha_accuracy.
+    """
+
+    def __init__(self, student: StudentPolicy, env, workers: int = 1, renderer=None):
+        from pentapede.render import HandCameraRenderer
+
+        net = student.network
+        self.student = student
+        self._own = renderer is None
+        self.renderer = renderer or HandCameraRenderer(
+            env, net.image_width, net.image_height, workers=workers
+        )
+        self._stacker: FrameStacker | None = None
+        self._ball: np.ndarray | None = None
+        self._sums = {
+            "sq_base": 0.0,
+            "sq_camera": 0.0,
+            "visible": 0.0,
+            "correct": 0.0,
+            "steps": 0.0,
+        }
+
+    def __call__(self, state) -> jax.Array:
+        frames = self.renderer.render(state)
+        if self._stacker is None:
+            self._stacker = self.student.make_stacker(frames.shape[0])
+        new = np.asarray(state.info["step"]) == 0
+        images = self._stacker.push(frames, new)
+        action, ball = self.student.infer(images, state.obs["state"])
+        self._ball = np.asarray(ball)
+        return action
+
+    def observe(self, state, alive) -> None:
+        truth = np.asarray(state.obs["privileged"][:, :BALL_SIZE], np.float64)
+        alive = np.asarray(alive, np.float64)
+        pred = self._ball
+        visible = alive * (truth[:, 0] > 0.5)
+        s = self._sums
+        s["sq_camera"] += float((visible * np.sum((pred[:, 1:4] - truth[:, 1:4]) ** 2, -1)).sum())
+        s["sq_base"] += float((visible * np.sum((pred[:, 4:7] - truth[:, 4:7]) ** 2, -1)).sum())
+        s["visible"] += float(visible.sum())
+        s["correct"] += float((alive * ((pred[:, 0] > 0.5) == (truth[:, 0] > 0.5))).sum())
+        s["steps"] += float(alive.sum())
+
+    def summary(self) -> dict:
+        s = self._sums
+        n = max(s["visible"], 1.0)
+        return {
+            "ball_position_rmse": float(np.sqrt(s["sq_base"] / n))
+            if s["visible"]
+            else float("nan"),
+            "ball_camera_rmse": float(np.sqrt(s["sq_camera"] / n))
+            if s["visible"]
+            else float("nan"),
+            "ball_alpha_accuracy": float(s["correct"] / max(s["steps"], 1.0)),
+            "ball_visible_steps": int(s["visible"]),
+        }
+
+    def close(self) -> None:
+        if self._own:
+            self.renderer.close()

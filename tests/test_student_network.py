@@ -1,0 +1,201 @@
+"""The student's pieces that need no env step: network shapes, frame stacking, losses,
+augmentation, checkpoints (round trip, corrupt, mismatched) and the ONNX export's parity."""
+
+from __future__ import annotations
+
+import json
+
+import flax.serialization
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pentapede
+from student import export, networks, policy
+from student import train as train_lib
+
+SMALL = networks.NetworkConfig(image_height=32, image_width=32, conv_channels=(8, 16, 16))
+
+
+def perturbed_params(cfg, seed=0):
+    """Init params plus noise, so no layer is near zero (the action head starts tiny)."""
+    params = networks.init_params(cfg, jax.random.PRNGKey(seed))
+    leaves, tree = jax.tree.flatten(params)
+    keys = jax.random.split(jax.random.PRNGKey(seed + 1), len(leaves))
+    noisy = [x + 0.1 * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys, strict=True)]
+    return jax.tree.unflatten(tree, noisy)
+
+
+def random_normalizer(size=networks.STATE_SIZE, seed=0):
+    rng = np.random.default_rng(seed)
+    return {
+        "mean": rng.normal(size=size).astype(np.float32),
+        "std": rng.uniform(0.5, 2.0, size).astype(np.float32),
+    }
+
+
+@pytest.mark.parametrize("frame_stack", [1, 3])
+def test_shapes_and_size(frame_stack):
+    cfg = networks.NetworkConfig(frame_stack=frame_stack)
+    params = networks.init_params(cfg, jax.random.PRNGKey(0))
+    apply = networks.make_apply_fn(cfg)
+    images = jnp.zeros((5, 64, 64, 3 * frame_stack), jnp.uint8)
+    action, ball = apply(params, networks.identity_normalizer(), images, jnp.zeros((5, 93)))
+    assert action.shape == (5, 18) and ball.shape == (5, 7)
+    assert np.all((ball[:, 0] > 0) & (ball[:, 0] < 1))  # alpha is a probability
+    # The default network is small: ~137k parameters at k = 1 (the first conv grows with k).
+    assert 100_000 < networks.param_count(params) < 200_000
+    assert "parameters" in networks.describe(cfg, params)
+
+
+def test_sizes_match_the_env():
+    from pentapede import env
+
+    assert networks.BALL_SIZE == env.BALL_SIZE
+    assert networks.STATE_SIZE == env.PRIVILEGED_SIZE - env.BALL_SIZE
+
+
+def test_config_is_validated():
+    with pytest.raises(ValueError, match="conv_kernel must be odd"):
+        networks.NetworkConfig(conv_kernel=4)
+    with pytest.raises(ValueError, match="unknown fields"):
+        networks.NetworkConfig.from_dict({"latent": 3})
+
+
+def test_stack_index_and_the_runtime_stacker_agree():
+    # Two episodes recorded every 2 control steps, rows interleaved as the collector writes
+    # them (one row per env per recorded step): episode 7 at steps 0, 2, 4; episode 9 at 6, 8.
+    episode = np.array([7, 9, 7, 9, 7])
+    step = np.array([0, 6, 2, 8, 4])
+    idx = train_lib.stack_index(episode, step, 3)
+    # Oldest first; an episode's first row stands in for the frames before it.
+    np.testing.assert_array_equal(idx, [[0, 0, 0], [1, 1, 1], [0, 0, 2], [1, 1, 3], [0, 2, 4]])
+
+    # The same frames at run time: env 0 plays episode 7 from its start, one push per control
+    # step; the dataset kept every 2nd step, so the stacker's stride is 2.
+    frames = np.arange(5 * 2 * 2 * 3, dtype=np.uint8).reshape(5, 2, 2, 3)  # frame t at step t
+    stacker = policy.FrameStacker(num_envs=1, frame_stack=3, stride=2)
+    got = [stacker.push(frames[t][None], np.array([t == 0]))[0] for t in range(5)]
+    recorded = frames[[0, 2, 4]]  # what the dataset holds for episode 7: steps 0, 2, 4
+    for row, t in ((0, 0), (2, 2), (4, 4)):
+        expected = train_lib.gather_images(recorded, np.array([[0, 0, 0], [0, 0, 1], [0, 1, 2]]))
+        np.testing.assert_array_equal(got[t], expected[row // 2])
+    # A new episode refills the history with its first frame.
+    again = stacker.push(frames[1][None], np.array([True]))[0]
+    np.testing.assert_array_equal(again, np.concatenate([frames[1]] * 3, axis=-1))
+
+
+def test_losses_worked_example():
+    # Two samples: the first sees the ball (alpha 1), the second does not (targets 0).
+    batch = {
+        "action": jnp.array([[1.0, 0.0], [0.0, 0.0]]),
+        "ball": jnp.array([[1.0, 1, 1, 1, 2, 2, 2], [0.0, 0, 0, 0, 0, 0, 0]]),
+    }
+    action = jnp.array([[0.0, 0.0], [0.0, 1.0]])  # squared errors 1 and 1 over 4 values
+    aux = jnp.array([[0.0, 1, 1, 1, 2, 2, 0], [0.0, 5, 5, 5, 5, 5, 5]])  # logits 0
+    t = train_lib.losses(action, aux, batch)
+    assert float(t["action_mse"]) == pytest.approx(0.5)
+    assert float(t["alpha_bce"]) == pytest.approx(np.log(2.0))  # sigmoid(0) = 0.5 both
+    # Only the visible sample counts: one displacement off by 2 -> 4 / (6 * 1).
+    assert float(t["ball_mse"]) == pytest.approx(4.0 / 6.0)
+    assert float(t["ball_base_sq_sum"]) == pytest.approx(4.0)
+    assert float(t["visible"]) == 1.0
+
+
+def test_augmentation():
+    cfg = train_lib.TrainConfig(brightness=0.3, color=0.2, max_shift=3)
+    x = networks.image_to_float(
+        jax.random.randint(jax.random.PRNGKey(0), (4, 16, 16, 6), 0, 256).astype(jnp.uint8)
+    )
+    y = train_lib.augment_images(jax.random.PRNGKey(1), x, cfg)
+    assert y.shape == x.shape and float(y.min()) >= -0.5 and float(y.max()) <= 0.5
+    assert not np.allclose(y, x)
+    np.testing.assert_array_equal(y, train_lib.augment_images(jax.random.PRNGKey(1), x, cfg))
+    off = train_lib.TrainConfig(brightness=0.0, color=0.0, max_shift=0)
+    np.testing.assert_allclose(
+        train_lib.augment_images(jax.random.PRNGKey(1), x, off), x, atol=1e-6
+    )
+
+
+def save_small(tmp_path, cfg=SMALL, env_config=None):
+    params = perturbed_params(cfg)
+    norm = random_normalizer()
+    config = {"network": cfg.to_dict(), "env_overrides": {"obstacles": False}}
+    if env_config is not None:
+        config["env_config"] = env_config
+    policy.save_checkpoint(tmp_path, params, norm, config)
+    return params, norm
+
+
+def test_checkpoint_round_trip(tmp_path):
+    params, norm = save_small(tmp_path)
+    assert policy.is_student_dir(tmp_path) and not list(tmp_path.glob("*.tmp*"))
+    student = policy.load_student(tmp_path, image_size=(32, 32), frame_stack=1)
+    assert student.network == SMALL
+    assert json.loads((tmp_path / policy.CONFIG).read_text())["network"]["conv_channels"] == [
+        8,
+        16,
+        16,
+    ]
+    inputs = export.random_inputs(SMALL, 3)
+    want_action, want_ball = networks.make_apply_fn(SMALL)(
+        params, norm, inputs["image"], inputs["state"]
+    )
+    action, ball = student.infer(inputs["image"], inputs["state"])
+    np.testing.assert_allclose(action, want_action, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(ball, want_ball, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(student.predict_ball(inputs["image"]), want_ball, atol=1e-6)
+    assert student.env_overrides == {"obstacles": False}
+
+
+def test_checkpoint_mismatch_and_corruption(tmp_path):
+    save_small(tmp_path, env_config={"fixed_camera": False, "action_mode": "absolute"})
+    with pytest.raises(policy.StudentMismatchError, match="takes 32x32 images, not 64x64"):
+        policy.load_student(tmp_path, image_size=(64, 64))
+    with pytest.raises(policy.StudentMismatchError, match="stacks 1 frame"):
+        policy.load_student(tmp_path, frame_stack=3)
+    student = policy.load_student(tmp_path)
+    inputs = export.random_inputs(SMALL, 2)
+    with pytest.raises(policy.StudentMismatchError, match="images are 64x64 with 3 channels"):
+        student.act(np.zeros((2, 64, 64, 3), np.uint8), inputs["state"])
+    with pytest.raises(policy.StudentMismatchError, match="state obs has 100 values"):
+        student.act(inputs["image"], np.zeros((2, 100), np.float32))
+    # An env whose variant differs from the one it was trained in.
+    with pytest.raises(policy.StudentMismatchError, match="env.fixed_camera=False"):
+        student.check_env(pentapede.make_env(obstacles=False, fixed_camera=True))
+    student.check_env(pentapede.make_env(obstacles=False, action_mode="absolute"))
+
+    # A config.json network that the saved params do not fit: refused, not half-loaded.
+    raw = flax.serialization.msgpack_restore((tmp_path / policy.CHECKPOINT).read_bytes())
+    config = json.loads(raw["config"])
+    config["network"]["latent_size"] = 32
+    raw["config"] = json.dumps(config)
+    (tmp_path / policy.CHECKPOINT).write_bytes(flax.serialization.msgpack_serialize(raw))
+    with pytest.raises(policy.StudentMismatchError, match=r"the network config needs \(32, 64\)"):
+        policy.load_student(tmp_path)
+
+    (tmp_path / policy.CHECKPOINT).write_bytes(b"\x00garbage")
+    with pytest.raises(policy.StudentCheckpointError, match="corrupt student checkpoint"):
+        policy.load_student(tmp_path)
+    with pytest.raises(policy.StudentCheckpointError, match="no student checkpoint"):
+        policy.load_student(tmp_path / "nowhere")
+
+
+@pytest.mark.parametrize(
+    ("cfg", "image_dtype"),
+    [(SMALL, "uint8"), (networks.NetworkConfig(frame_stack=2, activation="relu"), "float32")],
+)
+def test_onnx_parity(tmp_path, cfg, image_dtype):
+    params, norm = perturbed_params(cfg), random_normalizer()
+    student = policy.StudentPolicy(cfg, params, norm, {"network": cfg.to_dict()})
+    path = export.export_onnx(student, tmp_path / "student.onnx", image_dtype)
+    diff = export.parity(student, path, batch=6, image_dtype=image_dtype)
+    assert diff["action"] <= 1e-4 and diff["ball"] <= 1e-4, diff
+    # The graph takes any batch size, batch 1 included.
+    session = export.make_session(path)
+    inputs = export.random_inputs(cfg, 1, seed=3)
+    out = session.run(
+        None, {"image": inputs["image"].astype(image_dtype), "state": inputs["state"]}
+    )
+    assert [o.shape for o in out] == [(1, 18), (1, 7), (1, 1)]

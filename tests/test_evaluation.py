@@ -54,7 +54,9 @@ def test_a_collapsing_robot_falls_every_episode(still_env):
         a = a.at[jnp.array([1, 4])].set(1.0).at[jnp.array([7, 10])].set(-1.0)
         return jnp.broadcast_to(a, (state.reward.shape[0], env.action_size))
 
-    metrics = evaluation.evaluate(env, collapse, EPISODES, seed=4)
+    # The Python-loop path: its jitted env step is the same computation for any policy,
+    # so this shares its compile with test_python_loop_matches_jitted_scan.
+    metrics = evaluation.evaluate(env, collapse, EPISODES, seed=4, jittable=False)
     assert metrics["fall_rate"] == 1.0
     assert metrics["episode_length"] < env.config.episode_steps
 
@@ -62,8 +64,8 @@ def test_a_collapsing_robot_falls_every_episode(still_env):
 def test_python_loop_matches_jitted_scan(still_env):
     env = still_env
     policy = hold_home(env)
-    jitted = evaluation.evaluate(env, policy, 2, seed=5)
-    looped = evaluation.evaluate(env, policy, 2, seed=5, jittable=False)
+    jitted = evaluation.evaluate(env, policy, EPISODES, seed=3)
+    looped = evaluation.evaluate(env, policy, EPISODES, seed=3, jittable=False)
     for key in ("return", "in_view", "xy_distance", "fall_rate"):
         assert looped[key] == pytest.approx(jitted[key], rel=1e-4, abs=1e-5)
 

@@ -61,7 +61,13 @@ def summarize(sums: dict) -> dict:
 
 
 def evaluate(
-    env: PentapedeEnv, act_fn, episodes: int, seed: int, jittable: bool = True, progress_fn=None
+    env: PentapedeEnv,
+    act_fn,
+    episodes: int,
+    seed: int,
+    jittable: bool = True,
+    progress_fn=None,
+    observer=None,
 ) -> dict:
     """Run ``episodes`` seeded episodes batched and return the metrics dict.
 
@@ -70,9 +76,16 @@ def evaluate(
     The keys: return, in_view (share of steps with alpha = 1), xy_distance (m, after
     the first 5 s), direction_error (rad), fall_rate, tree_collision_rate (share of
     episodes with a robot-tree contact), and a few more.
+
+    ``observer`` (Python loop only): an object with ``observe(state, alive)``, called
+    each step after ``act_fn`` saw ``state`` (``alive`` [B] 1.0 for episodes still
+    running), and ``summary() -> dict``, merged into the metrics: how a student reports
+    metrics of its own, such as the error of its ball prediction.
     """
     if episodes < 1:
         raise ValueError(f"evaluate: episodes must be >= 1, got {episodes}")
+    if observer is not None and jittable:
+        raise ValueError("evaluate: an observer needs the Python loop (jittable=False)")
     horizon = env.config.episode_steps
     reset = jax.jit(jax.vmap(env.reset))
     state = reset(jax.random.split(jax.random.PRNGKey(seed), episodes))
@@ -103,12 +116,18 @@ def evaluate(
             return state, update(sums, state, t)
 
         for t in range(horizon):
-            state, sums = advance(state, sums, jnp.asarray(act_fn(state)), t)
+            action = jnp.asarray(act_fn(state))
+            if observer is not None:
+                observer.observe(state, sums["alive"])
+            state, sums = advance(state, sums, action, t)
             if progress_fn is not None:
                 progress_fn(t + 1, horizon)
             if not np.asarray(sums["alive"]).any():
                 break
-    return summarize(sums)
+    metrics = summarize(sums)
+    if observer is not None:
+        metrics.update(observer.summary())
+    return metrics
 
 
 def update_keys():

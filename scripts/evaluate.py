@@ -2,10 +2,16 @@
 
   python scripts/evaluate.py data/teacher --episodes 256 --seed 1000 --json eval.json
   python scripts/evaluate.py data/teacher --env moving_ball=false   # a variant it can drive
+  python scripts/evaluate.py data/student --episodes 256 --workers 0   # a vision student
 
 The episodes run batched, each once to its end; seeds >= 1000 are never used in
 training (held out). Keys: return, in_view, xy_distance (m, after the first 5 s),
 direction_error (rad), fall_rate, tree_collision_rate, and more.
+
+A student directory (it holds student.msgpack) is evaluated in closed loop: the hand
+camera is rendered every step (--workers processes), the student acts on the pixels
+and obs["state"], and ball_position_rmse (m, its image-predicted ball - base against
+the truth, on steps where the ball is visible) joins the metrics.
 """
 
 from __future__ import annotations
@@ -40,14 +46,26 @@ def _number(text: str):
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    parser.add_argument("policy_dir", help="a teacher run directory (checkpoint.msgpack + config.json)")
+    parser.add_argument(
+        "policy_dir",
+        help="a teacher run directory (checkpoint.msgpack + config.json) or a student's "
+        "(student.msgpack + config.json)",
+    )
     parser.add_argument("--episodes", type=int, default=256)
     parser.add_argument("--seed", type=int, default=1000)
     parser.add_argument("--json", help="write the metrics here")
     parser.add_argument("--env", nargs="*", default=[], metavar="KEY=VALUE", help="env overrides")
+    parser.add_argument(
+        "--workers", type=int, default=0, help="student only: render processes (0: all cores)"
+    )
     args = parser.parse_args()
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
+
+    from student import policy as student_policy
+
+    if student_policy.is_student_dir(args.policy_dir):
+        return evaluate_student(args)
 
     import teacher
     from teacher.checkpoint import CheckpointError
@@ -69,6 +87,61 @@ def main():
         wall_seconds=time.perf_counter() - t0,
     )
     for key in ("return", "in_view", "xy_distance", "direction_error", "fall_rate", "tree_collision_rate"):
+        print(f"  {key:20s} {metrics[key]:.4f}")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(metrics, indent=1))
+        print(f"wrote {args.json}")
+
+
+def evaluate_student(args) -> None:
+    """Closed-loop evaluation of a vision student: render, act, score the ball head."""
+    from pentapede.render import default_workers
+    from student import policy as student_policy
+
+    try:
+        student = student_policy.load_student(args.policy_dir)
+        overrides = parse_env_overrides(args.env)
+        env = student.make_env(**overrides)
+        student.check_env(env)
+    except (student_policy.CheckpointError, ValueError, FileNotFoundError) as e:
+        sys.exit(f"evaluate.py: {e}")
+    workers = args.workers or default_workers()
+    print(
+        f"evaluating student {args.policy_dir} on {args.episodes} episodes (seed {args.seed}), "
+        f"rendering {student.network.image_height}x{student.network.image_width} with "
+        f"{workers} worker(s)",
+        flush=True,
+    )
+    t0 = time.perf_counter()
+    every = max(1, env.config.episode_steps // 10)
+
+    def progress(t, horizon):
+        if t % every == 0 or t == horizon:
+            print(f"  step {t}/{horizon} ({time.perf_counter() - t0:.0f} s)", flush=True)
+
+    actor = student_policy.ClosedLoopStudent(student, env, workers=workers)
+    try:
+        metrics = evaluation.evaluate(
+            env,
+            actor,
+            args.episodes,
+            args.seed,
+            jittable=False,
+            progress_fn=progress,
+            observer=actor,
+        )
+    finally:
+        actor.close()
+    metrics.update(
+        policy_dir=str(Path(args.policy_dir)),
+        policy="student",
+        seed=args.seed,
+        env=dict(student.env_overrides, **overrides),
+        wall_seconds=time.perf_counter() - t0,
+    )
+    keys = ("return", "in_view", "xy_distance", "direction_error", "fall_rate")
+    for key in (*keys, "tree_collision_rate", "ball_position_rmse", "ball_alpha_accuracy"):
         print(f"  {key:20s} {metrics[key]:.4f}")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)

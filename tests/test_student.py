@@ -1,0 +1,290 @@
+"""The student end to end at tiny scale on the real env: a dataset rendered from a smoke
+teacher, behaviour cloning, one DAgger round, closed-loop evaluation, scripts' errors.
+
+The teacher is a real teacher checkpoint (``teacher.load_policy``) of the smoke network,
+untrained: PPO would cost minutes of compiles here. Its output layer is scaled up so its
+actions span [-1, 1] as a trained one's do (PPO's init keeps them near 0). The dataset
+is rendered with the teacher driving (DAgger's collector with beta = 1), so the one
+compiled env step serves the dataset and the DAgger round; the evaluation uses the env
+of tests/test_evaluation.py, whose compiled step the persistent cache shares.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pentapede
+import teacher as teacher_lib
+from pentapede import evaluation
+from pentapede.render import HandCameraRenderer, red_mask
+from student import collect, dataset, networks, policy
+from student import train as train_lib
+from teacher import checkpoint, ppo
+
+ROOT = Path(__file__).resolve().parents[1]
+# The env of tests/test_evaluation.py (defaults spelled out over the smoke preset's).
+ENV = {"obstacles": False, "moving_ball": False, "reward": "eq2", "action_mode": "absolute"}
+SIZE = 32
+NET = {
+    "conv_channels": (8, 16, 16),
+    "latent_size": 32,
+    "policy_hidden": (64, 64),
+    "aux_hidden": 32,
+}
+STRIDE = 2  # the dataset keeps every 2nd control step
+NUM_ENVS = 4
+
+
+def write_teacher(directory: Path, seed: int) -> Path:
+    """A smoke-preset teacher checkpoint at its initialisation, actions scaled up."""
+    overrides = [f"env.{k}={str(v).lower()}" for k, v in ENV.items()]
+    overrides += ["network.actor_hidden=32,32", "network.critic_hidden=32,32"]
+    cfg = teacher_lib.make_config("smoke", overrides + [f"train.seed={seed}"])
+    env = pentapede.make_env(**cfg.env)
+    spec = ppo.env_spec(env, cfg)
+    state = ppo.init_training_state(cfg, spec, jax.random.PRNGKey(seed))
+    actor = jax.tree.map(np.array, state.params["actor"])  # writable copies
+    last = sorted(actor["params"]["MLP_0"])[-1]
+    actor["params"]["MLP_0"][last]["kernel"] *= 60.0
+    state = state.replace(params={**state.params, "actor": actor})
+    counters = {"iteration": 0, "env_steps": 0, "phase": 2, "recent_rewards": []}
+    checkpoint.save_checkpoint(
+        directory, cfg, state, counters, checkpoint.make_meta(cfg, env, spec)
+    )
+    return directory
+
+
+@pytest.fixture(scope="session")
+def teacher_dirs(tmp_path_factory):
+    return (
+        write_teacher(tmp_path_factory.mktemp("teacher"), seed=0),
+        write_teacher(tmp_path_factory.mktemp("other_teacher"), seed=1),
+    )
+
+
+@pytest.fixture(scope="session")
+def teacher(teacher_dirs):
+    return teacher_lib.load_policy(teacher_dirs[0])
+
+
+@pytest.fixture(scope="session")
+def env(teacher):
+    return teacher.make_env()
+
+
+@pytest.fixture(scope="session")
+def renderer(env):
+    with HandCameraRenderer(env, SIZE, SIZE) as r:
+        yield r
+
+
+@pytest.fixture(scope="session")
+def net_cfg():
+    return networks.NetworkConfig(image_height=SIZE, image_width=SIZE, frame_stride=STRIDE, **NET)
+
+
+@pytest.fixture(scope="session")
+def dataset_dir(teacher, teacher_dirs, env, renderer, net_cfg, tmp_path_factory):
+    """256 frames: 4 envs x 128 steps, every 2nd kept, the teacher driving (beta = 1)."""
+    out = tmp_path_factory.mktemp("images")
+    collector = train_lib.DaggerCollector(env, teacher.policy_fn, net_cfg, NUM_ENVS)
+    params = networks.init_params(net_cfg, jax.random.PRNGKey(0))
+    norm = {k: jnp.asarray(v) for k, v in networks.identity_normalizer().items()}
+    arrays, _ = collector.rollout(
+        params, norm, renderer, 128, jax.random.PRNGKey(3), 1.0, STRIDE, episode_base=0
+    )
+    digest = dataset.write_shard(out / dataset.shard_name(0), arrays)
+    count = len(arrays["state"])
+    dataset.write_manifest(
+        out,
+        {
+            "format": dataset.FORMAT_VERSION,
+            "config": {"collect": {"render_every": STRIDE}, "env_overrides": ENV},
+            "teacher": {
+                "path": str(teacher_dirs[0]),
+                "sha256": collect.checkpoint_hash(teacher_dirs[0]),
+            },
+            "image_shape": [SIZE, SIZE, 3],
+            "shards": [
+                {"index": 0, "file": dataset.shard_name(0), "count": count, "sha256": digest}
+            ],
+            "total_frames": count,
+        },
+    )
+    return out
+
+
+@pytest.fixture(scope="session")
+def distilled(dataset_dir, teacher_dirs, renderer, tmp_path_factory):
+    out = tmp_path_factory.mktemp("student")
+    lines: list[str] = []
+    result = train_lib.distill(
+        dataset_dir,
+        out,
+        network_overrides=NET,
+        train_cfg=train_lib.TrainConfig(
+            bc_steps=150, batch_size=32, learning_rate=1e-3, log_every=50, val_fraction=0.25
+        ),
+        dagger_cfg=train_lib.DaggerConfig(
+            rounds=1, num_envs=NUM_ENVS, steps_per_round=10, train_steps=20, beta=0.5
+        ),
+        teacher_dir=teacher_dirs[0],
+        log_fn=lines.append,
+        renderer=renderer,
+    )
+    records = [json.loads(x) for x in (out / policy.METRICS).read_text().splitlines()]
+    return {"out": out, "result": result, "lines": lines, "records": records}
+
+
+def teacher_label(teacher, ball, state):
+    """The teacher's action on the privileged obs rebuilt from the 7 ball values + state."""
+    privileged = np.concatenate([ball, state], axis=1)
+    return np.asarray(teacher.policy_fn({"privileged": jnp.asarray(privileged)}))
+
+
+def test_dataset_labels_are_the_teachers_on_the_rendered_state(dataset_dir, teacher):
+    data = dataset.load_dataset(dataset_dir)
+    assert data["images"].shape == (256, SIZE, SIZE, 3) and data["state"].shape == (256, 93)
+    # ball == obs["privileged"][:, :7] of the same state: with it, the teacher's label is
+    # reproduced exactly (a random-weight teacher reads every input).
+    np.testing.assert_allclose(
+        teacher_label(teacher, data["ball"], data["state"]), data["action"], atol=1e-5
+    )
+    assert data["action"].std() > 0.2  # labels span the action range, not ~0
+    alpha = data["ball"][:, 0]
+    assert set(np.unique(alpha)) <= {0.0, 1.0}
+    np.testing.assert_array_equal(data["ball"][alpha == 0, 1:], 0.0)
+    # Within an episode the kept states are STRIDE control steps apart (frame stacking).
+    for e in np.unique(data["episode"]):
+        steps = np.sort(data["step"][data["episode"] == e])
+        np.testing.assert_array_equal(np.diff(steps), STRIDE)
+    assert len(np.unique(data["episode"])) > NUM_ENVS  # some episodes ended and restarted
+
+
+def test_ball_values_match_the_env_and_the_image(env, renderer):
+    """obs["privileged"][:, :7] is the ball seen from the rendered camera, by hand."""
+    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(11), 24))
+    d = state.data
+    base, rot = np.asarray(d.xpos[:, env._base]), np.asarray(d.xmat[:, env._base]).reshape(-1, 3, 3)
+    cam = np.asarray(d.cam_xpos[:, env._cam])
+    axis = -np.asarray(d.cam_xmat[:, env._cam]).reshape(-1, 3, 3)[:, :, 2]
+    ball = np.asarray(d.mocap_pos[:, env._ball_mocap])
+    to_ball = (ball - cam) / np.linalg.norm(ball - cam, axis=1, keepdims=True)
+    alpha = (np.sum(axis * to_ball, 1) >= np.cos(np.radians(env.config.fov_deg) / 2)).astype(float)
+    truth = np.asarray(state.obs["privileged"][:, :7])
+    np.testing.assert_array_equal(truth[:, 0], alpha)
+    in_base = lambda v: np.einsum("bij,bi->bj", rot, v)  # R^T v
+    np.testing.assert_allclose(truth[:, 1:4], alpha[:, None] * in_base(ball - cam), atol=1e-5)
+    np.testing.assert_allclose(truth[:, 4:7], alpha[:, None] * in_base(ball - base), atol=1e-5)
+    # The frames: a ball in the cone shows red pixels.
+    red = red_mask(renderer.render(state)).sum(axis=(1, 2))
+    assert alpha.sum() >= 2, "seed gives too few visible balls"
+    assert np.all(red[alpha == 1] > 0)
+
+
+def test_bc_loss_falls(distilled):
+    bc = [r for r in distilled["records"] if r.get("phase") == "bc"]
+    first, last = bc[0], bc[-1]
+    assert first["step"] == 0 and last["step"] == 150
+    # Student init outputs ~0: the first action MSE is the labels' mean square.
+    assert last["train/action_mse"] < 0.5 * first["train/action_mse"]
+    assert last["train/alpha_bce"] < first["train/alpha_bce"]
+    assert "val/action_mse" in last  # whole episodes held out
+    assert any(line.startswith("bc step    150/150") for line in distilled["lines"])
+
+
+def test_dagger_round(distilled, teacher):
+    out = distilled["out"]
+    shard = dataset.load_shard(out / "dagger" / "round_001.npz")
+    # 4 envs x 10 steps, every 2nd state kept.
+    assert shard["images"].shape == (20, SIZE, SIZE, 3)
+    np.testing.assert_allclose(
+        teacher_label(teacher, shard["ball"], shard["state"]), shard["action"], atol=1e-5
+    )
+    assert np.all(shard["episode"] >= train_lib.DAGGER_EPISODE_OFFSET)
+    dagger = [r for r in distilled["records"] if r.get("phase") == "dagger"]
+    assert len(dagger) == 1 and dagger[0]["beta"] == 0.5 and dagger[0]["recorded"] == 20
+    assert 0.0 < dagger[0]["teacher_driven"] < 1.0
+    assert distilled["records"][-1]["phase"] == "dagger1"
+    student = policy.load_student(out, image_size=(SIZE, SIZE), frame_stack=1)
+    c = student.config["counters"]
+    assert c == {"bc_steps": 150, "dagger_rounds": 1, "dagger_frames": 20, "gradient_steps": 170}
+    assert student.config["teacher"]["sha256"] == collect.checkpoint_hash(
+        student.config["teacher"]["path"]
+    )
+
+
+def test_closed_loop_evaluation(distilled, renderer):
+    student = policy.load_student(distilled["out"])
+    env = student.make_env(episode_seconds=6.0)  # tests/test_evaluation.py's still_env
+    student.check_env(env)
+    actor = policy.ClosedLoopStudent(student, env, renderer=renderer)
+    with pytest.raises(ValueError, match="observer needs the Python loop"):
+        evaluation.evaluate(env, actor, 2, seed=5, observer=actor)
+    metrics = evaluation.evaluate(env, actor, 2, seed=5, jittable=False, observer=actor)
+    for key in ("return", "in_view", "xy_distance", "direction_error", "fall_rate"):
+        assert np.isfinite(metrics[key])
+    assert 0.0 <= metrics["ball_alpha_accuracy"] <= 1.0
+    if metrics["ball_visible_steps"]:
+        assert 0.0 <= metrics["ball_position_rmse"] < 20.0
+
+
+def _script(name):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _one_error_line(capsys):
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    return err[0]
+
+
+def test_distill_script_errors(dataset_dir, teacher_dirs, tmp_path, capsys):
+    main = _script("distill_student").main
+    out = str(tmp_path / "student")
+    assert main([str(tmp_path / "missing"), "--out", out]) == 1
+    assert "no manifest.json" in _one_error_line(capsys)
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    dataset.write_manifest(empty, {"format": dataset.FORMAT_VERSION, "shards": []})
+    assert main([str(empty), "--out", out]) == 1
+    assert "empty" in _one_error_line(capsys)
+    corrupt = tmp_path / "corrupt"
+    corrupt.mkdir()
+    for f in dataset_dir.iterdir():
+        (corrupt / f.name).write_bytes(f.read_bytes())
+    (corrupt / dataset.shard_name(0)).write_bytes(b"garbage")
+    assert main([str(corrupt), "--out", out]) == 1
+    assert "shard_00000.npz is corrupt" in _one_error_line(capsys)
+    wrong = ["--teacher", str(teacher_dirs[1]), "--dagger-rounds", "1"]
+    assert main([str(dataset_dir), "--out", out, *wrong]) == 1
+    assert "is not the one that labelled the dataset" in _one_error_line(capsys)
+    assert main([str(dataset_dir), "--out", out, "--dagger-rounds", "1"]) == 1
+    assert "need the teacher" in _one_error_line(capsys)
+    assert main([str(dataset_dir), "--out", out, "network.latent=3"]) == 2
+    assert "no field 'latent'" in _one_error_line(capsys)
+    assert main([str(dataset_dir), "--out", out, "network.image_height=64"]) == 1
+    assert "dataset's images are 32x32" in _one_error_line(capsys)
+    assert not (tmp_path / "student" / policy.CHECKPOINT).exists()
+
+
+def test_export_and_evaluate_scripts(distilled, tmp_path, capsys, monkeypatch):
+    path = tmp_path / "student.onnx"
+    assert _script("export_onnx").main([str(distilled["out"]), "--out", str(path)]) == 0
+    assert path.is_file() and "max abs diff" in capsys.readouterr().out
+    # evaluate.py takes a student directory; one that does not fit the env is refused.
+    argv = ["evaluate.py", str(distilled["out"]), "--env", "fixed_camera=true"]
+    monkeypatch.setattr(sys, "argv", argv)
+    with pytest.raises(SystemExit, match="student does not fit the env: env.fixed_camera"):
+        _script("evaluate").main()

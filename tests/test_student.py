@@ -229,7 +229,8 @@ def test_closed_loop_evaluation(distilled, renderer):
     actor = policy.ClosedLoopStudent(student, env, renderer=renderer)
     with pytest.raises(ValueError, match="observer needs the Python loop"):
         evaluation.evaluate(env, actor, 2, seed=5, observer=actor)
-    metrics = evaluation.evaluate(env, actor, 2, seed=5, jittable=False, observer=actor)
+    # 6 episodes: the batch of tests/test_evaluation.py's loop path, so its compiled step.
+    metrics = evaluation.evaluate(env, actor, 6, seed=5, jittable=False, observer=actor)
     for key in ("return", "in_view", "xy_distance", "direction_error", "fall_rate"):
         assert np.isfinite(metrics[key])
     assert 0.0 <= metrics["ball_alpha_accuracy"] <= 1.0

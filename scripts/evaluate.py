@@ -142,7 +142,8 @@ def evaluate_student(args) -> None:
     )
     keys = ("return", "in_view", "xy_distance", "direction_error", "fall_rate")
     for key in (*keys, "tree_collision_rate", "ball_position_rmse", "ball_alpha_accuracy"):
-        print(f"  {key:20s} {metrics[key]:.4f}")
+        value = metrics[key]
+        print(f"  {key:20s} {'n/a (ball never visible)' if value is None else f'{value:.4f}'}")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(metrics, indent=1))

@@ -316,14 +316,10 @@ class ClosedLoopStudent:
 
     def summary(self) -> dict:
         s = self._sums
-        n = max(s["visible"], 1.0)
-        return {
-            "ball_position_rmse": float(np.sqrt(s["sq_base"] / n))
-            if s["visible"]
-            else float("nan"),
-            "ball_camera_rmse": float(np.sqrt(s["sq_camera"] / n))
-            if s["visible"]
-            else float("nan"),
+        n = s["visible"]
+        return {  # the RMSEs are None (JSON null) when the ball was never visible
+            "ball_position_rmse": float(np.sqrt(s["sq_base"] / n)) if n else None,
+            "ball_camera_rmse": float(np.sqrt(s["sq_camera"] / n)) if n else None,
             "ball_alpha_accuracy": float(s["correct"] / max(s["steps"], 1.0)),
             "ball_visible_steps": int(s["visible"]),
         }

@@ -226,7 +226,15 @@ def test_closed_loop_evaluation(distilled, renderer):
     student = policy.load_student(distilled["out"])
     env = student.make_env(episode_seconds=6.0)  # tests/test_evaluation.py's still_env
     student.check_env(env)
-    actor = policy.ClosedLoopStudent(student, env, renderer=renderer)
+    seen = []
+
+    class Recording(policy.ClosedLoopStudent):
+        def observe(self, state, alive):
+            truth = np.asarray(state.obs["privileged"][:, :7])
+            seen.append((self._ball.copy(), truth, np.asarray(alive)))
+            super().observe(state, alive)
+
+    actor = Recording(student, env, renderer=renderer)
     with pytest.raises(ValueError, match="observer needs the Python loop"):
         evaluation.evaluate(env, actor, 2, seed=5, observer=actor)
     # 6 episodes: the batch of tests/test_evaluation.py's loop path, so its compiled step.
@@ -234,8 +242,15 @@ def test_closed_loop_evaluation(distilled, renderer):
     for key in ("return", "in_view", "xy_distance", "direction_error", "fall_rate"):
         assert np.isfinite(metrics[key])
     assert 0.0 <= metrics["ball_alpha_accuracy"] <= 1.0
-    if metrics["ball_visible_steps"]:
-        assert 0.0 <= metrics["ball_position_rmse"] < 20.0
+    # ball_position_rmse by hand: |predicted - true ball - base| on visible, alive steps.
+    pred, truth, alive = (np.stack(x) for x in zip(*seen, strict=True))
+    visible = (alive > 0) & (truth[..., 0] == 1)
+    assert metrics["ball_visible_steps"] == visible.sum()
+    if visible.any():
+        err = np.sum((pred[..., 4:7] - truth[..., 4:7]) ** 2, axis=-1)[visible]
+        assert metrics["ball_position_rmse"] == pytest.approx(np.sqrt(err.mean()), rel=1e-5)
+    else:
+        assert metrics["ball_position_rmse"] is None
 
 
 def _script(name):

@@ -50,8 +50,18 @@
       <default class="thigh">
         <geom type="capsule" size="0.045" rgba="0.85 0.55 0.1 1"/>
       </default>
+      <!-- HFE/KFE: no joint limits (Menagerie's +-3 pi are never reached, yet each costs
+           MJX a constraint row every step); ctrlrange +-(pi/2 + 0.8) covers what the env
+           can command (+-pi/2, plus the home pose in offset mode). -->
+      <default class="pitch">
+        <joint limited="false"/>
+        <position inheritrange="0" ctrlrange="-2.3708 2.3708"/>
+      </default>
+      <!-- Shank capsule: from the knee end down to the foot centre, with the foot's radius,
+           so it contains the foot sphere: a tree touching the foot touches the shank, and
+           trees need no pairs with the feet. -->
       <default class="shank">
-        <geom type="capsule" size="0.025" rgba="0.2 0.2 0.2 1"/>
+        <geom type="capsule" size="0.03" rgba="0.2 0.2 0.2 1"/>
       </default>
       <default class="foot">
         <geom type="sphere" size="0.03" rgba="0.1 0.1 0.1 1"/>
@@ -111,14 +121,14 @@
         <body name="LF_THIGH" pos="0.0599 -0.0725816 -0.041905" quat="0.183013 -0.683013 0.683013 0.183013">
           <inertial mass="3.071" pos="0.0308147 4.64995e-05 -0.245696" quat="0.993166 -0.00515309 -0.0806592 0.0841972"
             diaginertia="0.03025 0.0298943 0.00418465"/>
-          <joint name="LF_HFE" axis="1 0 0" range="-9.42478 9.42478"/>
+          <joint name="LF_HFE" class="pitch" axis="1 0 0"/>
           <geom name="LF_thigh" class="thigh" fromto="0.03 0 -0.03 0.03 0 -0.285"/>
           <body name="LF_SHANK" pos="0.1003 0 -0.285">
             <inertial mass="0.58842" pos="0.005462 -0.0612528 -0.0806598" quat="0.992934 -0.115904 -0.00105487 -0.0254421"
               diaginertia="0.0101637 0.00923838 0.00111927"/>
-            <joint name="LF_KFE" axis="1 0 0" range="-9.42478 9.42478"/>
+            <joint name="LF_KFE" class="pitch" axis="1 0 0"/>
             <geom class="leg_visual" size="0.03" fromto="0.0 0 0 0.01305 -0.08795 -0.04"/>
-            <geom name="LF_shank" class="shank" fromto="0.01305 -0.08795 -0.04 0.01305 -0.08795 -0.28"/>
+            <geom name="LF_shank" class="shank" fromto="0.01305 -0.08795 -0.04 0.01305 -0.08795 -0.31547"/>
             <geom name="LF_foot" class="foot" pos="0.01305 -0.08795 -0.31547"/>
           </body>
         </body>
@@ -133,14 +143,14 @@
         <body name="RF_THIGH" pos="0.0599 0.0725816 -0.041905" quat="0.183013 0.683013 0.683013 -0.183013">
           <inertial mass="3.071" pos="0.0308147 4.64995e-05 -0.245696" quat="0.992775 -0.00512735 -0.0806685 0.0886811"
             diaginertia="0.0302511 0.0298933 0.0041845"/>
-          <joint name="RF_HFE" axis="-1 0 0" range="-9.42478 9.42478"/>
+          <joint name="RF_HFE" class="pitch" axis="-1 0 0"/>
           <geom name="RF_thigh" class="thigh" fromto="0.03 0 -0.03 0.03 0 -0.285"/>
           <body name="RF_SHANK" pos="0.1003 0 -0.285">
             <inertial mass="0.58842" pos="0.005462 0.0612528 -0.0806598" quat="0.992934 0.115904 -0.00105487 0.0254421"
               diaginertia="0.0101637 0.00923838 0.00111927"/>
-            <joint name="RF_KFE" axis="-1 0 0" range="-9.42478 9.42478"/>
+            <joint name="RF_KFE" class="pitch" axis="-1 0 0"/>
             <geom class="leg_visual" size="0.03" fromto="0.0 0 0 0.01305 0.08795 -0.04"/>
-            <geom name="RF_shank" class="shank" fromto="0.01305 0.08795 -0.04 0.01305 0.08795 -0.28"/>
+            <geom name="RF_shank" class="shank" fromto="0.01305 0.08795 -0.04 0.01305 0.08795 -0.31547"/>
             <geom name="RF_foot" class="foot" pos="0.01305 0.08795 -0.31547"/>
           </body>
         </body>
@@ -155,14 +165,14 @@
         <body name="LH_THIGH" pos="0.0599 0.0725816 -0.041905" quat="0.183013 0.683013 0.683013 -0.183013">
           <inertial mass="3.071" pos="0.0308147 4.64995e-05 -0.245696" quat="0.992775 -0.00512735 -0.0806685 0.0886811"
             diaginertia="0.0302511 0.0298933 0.0041845"/>
-          <joint name="LH_HFE" axis="1 0 0" range="-9.42478 9.42478"/>
+          <joint name="LH_HFE" class="pitch" axis="1 0 0"/>
           <geom name="LH_thigh" class="thigh" fromto="0.03 0 -0.03 0.03 0 -0.285"/>
           <body name="LH_SHANK" pos="0.1003 0 -0.285">
             <inertial mass="0.58842" pos="0.005462 0.0612528 -0.0806598" quat="0.992934 0.115904 -0.00105487 0.0254421"
               diaginertia="0.0101637 0.00923838 0.00111927"/>
-            <joint name="LH_KFE" axis="1 0 0" range="-9.42478 9.42478"/>
+            <joint name="LH_KFE" class="pitch" axis="1 0 0"/>
             <geom class="leg_visual" size="0.03" fromto="0.0 0 0 0.01305 0.08795 -0.04"/>
-            <geom name="LH_shank" class="shank" fromto="0.01305 0.08795 -0.04 0.01305 0.08795 -0.28"/>
+            <geom name="LH_shank" class="shank" fromto="0.01305 0.08795 -0.04 0.01305 0.08795 -0.31547"/>
             <geom name="LH_foot" class="foot" pos="0.01305 0.08795 -0.31547"/>
           </body>
         </body>
@@ -177,14 +187,14 @@
         <body name="RH_THIGH" pos="0.0599 -0.0725816 -0.041905" quat="-0.183013 0.683013 -0.683013 -0.183013">
           <inertial mass="3.071" pos="0.0308147 4.64995e-05 -0.245696" quat="0.993166 -0.00515309 -0.0806592 0.0841972"
             diaginertia="0.03025 0.0298943 0.00418465"/>
-          <joint name="RH_HFE" axis="-1 0 0" range="-9.42478 9.42478"/>
+          <joint name="RH_HFE" class="pitch" axis="-1 0 0"/>
           <geom name="RH_thigh" class="thigh" fromto="0.03 0 -0.03 0.03 0 -0.285"/>
           <body name="RH_SHANK" pos="0.1003 0 -0.285">
             <inertial mass="0.58842" pos="0.005462 -0.0612528 -0.0806598" quat="0.992934 -0.115904 -0.00105487 -0.0254421"
               diaginertia="0.0101637 0.00923838 0.00111927"/>
-            <joint name="RH_KFE" axis="-1 0 0" range="-9.42478 9.42478"/>
+            <joint name="RH_KFE" class="pitch" axis="-1 0 0"/>
             <geom class="leg_visual" size="0.03" fromto="0.0 0 0 0.01305 -0.08795 -0.04"/>
-            <geom name="RH_shank" class="shank" fromto="0.01305 -0.08795 -0.04 0.01305 -0.08795 -0.28"/>
+            <geom name="RH_shank" class="shank" fromto="0.01305 -0.08795 -0.04 0.01305 -0.08795 -0.31547"/>
             <geom name="RH_foot" class="foot" pos="0.01305 -0.08795 -0.31547"/>
           </body>
         </body>
@@ -298,91 +308,51 @@
     <pair class="body_floor" name="floor/LH_thigh" geom1="floor" geom2="LH_thigh"/>
     <pair class="body_floor" name="floor/RH_thigh" geom1="floor" geom2="RH_thigh"/>
     <pair class="tree" name="tree_0/base" geom1="tree_0" geom2="base"/>
-    <pair class="tree" name="tree_0/LF_foot" geom1="tree_0" geom2="LF_foot"/>
-    <pair class="tree" name="tree_0/RF_foot" geom1="tree_0" geom2="RF_foot"/>
-    <pair class="tree" name="tree_0/LH_foot" geom1="tree_0" geom2="LH_foot"/>
-    <pair class="tree" name="tree_0/RH_foot" geom1="tree_0" geom2="RH_foot"/>
     <pair class="tree" name="tree_0/LF_shank" geom1="tree_0" geom2="LF_shank"/>
     <pair class="tree" name="tree_0/RF_shank" geom1="tree_0" geom2="RF_shank"/>
     <pair class="tree" name="tree_0/LH_shank" geom1="tree_0" geom2="LH_shank"/>
     <pair class="tree" name="tree_0/RH_shank" geom1="tree_0" geom2="RH_shank"/>
     <pair class="tree" name="tree_1/base" geom1="tree_1" geom2="base"/>
-    <pair class="tree" name="tree_1/LF_foot" geom1="tree_1" geom2="LF_foot"/>
-    <pair class="tree" name="tree_1/RF_foot" geom1="tree_1" geom2="RF_foot"/>
-    <pair class="tree" name="tree_1/LH_foot" geom1="tree_1" geom2="LH_foot"/>
-    <pair class="tree" name="tree_1/RH_foot" geom1="tree_1" geom2="RH_foot"/>
     <pair class="tree" name="tree_1/LF_shank" geom1="tree_1" geom2="LF_shank"/>
     <pair class="tree" name="tree_1/RF_shank" geom1="tree_1" geom2="RF_shank"/>
     <pair class="tree" name="tree_1/LH_shank" geom1="tree_1" geom2="LH_shank"/>
     <pair class="tree" name="tree_1/RH_shank" geom1="tree_1" geom2="RH_shank"/>
     <pair class="tree" name="tree_2/base" geom1="tree_2" geom2="base"/>
-    <pair class="tree" name="tree_2/LF_foot" geom1="tree_2" geom2="LF_foot"/>
-    <pair class="tree" name="tree_2/RF_foot" geom1="tree_2" geom2="RF_foot"/>
-    <pair class="tree" name="tree_2/LH_foot" geom1="tree_2" geom2="LH_foot"/>
-    <pair class="tree" name="tree_2/RH_foot" geom1="tree_2" geom2="RH_foot"/>
     <pair class="tree" name="tree_2/LF_shank" geom1="tree_2" geom2="LF_shank"/>
     <pair class="tree" name="tree_2/RF_shank" geom1="tree_2" geom2="RF_shank"/>
     <pair class="tree" name="tree_2/LH_shank" geom1="tree_2" geom2="LH_shank"/>
     <pair class="tree" name="tree_2/RH_shank" geom1="tree_2" geom2="RH_shank"/>
     <pair class="tree" name="tree_3/base" geom1="tree_3" geom2="base"/>
-    <pair class="tree" name="tree_3/LF_foot" geom1="tree_3" geom2="LF_foot"/>
-    <pair class="tree" name="tree_3/RF_foot" geom1="tree_3" geom2="RF_foot"/>
-    <pair class="tree" name="tree_3/LH_foot" geom1="tree_3" geom2="LH_foot"/>
-    <pair class="tree" name="tree_3/RH_foot" geom1="tree_3" geom2="RH_foot"/>
     <pair class="tree" name="tree_3/LF_shank" geom1="tree_3" geom2="LF_shank"/>
     <pair class="tree" name="tree_3/RF_shank" geom1="tree_3" geom2="RF_shank"/>
     <pair class="tree" name="tree_3/LH_shank" geom1="tree_3" geom2="LH_shank"/>
     <pair class="tree" name="tree_3/RH_shank" geom1="tree_3" geom2="RH_shank"/>
     <pair class="tree" name="tree_4/base" geom1="tree_4" geom2="base"/>
-    <pair class="tree" name="tree_4/LF_foot" geom1="tree_4" geom2="LF_foot"/>
-    <pair class="tree" name="tree_4/RF_foot" geom1="tree_4" geom2="RF_foot"/>
-    <pair class="tree" name="tree_4/LH_foot" geom1="tree_4" geom2="LH_foot"/>
-    <pair class="tree" name="tree_4/RH_foot" geom1="tree_4" geom2="RH_foot"/>
     <pair class="tree" name="tree_4/LF_shank" geom1="tree_4" geom2="LF_shank"/>
     <pair class="tree" name="tree_4/RF_shank" geom1="tree_4" geom2="RF_shank"/>
     <pair class="tree" name="tree_4/LH_shank" geom1="tree_4" geom2="LH_shank"/>
     <pair class="tree" name="tree_4/RH_shank" geom1="tree_4" geom2="RH_shank"/>
     <pair class="tree" name="tree_5/base" geom1="tree_5" geom2="base"/>
-    <pair class="tree" name="tree_5/LF_foot" geom1="tree_5" geom2="LF_foot"/>
-    <pair class="tree" name="tree_5/RF_foot" geom1="tree_5" geom2="RF_foot"/>
-    <pair class="tree" name="tree_5/LH_foot" geom1="tree_5" geom2="LH_foot"/>
-    <pair class="tree" name="tree_5/RH_foot" geom1="tree_5" geom2="RH_foot"/>
     <pair class="tree" name="tree_5/LF_shank" geom1="tree_5" geom2="LF_shank"/>
     <pair class="tree" name="tree_5/RF_shank" geom1="tree_5" geom2="RF_shank"/>
     <pair class="tree" name="tree_5/LH_shank" geom1="tree_5" geom2="LH_shank"/>
     <pair class="tree" name="tree_5/RH_shank" geom1="tree_5" geom2="RH_shank"/>
     <pair class="tree" name="tree_6/base" geom1="tree_6" geom2="base"/>
-    <pair class="tree" name="tree_6/LF_foot" geom1="tree_6" geom2="LF_foot"/>
-    <pair class="tree" name="tree_6/RF_foot" geom1="tree_6" geom2="RF_foot"/>
-    <pair class="tree" name="tree_6/LH_foot" geom1="tree_6" geom2="LH_foot"/>
-    <pair class="tree" name="tree_6/RH_foot" geom1="tree_6" geom2="RH_foot"/>
     <pair class="tree" name="tree_6/LF_shank" geom1="tree_6" geom2="LF_shank"/>
     <pair class="tree" name="tree_6/RF_shank" geom1="tree_6" geom2="RF_shank"/>
     <pair class="tree" name="tree_6/LH_shank" geom1="tree_6" geom2="LH_shank"/>
     <pair class="tree" name="tree_6/RH_shank" geom1="tree_6" geom2="RH_shank"/>
     <pair class="tree" name="tree_7/base" geom1="tree_7" geom2="base"/>
-    <pair class="tree" name="tree_7/LF_foot" geom1="tree_7" geom2="LF_foot"/>
-    <pair class="tree" name="tree_7/RF_foot" geom1="tree_7" geom2="RF_foot"/>
-    <pair class="tree" name="tree_7/LH_foot" geom1="tree_7" geom2="LH_foot"/>
-    <pair class="tree" name="tree_7/RH_foot" geom1="tree_7" geom2="RH_foot"/>
     <pair class="tree" name="tree_7/LF_shank" geom1="tree_7" geom2="LF_shank"/>
     <pair class="tree" name="tree_7/RF_shank" geom1="tree_7" geom2="RF_shank"/>
     <pair class="tree" name="tree_7/LH_shank" geom1="tree_7" geom2="LH_shank"/>
     <pair class="tree" name="tree_7/RH_shank" geom1="tree_7" geom2="RH_shank"/>
     <pair class="tree" name="tree_8/base" geom1="tree_8" geom2="base"/>
-    <pair class="tree" name="tree_8/LF_foot" geom1="tree_8" geom2="LF_foot"/>
-    <pair class="tree" name="tree_8/RF_foot" geom1="tree_8" geom2="RF_foot"/>
-    <pair class="tree" name="tree_8/LH_foot" geom1="tree_8" geom2="LH_foot"/>
-    <pair class="tree" name="tree_8/RH_foot" geom1="tree_8" geom2="RH_foot"/>
     <pair class="tree" name="tree_8/LF_shank" geom1="tree_8" geom2="LF_shank"/>
     <pair class="tree" name="tree_8/RF_shank" geom1="tree_8" geom2="RF_shank"/>
     <pair class="tree" name="tree_8/LH_shank" geom1="tree_8" geom2="LH_shank"/>
     <pair class="tree" name="tree_8/RH_shank" geom1="tree_8" geom2="RH_shank"/>
     <pair class="tree" name="tree_9/base" geom1="tree_9" geom2="base"/>
-    <pair class="tree" name="tree_9/LF_foot" geom1="tree_9" geom2="LF_foot"/>
-    <pair class="tree" name="tree_9/RF_foot" geom1="tree_9" geom2="RF_foot"/>
-    <pair class="tree" name="tree_9/LH_foot" geom1="tree_9" geom2="LH_foot"/>
-    <pair class="tree" name="tree_9/RH_foot" geom1="tree_9" geom2="RH_foot"/>
     <pair class="tree" name="tree_9/LF_shank" geom1="tree_9" geom2="LF_shank"/>
     <pair class="tree" name="tree_9/RF_shank" geom1="tree_9" geom2="RF_shank"/>
     <pair class="tree" name="tree_9/LH_shank" geom1="tree_9" geom2="LH_shank"/>
@@ -391,17 +361,17 @@
 
   <actuator>
     <position class="leg" name="LF_HAA" joint="LF_HAA"/>
-    <position class="leg" name="LF_HFE" joint="LF_HFE"/>
-    <position class="leg" name="LF_KFE" joint="LF_KFE"/>
+    <position class="pitch" name="LF_HFE" joint="LF_HFE"/>
+    <position class="pitch" name="LF_KFE" joint="LF_KFE"/>
     <position class="leg" name="RF_HAA" joint="RF_HAA"/>
-    <position class="leg" name="RF_HFE" joint="RF_HFE"/>
-    <position class="leg" name="RF_KFE" joint="RF_KFE"/>
+    <position class="pitch" name="RF_HFE" joint="RF_HFE"/>
+    <position class="pitch" name="RF_KFE" joint="RF_KFE"/>
     <position class="leg" name="LH_HAA" joint="LH_HAA"/>
-    <position class="leg" name="LH_HFE" joint="LH_HFE"/>
-    <position class="leg" name="LH_KFE" joint="LH_KFE"/>
+    <position class="pitch" name="LH_HFE" joint="LH_HFE"/>
+    <position class="pitch" name="LH_KFE" joint="LH_KFE"/>
     <position class="leg" name="RH_HAA" joint="RH_HAA"/>
-    <position class="leg" name="RH_HFE" joint="RH_HFE"/>
-    <position class="leg" name="RH_KFE" joint="RH_KFE"/>
+    <position class="pitch" name="RH_HFE" joint="RH_HFE"/>
+    <position class="pitch" name="RH_KFE" joint="RH_KFE"/>
     <position class="arm" name="waist" joint="waist" forcerange="-4 4"/>
     <position class="arm" name="shoulder" joint="shoulder" forcerange="-8 8"/>
     <position class="arm" name="elbow" joint="elbow" forcerange="-4 4"/>

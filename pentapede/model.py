@@ -5,6 +5,7 @@ qpos layout: [0:7] free joint of `base` (x y z qw qx qy qz), [7:19] `LEG_JOINTS`
 Actuators are position servos in `JOINTS` order; keyframe `home` is the stand.
 """
 
+import math
 from pathlib import Path
 
 import mujoco
@@ -39,6 +40,11 @@ BALL_RADIUS = 0.1  # m
 CAMERA = "hand_camera"  # looks along its local -z, i.e. the gripper's +x
 CAMERA_FOVY = 80.0  # deg
 HOME_KEY = "home"
+
+# HFE/KFE have no joint limits; their actuators' ctrlrange is +-PITCH_CTRL_LIMIT, which
+# covers what the env can command: +-pi/2 (absolute actions) plus the home pose (offset
+# actions, |home| <= pi/4).
+PITCH_CTRL_LIMIT = math.pi / 2 + 0.8  # rad
 
 
 def load_model(obstacles: bool = True) -> mujoco.MjModel:

@@ -8,15 +8,16 @@ import pytest
 from mujoco import mjx
 
 from pentapede import model as pm
+from pentapede.env import LEG_SCALE
 
-# Joint ranges (rad) from Menagerie's anymal_c_mjx.xml and wx250s.xml.
-HFE_KFE = (-9.42478, 9.42478)
+# Joint ranges (rad) from Menagerie's anymal_c_mjx.xml and wx250s.xml. HFE/KFE (Menagerie:
+# +-3 pi, never reached) have no limits here; their ctrlrange is +-PITCH_CTRL_LIMIT.
+PITCH_JOINTS = tuple(f"{leg}_{j}" for leg in pm.LEGS for j in ("HFE", "KFE"))
 EXPECTED_RANGES = {
     "LF_HAA": (-0.72, 0.49),
     "RF_HAA": (-0.49, 0.72),
     "LH_HAA": (-0.72, 0.49),
     "RH_HAA": (-0.49, 0.72),
-    **{f"{leg}_{j}": HFE_KFE for leg in pm.LEGS for j in ("HFE", "KFE")},
     "waist": (-3.14158, 3.14158),
     "shoulder": (-1.88496, 1.98968),
     "elbow": (-2.14675, 1.6057),
@@ -69,8 +70,26 @@ def test_actuators_in_joint_order(model):
 def test_joint_ranges_match_menagerie(model):
     m = model
     for i, name in enumerate(pm.JOINTS):
+        if name in PITCH_JOINTS:
+            continue
+        assert m.jnt_limited[m.joint(name).id]
         np.testing.assert_allclose(m.joint(name).range, EXPECTED_RANGES[name])
         np.testing.assert_allclose(m.actuator_ctrlrange[i], EXPECTED_RANGES[name])
+
+
+def test_pitch_joints_unlimited_with_ctrlrange_for_the_env(model):
+    m = model
+    home = m.key(pm.HOME_KEY).ctrl
+    for i, name in enumerate(pm.JOINTS):
+        if name not in PITCH_JOINTS:
+            continue
+        assert not m.jnt_limited[m.joint(name).id]
+        assert m.actuator_ctrllimited[i]
+        lim = pm.PITCH_CTRL_LIMIT
+        np.testing.assert_allclose(m.actuator_ctrlrange[i], (-lim, lim), atol=1e-4)
+        np.testing.assert_allclose(m.actuator_forcerange[i], (-80, 80))
+        # absolute actions reach +-LEG_SCALE, offset actions home +- LEG_SCALE
+        assert m.actuator_ctrlrange[i, 1] >= LEG_SCALE + abs(home[i])
 
 
 def test_named_things_exist(model):
@@ -114,13 +133,83 @@ def test_tree_and_ball_geometry(model):
 def test_contacts_are_only_the_listed_pairs(model):
     m = model
     assert not m.geom_contype.any() and not m.geom_conaffinity.any()
-    robot = {pm.BASE_GEOM, *pm.FOOT_GEOMS, *pm.SHANK_GEOMS}
+    robot = {pm.BASE_GEOM, *pm.SHANK_GEOMS}  # the shanks contain the feet
     expected = {
         frozenset((pm.FLOOR_GEOM, g)) for g in (pm.BASE_GEOM, *pm.FOOT_GEOMS, *pm.THIGH_GEOMS)
     }
     expected |= {frozenset((t, g)) for t in pm.TREE_BODIES for g in robot}
     assert _pair_names(model) == expected
     assert m.npair == len(expected)
+
+
+def test_shank_capsule_contains_foot(model):
+    m = model
+    for leg in pm.LEGS:
+        shank, foot = m.geom(f"{leg}_shank"), m.geom(f"{leg}_foot")
+        assert shank.bodyid[0] == foot.bodyid[0]
+        assert shank.type[0] == mujoco.mjtGeom.mjGEOM_CAPSULE
+        radius, half = shank.size[:2]
+        axis = np.zeros(9)
+        mujoco.mju_quat2Mat(axis, shank.quat)
+        ends = [shank.pos + s * half * axis.reshape(3, 3)[:, 2] for s in (1, -1)]
+        lower = min(ends, key=lambda p: p[2])
+        np.testing.assert_allclose(lower, foot.pos, atol=1e-6)
+        assert radius >= foot.size[0] - 1e-9
+
+
+def test_tree_contacts_detected_in_mjx(model):
+    """A tree against a foot, a shank or the base gives touching (dist < 0) contacts."""
+    m = model
+    d = _home_data(m)
+    tree = m.geom(pm.TREE_BODIES[0]).id
+    tree_mocap = m.body_mocapid[m.body(pm.TREE_BODIES[0]).id]
+    reach = pm.TREE_RADIUS - 0.005  # 5 mm into the touched geom's surface
+
+    def beside(point, direction, radius):
+        direction = np.array([direction[0], direction[1], 0.0])
+        xy = point + direction / np.linalg.norm(direction) * (reach + radius)
+        return np.array([xy[0], xy[1], 0.0])
+
+    cases = {}
+    for leg in pm.LEGS:
+        foot = m.geom(f"{leg}_foot")
+        shank = m.geom(f"{leg}_shank")
+        p_foot = d.geom_xpos[foot.id]
+        knee = d.xpos[shank.bodyid[0]]
+        # from the side opposite the knee: touches the foot, not the shank above it
+        cases[f"{leg}_foot"] = beside(p_foot, p_foot - knee, foot.size[0])
+        # the shank's middle, from outside the robot
+        mid = 0.5 * (p_foot + knee)
+        cases[f"{leg}_shank"] = beside(mid, (0.0, np.sign(mid[1])), shank.size[0])
+    for side in (1, -1):
+        cases[f"base{side:+d}"] = np.array([0.0, side * (0.14 + reach), 0.0])
+    cases["parked"] = d.mocap_pos[tree_mocap].copy()
+
+    mx = mjx.put_model(m)
+    dx = mjx.put_data(m, d)
+    mocap = np.repeat(d.mocap_pos[None], len(cases), axis=0)
+    mocap[:, tree_mocap] = np.stack(list(cases.values()))
+
+    @jax.jit
+    def contacts(mocap):
+        def one(mocap_pos):
+            c = mjx.collision(mx, mjx.kinematics(mx, dx.replace(mocap_pos=mocap_pos)))
+            return c._impl.contact
+
+        return jax.vmap(one)(mocap)
+
+    c = contacts(jnp.asarray(mocap, jnp.float32))
+    dist, geom = np.asarray(c.dist), np.asarray(c.geom)
+    for i, name in enumerate(cases):
+        touching = (dist[i] < 0) & (geom[i] == tree).any(-1)
+        # the env's count: touching contacts with any tree geom
+        others = {m.geom(int(g)).name for g in geom[i][touching].ravel() if g != tree}
+        if name == "parked":
+            assert not touching.any()
+            continue
+        assert touching.any(), name
+        expected = pm.BASE_GEOM if name.startswith("base") else f"{name[:2]}_shank"
+        assert expected in others, (name, others)
 
 
 def test_no_tree_pairs_without_obstacles():

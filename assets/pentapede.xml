@@ -104,7 +104,7 @@
 
     <body name="base" pos="0 0 0.56">
       <freejoint name="root"/>
-      <camera name="track" mode="trackcom" pos="0 -3 1" xyaxes="1 0 0 0 0.3 1"/>
+      <camera name="track" mode="trackcom" pos="0 -3.5 2.5" xyaxes="1 0 0 0 0.6 0.8"/>
       <inertial mass="19.2035" pos="0.0025 0 0.0502071" quat="0.5 0.5 0.5 0.5"
         diaginertia="0.639559 0.624031 0.217374"/>
       <!-- Trunk: Menagerie's box + side cylinders + end boxes, as one box. -->

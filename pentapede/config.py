@@ -116,6 +116,39 @@ class EnvConfig:
         return int(round(self.episode_seconds / self.ctrl_dt))
 
 
+def parse_overrides(items: list[str]) -> dict:
+    """``["obstacles=false", "ball_speed=1"]`` -> ``{"obstacles": False, "ball_speed": 1.0}``.
+
+    Each value is read as its field's type; an unknown name or unreadable value raises
+    ValueError naming it.
+    """
+    types = {f.name: f.type for f in dataclasses.fields(EnvConfig)}
+    out = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        if not sep or name not in types:
+            raise ValueError(
+                f"env override must be NAME=VALUE with NAME one of {sorted(types)}, got {item!r}"
+            )
+        kind, low = types[name], text.strip().lower()
+        try:
+            if kind == "bool":
+                if low not in ("true", "false", "1", "0"):
+                    raise ValueError("not a bool")
+                out[name] = low in ("true", "1")
+            elif kind == "int":
+                out[name] = int(float(text))
+            elif kind in ("float", "float | None"):
+                out[name] = None if low == "none" else float(text)
+            elif kind.startswith("tuple"):
+                out[name] = tuple(float(x) for x in text.strip("()[] ").split(","))
+            else:
+                out[name] = text
+        except ValueError:
+            raise ValueError(f"env override {item!r}: {text!r} is not a {kind}") from None
+    return out
+
+
 def make_config(**overrides) -> EnvConfig:
     """A fresh config with ``overrides``; unknown names are rejected with the valid ones."""
     fields = {f.name for f in dataclasses.fields(EnvConfig)}

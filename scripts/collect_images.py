@@ -62,7 +62,8 @@ def main(argv=None) -> int:
         return 2
 
     import teacher
-    from student.collect import CollectConfig, Collector, checkpoint_hash, collect, parse_overrides
+    from pentapede.config import parse_overrides
+    from student.collect import CollectConfig, Collector, checkpoint_hash, collect
 
     try:
         cfg = CollectConfig(

@@ -34,8 +34,8 @@ def parse_args(argv=None) -> argparse.Namespace:
 def main(argv=None) -> int:
     args = parse_args(argv)
     import teacher
+    from pentapede.config import parse_overrides
     from pentapede.render import write_video
-    from student.collect import parse_overrides
 
     try:
         policy = teacher.load_policy(args.policy_dir)

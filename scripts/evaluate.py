@@ -23,29 +23,13 @@ import time
 from pathlib import Path
 
 from pentapede import evaluation
-
-
-def parse_env_overrides(items: list[str]) -> dict:
-    out = {}
-    for item in items:
-        if "=" not in item:
-            raise SystemExit(f"evaluate.py: --env takes key=value, got {item!r}")
-        key, value = item.split("=", 1)
-        out[key] = json.loads(value.lower()) if value.lower() in ("true", "false") else _number(value)
-    return out
-
-
-def _number(text: str):
-    for cast in (int, float):
-        try:
-            return cast(text)
-        except ValueError:
-            pass
-    return text
+from pentapede.config import parse_overrides
 
 
 def main():
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawTextHelpFormatter
+    )
     parser.add_argument(
         "policy_dir",
         help="a teacher run directory (checkpoint.msgpack + config.json) or a student's "
@@ -72,21 +56,30 @@ def main():
 
     try:
         policy = teacher.load_policy(args.policy_dir)
-        env = policy.make_env(**parse_env_overrides(args.env))
+        env = policy.make_env(**parse_overrides(args.env))
         policy.check_env(env)
     except (CheckpointError, ValueError, FileNotFoundError) as e:
         sys.exit(f"evaluate.py: {e}")
 
-    print(f"evaluating {args.policy_dir} on {args.episodes} episodes (seed {args.seed})", flush=True)
+    print(
+        f"evaluating {args.policy_dir} on {args.episodes} episodes (seed {args.seed})", flush=True
+    )
     t0 = time.perf_counter()
     metrics = evaluation.evaluate(env, lambda s: policy(s.obs), args.episodes, args.seed)
     metrics.update(
         policy_dir=str(Path(args.policy_dir)),
         seed=args.seed,
-        env=dict(policy.env_overrides, **parse_env_overrides(args.env)),
+        env=dict(policy.env_overrides, **parse_overrides(args.env)),
         wall_seconds=time.perf_counter() - t0,
     )
-    for key in ("return", "in_view", "xy_distance", "direction_error", "fall_rate", "tree_collision_rate"):
+    for key in (
+        "return",
+        "in_view",
+        "xy_distance",
+        "direction_error",
+        "fall_rate",
+        "tree_collision_rate",
+    ):
         print(f"  {key:20s} {metrics[key]:.4f}")
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
@@ -101,7 +94,7 @@ def evaluate_student(args) -> None:
 
     try:
         student = student_policy.load_student(args.policy_dir)
-        overrides = parse_env_overrides(args.env)
+        overrides = parse_overrides(args.env)
         env = student.make_env(**overrides)
         student.check_env(env)
     except (student_policy.CheckpointError, ValueError, FileNotFoundError) as e:

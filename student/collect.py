@@ -15,7 +15,6 @@ while the CPU workers draw.
 
 from __future__ import annotations
 
-import ast
 import dataclasses
 import hashlib
 import json
@@ -93,24 +92,6 @@ class CollectConfig:
         for name in ("num_shards", "workers"):  # more shards extend; workers change nothing
             out.pop(name)
         return out
-
-
-def parse_overrides(items: list[str]) -> dict:
-    """``["obstacles=false", "ball_speed=1.0"]`` -> ``{"obstacles": False, "ball_speed": 1.0}``."""
-    out = {}
-    for item in items:
-        name, sep, text = item.partition("=")
-        if not sep or not name:
-            raise ValueError(f"env override must be NAME=VALUE, got {item!r}")
-        lowered = text.strip().lower()
-        if lowered in ("true", "false"):
-            out[name] = lowered == "true"
-            continue
-        try:
-            out[name] = ast.literal_eval(text)
-        except (ValueError, SyntaxError):
-            out[name] = text
-    return out
 
 
 def checkpoint_hash(path: str | Path) -> str:

@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 import pentapede
+from pentapede.config import parse_overrides
 from student import collect as collect_lib
 from student import dataset
 
@@ -161,7 +162,7 @@ def test_checkpoint_hash(tmp_path):
 def test_config_is_validated_and_overrides_parse():
     with pytest.raises(ValueError, match="multiple of render_every"):
         collect_lib.CollectConfig(steps_per_shard=7, render_every=5)
-    assert collect_lib.parse_overrides(["obstacles=false", "ball_speed=1.0", "reward=eq3"]) == {
+    assert parse_overrides(["obstacles=false", "ball_speed=1.0", "reward=eq3"]) == {
         "obstacles": False,
         "ball_speed": 1.0,
         "reward": "eq3",

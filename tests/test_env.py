@@ -296,3 +296,17 @@ def test_stationary_ball_stays_put(still_env):
 def test_bad_config_is_rejected(overrides, message):
     with pytest.raises(ValueError, match=message):
         pentapede.make_env(**overrides)
+
+
+def test_env_overrides_parse_by_field_type():
+    from pentapede.config import parse_overrides
+
+    assert parse_overrides(["occlusion=true", "history_length=3", "s_dir=none"]) == {
+        "occlusion": True,
+        "history_length": 3,
+        "s_dir": None,
+    }
+    with pytest.raises(ValueError, match="one of"):
+        parse_overrides(["obstacle=false"])
+    with pytest.raises(ValueError, match="is not a bool"):
+        parse_overrides(["obstacles=maybe"])

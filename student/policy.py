@@ -27,14 +27,17 @@ import numpy as np
 
 from pentapede.env import BALL_SIZE
 from student import networks
-from teacher.checkpoint import CheckpointError, CheckpointMismatchError, atomic_write
+from teacher.checkpoint import (
+    VARIANT_FIELDS,  # env fields that change what a policy sees or does
+    CheckpointError,
+    CheckpointMismatchError,
+    atomic_write,
+)
 
 FORMAT_VERSION = 1
 CHECKPOINT = "student.msgpack"
 CONFIG = "config.json"
 METRICS = "metrics.jsonl"
-# Env config fields that change what the policy sees or does (as the teacher's checkpoint).
-VARIANT_FIELDS = ("fixed_camera", "history_length", "action_mode")
 
 
 class StudentCheckpointError(CheckpointError):

@@ -18,7 +18,7 @@ from flax import struct
 from mujoco import mjx
 
 from pentapede import geometry, model, rewards
-from pentapede.config import EnvConfig
+from pentapede.config import EnvConfig, make_config
 
 # Privileged observation blocks, in order: (name, width). All vectors in the base frame.
 PRIVILEGED_BLOCKS = (
@@ -348,8 +348,6 @@ class PentapedeEnv:
 
 def make_env(**overrides) -> PentapedeEnv:
     """The task with ``EnvConfig`` field overrides, e.g. ``make_env(obstacles=False)``."""
-    from pentapede.config import make_config
-
     return PentapedeEnv(make_config(**overrides))
 
 

@@ -109,6 +109,11 @@
         diaginertia="0.639559 0.624031 0.217374"/>
       <!-- Trunk: Menagerie's box + side cylinders + end boxes, as one box. -->
       <geom name="base" type="box" size="0.52 0.14 0.09" rgba="0.85 0.55 0.1 1"/>
+      <!-- The trunk against the trees: an invisible capsule around the box (same length
+           and width; 5 cm taller). MJX collides capsule-capsule in closed form, a capsule
+           against a box through its general convex solver (docs/MODEL.md). -->
+      <geom name="base_tree" type="capsule" fromto="-0.38 0 0 0.38 0 0" size="0.14" density="0"
+        group="3" rgba="0 0 0 0"/>
       <geom name="face" type="box" size="0.01 0.1 0.05" pos="0.52 0 0.01" density="0" rgba="0.1 0.1 0.1 1"/>
       <site name="imu" pos="0 0 0" size="0.01"/>
 
@@ -307,52 +312,52 @@
     <pair class="body_floor" name="floor/RF_thigh" geom1="floor" geom2="RF_thigh"/>
     <pair class="body_floor" name="floor/LH_thigh" geom1="floor" geom2="LH_thigh"/>
     <pair class="body_floor" name="floor/RH_thigh" geom1="floor" geom2="RH_thigh"/>
-    <pair class="tree" name="tree_0/base" geom1="tree_0" geom2="base"/>
+    <pair class="tree" name="tree_0/base_tree" geom1="tree_0" geom2="base_tree"/>
     <pair class="tree" name="tree_0/LF_shank" geom1="tree_0" geom2="LF_shank"/>
     <pair class="tree" name="tree_0/RF_shank" geom1="tree_0" geom2="RF_shank"/>
     <pair class="tree" name="tree_0/LH_shank" geom1="tree_0" geom2="LH_shank"/>
     <pair class="tree" name="tree_0/RH_shank" geom1="tree_0" geom2="RH_shank"/>
-    <pair class="tree" name="tree_1/base" geom1="tree_1" geom2="base"/>
+    <pair class="tree" name="tree_1/base_tree" geom1="tree_1" geom2="base_tree"/>
     <pair class="tree" name="tree_1/LF_shank" geom1="tree_1" geom2="LF_shank"/>
     <pair class="tree" name="tree_1/RF_shank" geom1="tree_1" geom2="RF_shank"/>
     <pair class="tree" name="tree_1/LH_shank" geom1="tree_1" geom2="LH_shank"/>
     <pair class="tree" name="tree_1/RH_shank" geom1="tree_1" geom2="RH_shank"/>
-    <pair class="tree" name="tree_2/base" geom1="tree_2" geom2="base"/>
+    <pair class="tree" name="tree_2/base_tree" geom1="tree_2" geom2="base_tree"/>
     <pair class="tree" name="tree_2/LF_shank" geom1="tree_2" geom2="LF_shank"/>
     <pair class="tree" name="tree_2/RF_shank" geom1="tree_2" geom2="RF_shank"/>
     <pair class="tree" name="tree_2/LH_shank" geom1="tree_2" geom2="LH_shank"/>
     <pair class="tree" name="tree_2/RH_shank" geom1="tree_2" geom2="RH_shank"/>
-    <pair class="tree" name="tree_3/base" geom1="tree_3" geom2="base"/>
+    <pair class="tree" name="tree_3/base_tree" geom1="tree_3" geom2="base_tree"/>
     <pair class="tree" name="tree_3/LF_shank" geom1="tree_3" geom2="LF_shank"/>
     <pair class="tree" name="tree_3/RF_shank" geom1="tree_3" geom2="RF_shank"/>
     <pair class="tree" name="tree_3/LH_shank" geom1="tree_3" geom2="LH_shank"/>
     <pair class="tree" name="tree_3/RH_shank" geom1="tree_3" geom2="RH_shank"/>
-    <pair class="tree" name="tree_4/base" geom1="tree_4" geom2="base"/>
+    <pair class="tree" name="tree_4/base_tree" geom1="tree_4" geom2="base_tree"/>
     <pair class="tree" name="tree_4/LF_shank" geom1="tree_4" geom2="LF_shank"/>
     <pair class="tree" name="tree_4/RF_shank" geom1="tree_4" geom2="RF_shank"/>
     <pair class="tree" name="tree_4/LH_shank" geom1="tree_4" geom2="LH_shank"/>
     <pair class="tree" name="tree_4/RH_shank" geom1="tree_4" geom2="RH_shank"/>
-    <pair class="tree" name="tree_5/base" geom1="tree_5" geom2="base"/>
+    <pair class="tree" name="tree_5/base_tree" geom1="tree_5" geom2="base_tree"/>
     <pair class="tree" name="tree_5/LF_shank" geom1="tree_5" geom2="LF_shank"/>
     <pair class="tree" name="tree_5/RF_shank" geom1="tree_5" geom2="RF_shank"/>
     <pair class="tree" name="tree_5/LH_shank" geom1="tree_5" geom2="LH_shank"/>
     <pair class="tree" name="tree_5/RH_shank" geom1="tree_5" geom2="RH_shank"/>
-    <pair class="tree" name="tree_6/base" geom1="tree_6" geom2="base"/>
+    <pair class="tree" name="tree_6/base_tree" geom1="tree_6" geom2="base_tree"/>
     <pair class="tree" name="tree_6/LF_shank" geom1="tree_6" geom2="LF_shank"/>
     <pair class="tree" name="tree_6/RF_shank" geom1="tree_6" geom2="RF_shank"/>
     <pair class="tree" name="tree_6/LH_shank" geom1="tree_6" geom2="LH_shank"/>
     <pair class="tree" name="tree_6/RH_shank" geom1="tree_6" geom2="RH_shank"/>
-    <pair class="tree" name="tree_7/base" geom1="tree_7" geom2="base"/>
+    <pair class="tree" name="tree_7/base_tree" geom1="tree_7" geom2="base_tree"/>
     <pair class="tree" name="tree_7/LF_shank" geom1="tree_7" geom2="LF_shank"/>
     <pair class="tree" name="tree_7/RF_shank" geom1="tree_7" geom2="RF_shank"/>
     <pair class="tree" name="tree_7/LH_shank" geom1="tree_7" geom2="LH_shank"/>
     <pair class="tree" name="tree_7/RH_shank" geom1="tree_7" geom2="RH_shank"/>
-    <pair class="tree" name="tree_8/base" geom1="tree_8" geom2="base"/>
+    <pair class="tree" name="tree_8/base_tree" geom1="tree_8" geom2="base_tree"/>
     <pair class="tree" name="tree_8/LF_shank" geom1="tree_8" geom2="LF_shank"/>
     <pair class="tree" name="tree_8/RF_shank" geom1="tree_8" geom2="RF_shank"/>
     <pair class="tree" name="tree_8/LH_shank" geom1="tree_8" geom2="LH_shank"/>
     <pair class="tree" name="tree_8/RH_shank" geom1="tree_8" geom2="RH_shank"/>
-    <pair class="tree" name="tree_9/base" geom1="tree_9" geom2="base"/>
+    <pair class="tree" name="tree_9/base_tree" geom1="tree_9" geom2="base_tree"/>
     <pair class="tree" name="tree_9/LF_shank" geom1="tree_9" geom2="LF_shank"/>
     <pair class="tree" name="tree_9/RF_shank" geom1="tree_9" geom2="RF_shank"/>
     <pair class="tree" name="tree_9/LH_shank" geom1="tree_9" geom2="LH_shank"/>

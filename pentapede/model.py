@@ -25,6 +25,7 @@ ARM_JOINTS = (
 JOINTS = LEG_JOINTS + ARM_JOINTS
 
 BASE_GEOM = "base"
+BASE_TREE_GEOM = "base_tree"  # invisible capsule around the base box, for the tree pairs only
 FLOOR_GEOM = "floor"
 FOOT_GEOMS = tuple(f"{leg}_foot" for leg in LEGS)
 THIGH_GEOMS = tuple(f"{leg}_thigh" for leg in LEGS)

@@ -4,15 +4,17 @@ MJX has no renderer, so each frame is drawn from the C model: the few fields the
 picture depends on (``qpos``, ``mocap_pos``, ``mocap_quat``) are copied from the
 batched ``mjx.Data`` to numpy, set into one ``mujoco.MjData``, and
 ``mj_kinematics`` + ``mj_camlight`` (cheaper than ``mj_forward``) place the bodies,
-cameras and lights before ``mujoco.Renderer`` draws them. Shadows, reflections,
-skybox, fog, haze and multisampling are off: on a software rasteriser they cost
-far more than the pixels.
+cameras and lights before ``mjv_updateScene`` / ``mjr_render`` draw them. Frames
+are drawn as tiles of one large offscreen buffer and read back together (a
+readback waits for the GPU; once per frame it stalls the pipeline at every frame).
+Shadows, reflections, skybox, fog, haze and multisampling are off: on a software
+rasteriser they cost far more than the pixels.
 
 ``CameraRenderer`` renders any named camera; ``HandCameraRenderer`` (the student's
 eye-in-hand view, ``hand_camera``) and ``TrackingRenderer`` (third person,
 ``track``, for videos) only pick the camera and image size. With ``workers=N > 1``
-the batch is split across N processes (spawn context, one GL context each); the
-frames come back over pipes straight into the output array.
+the batch is split across N processes (spawn context, one GL context each) that
+draw into one shared-memory array; only the poses travel over the pipes.
 
 The OpenGL backend is chosen by ``pentapede.gl`` before ``mujoco`` is imported.
 """
@@ -24,11 +26,14 @@ import os
 import pickle
 import runpy
 import traceback
+from multiprocessing import shared_memory
 
 import mujoco  # the backend was chosen by pentapede.gl, imported first by pentapede/__init__
 import numpy as np
 
 NEAR_M, FAR_M = 0.01, 100.0  # clip planes, m
+MAX_BUFFER_PX = 2048  # the tiled offscreen buffer's largest side, px
+DEFAULT_TILES = 1024  # frames per readback by default (32 x 32 tiles at 64x64)
 
 HAND_CAMERA = "hand_camera"
 _WORKER_RUN_NAME = "__pentapede_render_worker__"
@@ -84,13 +89,24 @@ class GLUnavailableError(RuntimeError):
 
 
 class _FrameMaker:
-    """One GL context drawing one camera of one model into caller-given arrays."""
+    """One GL context drawing one camera of one model into caller-given arrays.
 
-    def __init__(self, model: mujoco.MjModel, camera: str, width: int, height: int, depth: bool):
-        model = _render_model(model, width, height)
+    Frames are drawn side by side as tiles of one offscreen buffer (``tiles`` at
+    most, the buffer no wider or taller than :data:`MAX_BUFFER_PX`) and read back
+    with one ``mjr_readPixels`` per buffer-full: the readback waits for the GPU, so
+    one wait per frame (``tiles=1``) would stall it at every frame.
+    """
+
+    def __init__(
+        self, model: mujoco.MjModel, camera: str, width: int, height: int, depth: bool, tiles: int
+    ):
+        self.width, self.height, self.depth = width, height, depth
+        self.cols = max(1, min(tiles, MAX_BUFFER_PX // width))
+        self.rows = max(1, min(-(-tiles // self.cols), MAX_BUFFER_PX // height))
+        buffer_w, buffer_h = self.cols * width, self.rows * height
+        model = _render_model(model, buffer_w, buffer_h)
         self.model = model
         self.data = mujoco.MjData(model)
-        self.depth = depth
         cam_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
         if cam_id < 0:
             names = [model.camera(i).name for i in range(model.ncam)]
@@ -101,38 +117,104 @@ class _FrameMaker:
         modes = list(model.cam_mode) + list(model.light_mode)
         self.needs_com = any(int(m) in (int(c) for c in _COM_MODES) for m in modes)
         self.option = mujoco.MjvOption()
+        self.scene = mujoco.MjvScene(model, maxgeom=max(1000, 2 * model.ngeom))
+        for flag in _FLAGS_OFF:
+            self.scene.flags[flag] = False
+        self._gl = self.context = None
         try:
-            self.renderer = mujoco.Renderer(model, height=height, width=width)
+            from mujoco.rendering.classic import gl_context
+
+            self._gl = gl_context.GLContext(buffer_w, buffer_h)
+            self._gl.make_current()
+            self.context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_100)
+            mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN, self.context)
+            self.context.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
+            self.gl_renderer = _gl_renderer_name()
         except Exception as err:  # the GL libraries raise many kinds
             from pentapede import gl
 
+            self.close()
             raise GLUnavailableError(
                 f"offscreen OpenGL failed ({gl.describe()}: {type(err).__name__}: "
                 f"{str(err).splitlines()[0] if str(err) else ''}); {gl.INSTALL_HINT}"
             ) from err
-        for flag in _FLAGS_OFF:
-            self.renderer.scene.flags[flag] = False
+        # Tile k (row-major from the top-left of the picture) is drawn at these pixels;
+        # OpenGL counts rows from the bottom.
+        self.viewports = [
+            mujoco.MjrRect(c * width, (self.rows - 1 - r) * height, width, height)
+            for r in range(self.rows)
+            for c in range(self.cols)
+        ]
+        self._rgb = np.empty((buffer_h, buffer_w, 3), np.uint8)
+        self._depth = np.empty((buffer_h, buffer_w), np.float32) if depth else None
+        extent = model.stat.extent  # depth: undo the reversed-Z projection, as mujoco.Renderer
+        near = np.float32(model.vis.map.znear * extent)
+        far = np.float32(model.vis.map.zfar * extent)
+        self._depth_c = np.float32(-0.5) * (-(far + near) / (far - near)) - np.float32(0.5)
+        self._depth_d = np.float32(-0.5) * (-(np.float32(2) * far * near) / (far - near))
 
     def render_into(self, arrays: dict, rgb: np.ndarray, depth: np.ndarray | None) -> None:
         """Draw frame i of ``arrays`` (each [n, ...]) into ``rgb[i]`` (and ``depth[i]``)."""
-        m, d, r = self.model, self.data, self.renderer
-        for i in range(rgb.shape[0]):
-            d.qpos[:] = arrays["qpos"][i]
-            d.mocap_pos[:] = arrays["mocap_pos"][i]
-            d.mocap_quat[:] = arrays["mocap_quat"][i]
-            mujoco.mj_kinematics(m, d)
-            if self.needs_com:
-                mujoco.mj_comPos(m, d)
-            mujoco.mj_camlight(m, d)
-            r.update_scene(d, camera=self.camera, scene_option=self.option)
-            r.render(out=rgb[i])
-            if depth is not None:
-                r.enable_depth_rendering()
-                r.render(out=depth[i])
-                r.disable_depth_rendering()
+        m, d, scene, ctx = self.model, self.data, self.scene, self.context
+        if ctx is None:
+            raise RuntimeError("render: this renderer is closed")
+        self._gl.make_current()
+        per_buffer = len(self.viewports)
+        for lo in range(0, rgb.shape[0], per_buffer):
+            count = min(per_buffer, rgb.shape[0] - lo)
+            for k in range(count):
+                d.qpos[:] = arrays["qpos"][lo + k]
+                d.mocap_pos[:] = arrays["mocap_pos"][lo + k]
+                d.mocap_quat[:] = arrays["mocap_quat"][lo + k]
+                mujoco.mj_kinematics(m, d)
+                if self.needs_com:
+                    mujoco.mj_comPos(m, d)
+                mujoco.mj_camlight(m, d)
+                mujoco.mjv_updateScene(
+                    m, d, self.option, None, self.camera, mujoco.mjtCatBit.mjCAT_ALL, scene
+                )
+                mujoco.mjr_render(self.viewports[k], scene, ctx)
+            part = slice(lo, lo + count)
+            self._read(count, rgb[part], None if depth is None else depth[part])
+
+    def _read(self, count: int, rgb: np.ndarray, depth: np.ndarray | None) -> None:
+        """Read the top ``ceil(count / cols)`` tile rows back and cut them into frames."""
+        h, w, cols = self.height, self.width, self.cols
+        used = -(-count // cols)
+        rect = mujoco.MjrRect(0, (self.rows - used) * h, cols * w, used * h)
+        rgb_buf = self._rgb[: used * h]
+        depth_buf = None if depth is None else self._depth[: used * h]
+        mujoco.mjr_readPixels(rgb_buf, depth_buf, rect, self.context)
+        rgb[:] = _tiles(rgb_buf[::-1], used, h, cols, w)[:count]
+        if depth is not None:
+            raw = _tiles(depth_buf[::-1], used, h, cols, w)[:count].astype(np.float64)
+            depth[:] = (self._depth_d / (raw + self._depth_c)).astype(np.float32)
 
     def close(self) -> None:
-        self.renderer.close()
+        if self.context is not None:
+            self._gl.make_current()
+            self.context.free()
+            self.context = None
+        if self._gl is not None:
+            self._gl.free()
+            self._gl = None
+
+
+def _tiles(picture: np.ndarray, rows: int, h: int, cols: int, w: int) -> np.ndarray:
+    """A [rows * h, cols * w, ...] picture of tiles -> [rows * cols, h, w, ...], row-major."""
+    rest = picture.shape[2:]
+    tiles = picture.reshape(rows, h, cols, w, *rest).swapaxes(1, 2)
+    return tiles.reshape(rows * cols, h, w, *rest)
+
+
+def _gl_renderer_name() -> str:
+    """GL_RENDERER of the current context (says whether frames come from a GPU or llvmpipe)."""
+    try:
+        from OpenGL import GL
+
+        return GL.glGetString(GL.GL_RENDERER).decode(errors="replace")
+    except Exception as err:  # PyOpenGL missing or no current context: say so, do not fail
+        return f"unknown ({type(err).__name__})"
 
 
 def _render_model(model: mujoco.MjModel, width: int, height: int) -> mujoco.MjModel:
@@ -149,37 +231,68 @@ def _render_model(model: mujoco.MjModel, width: int, height: int) -> mujoco.MjMo
     return model
 
 
-def _worker_main(conn, model_bytes: bytes, camera: str, width: int, height: int, depth: bool):
-    """A render worker: build one context, then answer ``render`` requests until ``close``."""
+class _SharedFrames:
+    """Frames (and depth) for up to ``capacity`` images in shared memory, for the workers."""
+
+    def __init__(self, capacity: int, height: int, width: int, depth: bool, name=None):
+        self.capacity = capacity
+        rgb_bytes = capacity * height * width * 3
+        size = rgb_bytes + (capacity * height * width * 4 if depth else 0)
+        if name is None:
+            self.shm = shared_memory.SharedMemory(create=True, size=max(size, 1))
+        else:  # a worker attaching (spawned workers share the parent's resource tracker,
+            # so the attach is no second owner): the parent unlinks the block
+            self.shm = shared_memory.SharedMemory(name=name)
+        self.name = self.shm.name
+        self.rgb = np.ndarray((capacity, height, width, 3), np.uint8, self.shm.buf)
+        self.depth = (
+            np.ndarray((capacity, height, width), np.float32, self.shm.buf, offset=rgb_bytes)
+            if depth
+            else None
+        )
+
+    def close(self, unlink: bool = False) -> None:
+        self.rgb = self.depth = None  # views must go before the buffer closes
+        self.shm.close()
+        if unlink:
+            self.shm.unlink()
+
+
+def _worker_main(
+    conn, model_bytes: bytes, camera: str, width: int, height: int, depth: bool, tiles: int
+):
+    """A render worker: build one context, then draw the requested rows into shared memory.
+
+    Requests: ``("render", shm_name, capacity, lo, arrays)`` draws ``arrays`` (each
+    [n, ...]) into rows ``lo : lo + n`` of the shared frames; ``("close",)`` ends it.
+    """
     try:
-        maker = _FrameMaker(pickle.loads(model_bytes), camera, width, height, depth)
+        maker = _FrameMaker(pickle.loads(model_bytes), camera, width, height, depth, tiles)
     except Exception as err:
         conn.send(("error", f"{type(err).__name__}: {err}"))
         return
-    conn.send(("ready", None))
+    conn.send(("ready", maker.gl_renderer))
+    frames = None
     while True:
         message = conn.recv()
         if message[0] == "close":
             maker.close()
+            if frames is not None:
+                frames.close()
             return
-        arrays = message[1]
-        n = arrays["qpos"].shape[0]
+        _, name, capacity, lo, arrays = message
         try:
-            rgb = np.empty((n, height, width, 3), np.uint8)
-            dep = np.empty((n, height, width), np.float32) if depth else None
-            maker.render_into(arrays, rgb, dep)
+            if frames is None or frames.name != name:
+                if frames is not None:
+                    frames.close()
+                frames = _SharedFrames(capacity, height, width, depth, name)
+            hi = lo + arrays["qpos"].shape[0]
+            dep = frames.depth[lo:hi] if depth else None
+            maker.render_into(arrays, frames.rgb[lo:hi], dep)
         except Exception:
             conn.send(("error", traceback.format_exc(limit=3)))
             continue
-        conn.send(("ok", n))
-        conn.send_bytes(_bytes_view(rgb))
-        if dep is not None:
-            conn.send_bytes(_bytes_view(dep))
-
-
-def _bytes_view(array: np.ndarray) -> np.ndarray:
-    """A flat uint8 view of a C-contiguous array: ``Connection`` counts bytes by ``len()``."""
-    return array.reshape(-1).view(np.uint8)
+        conn.send(("ok", None))
 
 
 class CameraRenderer:
@@ -189,7 +302,10 @@ class CameraRenderer:
     ``VecEnv``) or ``[H, W, 3]`` for a single env's; with ``depth=True`` it returns
     ``(rgb, depth)``, depth float32 ``[B, H, W]`` in metres along the camera axis.
     ``workers > 1`` spreads each batch over that many processes (one GL context
-    each). Close it (or use it as a context manager) to free the contexts.
+    each), which draw into shared memory. ``tiles`` caps the frames drawn into one
+    offscreen buffer per readback (1: render and read each frame on its own).
+    ``gl_renderers`` names each context's GL_RENDERER. Close it (or use it as a
+    context manager) to free the contexts.
     """
 
     def __init__(
@@ -200,27 +316,33 @@ class CameraRenderer:
         height: int = 64,
         depth: bool = False,
         workers: int = 1,
+        tiles: int = DEFAULT_TILES,
     ):
         if width < 1 or height < 1:
             raise ValueError(f"render: width and height must be >= 1, got {width}x{height}")
         if workers < 1:
             raise ValueError(f"render: workers must be >= 1, got {workers}")
+        if tiles < 1:
+            raise ValueError(f"render: tiles must be >= 1, got {tiles}")
         model = getattr(env, "mj_model", env)
         self.camera = camera
         self.width, self.height, self.depth = width, height, depth
-        self.workers = workers
+        self.workers, self.tiles = workers, tiles
+        self.gl_renderers: list[str] = []
         self._maker = None
+        self._frames: _SharedFrames | None = None
         self._conns: list = []
         self._procs: list = []
         if workers == 1:
-            self._maker = _FrameMaker(model, camera, width, height, depth)
+            self._maker = _FrameMaker(model, camera, width, height, depth, tiles)
+            self.gl_renderers = [self._maker.gl_renderer]
         else:
             self._start_pool(model, workers)
 
     def _start_pool(self, model, workers: int) -> None:
         ctx = mp.get_context("spawn")
         model_bytes = pickle.dumps(model)
-        args = (self.camera, self.width, self.height, self.depth)
+        args = (self.camera, self.width, self.height, self.depth, self.tiles)
         for _ in range(workers):
             parent, child = ctx.Pipe()
             # The worker runs this file as a script, so it imports mujoco and numpy only,
@@ -253,6 +375,8 @@ class CameraRenderer:
                 )
             if kind == "error":
                 errors.append(msg)
+            else:
+                self.gl_renderers.append(msg)
         if errors:
             self.close()
             raise GLUnavailableError(f"render worker failed: {errors[0]}")
@@ -290,14 +414,20 @@ class CameraRenderer:
         if not self._conns:
             raise RuntimeError("render: this renderer is closed")
         n = rgb.shape[0]
+        if self._frames is None or self._frames.capacity < n:
+            if self._frames is not None:
+                self._frames.close(unlink=True)
+            self._frames = _SharedFrames(n, self.height, self.width, self.depth)
+        frames = self._frames
         bounds = np.linspace(0, n, len(self._conns) + 1).astype(int)
         busy = []
         for conn, lo, hi in zip(self._conns, bounds[:-1], bounds[1:], strict=True):
             if hi > lo:
-                conn.send(("render", {k: v[lo:hi] for k, v in arrays.items()}))
-                busy.append((conn, lo, hi))
+                part = {k: v[lo:hi] for k, v in arrays.items()}
+                conn.send(("render", frames.name, frames.capacity, int(lo), part))
+                busy.append(conn)
         errors = []
-        for conn, lo, hi in busy:
+        for conn in busy:
             try:
                 kind, msg = conn.recv()
             except EOFError:
@@ -305,15 +435,14 @@ class CameraRenderer:
                 raise RuntimeError("render: a worker process died") from None
             if kind == "error":
                 errors.append(msg)
-                continue
-            conn.recv_bytes_into(_bytes_view(rgb[lo:hi]))
-            if dep is not None:
-                conn.recv_bytes_into(_bytes_view(dep[lo:hi]))
         if errors:
             raise RuntimeError(f"render worker failed:\n{errors[0]}")
+        rgb[:] = frames.rgb[:n]
+        if dep is not None:
+            dep[:] = frames.depth[:n]
 
     def close(self) -> None:
-        """Free the GL context(s) and stop the workers."""
+        """Free the GL context(s), stop the workers and free the shared frames."""
         if self._maker is not None:
             self._maker.close()
             self._maker = None
@@ -328,6 +457,9 @@ class CameraRenderer:
             if proc.is_alive():
                 proc.terminate()
         self._conns, self._procs = [], []
+        if self._frames is not None:
+            self._frames.close(unlink=True)
+            self._frames = None
 
     def __enter__(self):
         return self
@@ -345,15 +477,15 @@ class CameraRenderer:
 class HandCameraRenderer(CameraRenderer):
     """The student's eye-in-hand view (camera ``hand_camera``, 80 deg), 64x64 by default."""
 
-    def __init__(self, env, width=64, height=64, depth=False, workers=1):
-        super().__init__(env, HAND_CAMERA, width, height, depth, workers)
+    def __init__(self, env, width=64, height=64, depth=False, workers=1, tiles=DEFAULT_TILES):
+        super().__init__(env, HAND_CAMERA, width, height, depth, workers, tiles)
 
 
 class TrackingRenderer(CameraRenderer):
     """The third-person view that follows the base (camera ``track``), for videos."""
 
-    def __init__(self, env, width=640, height=480, depth=False, workers=1):
-        super().__init__(env, TRACK_CAMERA, width, height, depth, workers)
+    def __init__(self, env, width=640, height=480, depth=False, workers=1, tiles=DEFAULT_TILES):
+        super().__init__(env, TRACK_CAMERA, width, height, depth, workers, tiles)
 
 
 def compose_frame(main: np.ndarray, inset: np.ndarray, lines: list[str]) -> np.ndarray:

@@ -2,7 +2,8 @@
 
 Also prints C MuJoCo's single-thread physics steps/s of the same model beside it.
 Each figure times the third call of a jitted ``lax.scan`` over ``--steps`` control
-steps (the first two compile), with actions near the home pose plus noise.
+steps, with actions near the home pose plus noise. All cases are compiled first,
+concurrently on a thread pool, then timed one at a time.
 
   python scripts/bench_env.py --num-envs 1 64 1024 8192 --steps 100
 """
@@ -11,7 +12,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import jax
 import jax.numpy as jnp
@@ -21,28 +24,40 @@ import numpy as np
 import pentapede
 
 
-def bench_mjx(env, num_envs: int, steps: int, repeats: int = 3) -> float:
-    """Env (control) steps/s of the VecEnv step at ``num_envs``."""
-    vec = pentapede.VecEnv(env, num_envs)
-    home = jnp.asarray(env.mj_model.keyframe("home").ctrl) / env._action_scale
+class MjxRun:
+    """One (model, N) case: its batch, its jitted rollout of ``steps`` env-steps, its timing."""
 
-    @jax.jit
-    def run(state, key):
-        def body(s, k):
-            a = home + 0.3 * jax.random.normal(k, (num_envs, env.action_size))
-            return vec.step(s, a), None
+    def __init__(self, env, num_envs: int, steps: int):
+        self.env, self.num_envs, self.steps = env, num_envs, steps
+        vec = pentapede.VecEnv(env, num_envs)
+        home = jnp.asarray(env.mj_model.keyframe("home").ctrl) / env._action_scale
 
-        state, _ = jax.lax.scan(body, state, jax.random.split(key, steps))
-        return state
+        def run(state, key):
+            def body(s, k):
+                a = home + 0.3 * jax.random.normal(k, (num_envs, env.action_size))
+                return vec.step(s, a), None
 
-    state = vec.reset(jax.random.PRNGKey(0))
-    times = []
-    for i in range(repeats):
-        t0 = time.perf_counter()
-        state = run(state, jax.random.PRNGKey(i + 1))
-        jax.block_until_ready(state.data.qpos)
-        times.append(time.perf_counter() - t0)
-    return num_envs * steps / times[-1]
+            state, _ = jax.lax.scan(body, state, jax.random.split(key, steps))
+            return state
+
+        # Strong types: the rollout fed its own output then matches the compiled signature.
+        state = jax.jit(vec.reset)(jax.random.PRNGKey(0))
+        self.state = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)), state)
+        self.lowered = jax.jit(run).lower(self.state, jax.random.PRNGKey(1))
+        self.compiled = None
+
+    def compile(self) -> MjxRun:
+        self.compiled = self.lowered.compile()
+        return self
+
+    def env_steps_per_s(self, repeats: int = 3) -> float:
+        """Env (control) steps/s of the last of ``repeats`` timed calls."""
+        for i in range(repeats):
+            t0 = time.perf_counter()
+            self.state = self.compiled(self.state, jax.random.PRNGKey(i + 1))
+            jax.block_until_ready(self.state.data.qpos)
+            elapsed = time.perf_counter() - t0
+        return self.num_envs * self.steps / elapsed
 
 
 def bench_c_mujoco(env, seconds: float = 3.0) -> float:
@@ -71,13 +86,21 @@ def main():
 
     device = jax.devices()[0]
     print(f"device: {device.device_kind} ({jax.default_backend()}), jax {jax.__version__}")
+    # Trace every case, compile them all at once on a thread pool (XLA compiles with the
+    # GIL released), then time them one after the other.
+    envs = {obstacles: pentapede.make_env(obstacles=obstacles) for obstacles in (True, False)}
+    cases = [MjxRun(envs[o], n, args.steps) for o in envs for n in args.num_envs]
+    t0 = time.perf_counter()
+    with ThreadPoolExecutor(max_workers=min(len(cases), os.cpu_count() or 1)) as pool:
+        list(pool.map(MjxRun.compile, cases))
+    print(f"compiled {len(cases)} cases in {time.perf_counter() - t0:.0f} s")
     rows = []
-    for obstacles in (True, False):
-        env = pentapede.make_env(obstacles=obstacles)
+    for obstacles, env in envs.items():
         c_rate = bench_c_mujoco(env)
         print(f"obstacles={obstacles}: C MuJoCo 1 thread: {c_rate:,.0f} physics steps/s")
-        for n in args.num_envs:
-            rate = bench_mjx(env, n, args.steps)
+        for case in (c for c in cases if c.env is env):
+            rate = case.env_steps_per_s()
+            n = case.num_envs
             row = {
                 "obstacles": obstacles,
                 "num_envs": n,
@@ -91,6 +114,7 @@ def main():
                 f"{rate * env.substeps:12,.0f} physics steps/s",
                 flush=True,
             )
+            case.state = None  # free the batch before the next, larger one runs
     if args.json:
         with open(args.json, "w") as f:
             json.dump(

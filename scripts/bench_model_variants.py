@@ -64,10 +64,16 @@ VARIANTS = {
     "e": ("a without trees", dict(lean=False, limits=True, iterations=2, trees=False)),
     "f": ("d without trees", dict(lean=True, limits=False, iterations=1, trees=False)),
     "g": ("c without trees", dict(lean=True, limits=False, iterations=2, trees=False)),
+    "h": (
+        "c, trees vs a base capsule, not the box",
+        dict(lean=True, limits=False, iterations=2, trees=True, base_capsule=True),
+    ),
 }
 
 
-def build_variant(lean: bool, limits: bool, iterations: int, trees: bool) -> mujoco.MjModel:
+def build_variant(
+    lean: bool, limits: bool, iterations: int, trees: bool, base_capsule: bool = False
+) -> mujoco.MjModel:
     """The shipped model with these settings applied (each one set, whatever the XML has)."""
     spec = mujoco.MjSpec.from_file(str(pm.MODEL_PATH))
 
@@ -95,8 +101,26 @@ def build_variant(lean: bool, limits: bool, iterations: int, trees: bool) -> muj
     )
     for p in tree_pairs:
         spec.delete(p)
+    # The base against the trees: its box (MJX's general convex collider for capsule-box)
+    # or a capsule along x around it (capsule-capsule, closed form).
+    proxy = pm.BASE_TREE_GEOM
+    if base_capsule and not any(g.name == proxy for g in spec.geoms):
+        box = spec.geom(pm.BASE_GEOM)
+        half_x, radius = box.size[0] - box.size[1], box.size[1]
+        spec.body("base").add_geom(
+            name=proxy,
+            type=mujoco.mjtGeom.mjGEOM_CAPSULE,
+            fromto=[-half_x, 0, 0, half_x, 0, 0],
+            size=[radius, 0, 0],
+            contype=0,
+            conaffinity=0,
+            density=0,
+            group=3,
+            rgba=[0, 0, 0, 0],
+        )
+    base = proxy if base_capsule else pm.BASE_GEOM
     if trees:
-        robot = [pm.BASE_GEOM, *pm.SHANK_GEOMS] + ([] if lean else [*pm.FOOT_GEOMS])
+        robot = [base, *pm.SHANK_GEOMS] + ([] if lean else [*pm.FOOT_GEOMS])
         for tree in pm.TREE_BODIES:
             for g in robot:
                 spec.add_pair(name=f"{tree}/{g}", geomname1=tree, geomname2=g, **params)

@@ -3,7 +3,8 @@
   python scripts/bench_render.py                       # all cores, batch 256
   python scripts/bench_render.py --num-envs 4096 --steps 10 --workers 16   # a GPU host
 
-For each image size and worker count it reports:
+For each image size, worker count and tiling (1 frame per readback, the old way, beside
+the default of up to 1024 frames drawn as tiles of one buffer per readback) it reports:
   render frames/s   frames drawn per second from a fixed batch of states
   pixels steps/s    env steps per second of a rollout that renders every step (the
                     next jitted step is dispatched before the current frames are drawn)
@@ -20,7 +21,7 @@ import time
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    from pentapede.render import default_workers
+    from pentapede.render import DEFAULT_TILES, default_workers
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--num-envs", type=int, default=256, help="batch size B (default 256)")
@@ -32,6 +33,12 @@ def parse_args(argv=None) -> argparse.Namespace:
         help="render processes for the multi-worker rows (default: all cores)",
     )
     p.add_argument("--sizes", default="64,128", help="square image sizes, px (default 64,128)")
+    p.add_argument(
+        "--tiles",
+        type=int,
+        default=DEFAULT_TILES,
+        help=f"frames per readback of the tiled rows (default {DEFAULT_TILES})",
+    )
     p.add_argument("--no-obstacles", action="store_true", help="bench without the trees")
     p.add_argument(
         "--render-only",
@@ -95,13 +102,18 @@ def main(argv=None) -> int:
     sizes = [int(s) for s in args.sizes.split(",")]
     worker_counts = sorted({1, max(1, args.workers)})
     header = (
-        f"{'size':>7} {'workers':>7} {'render frames/s':>15} {'pixels steps/s':>14} {'ratio':>6}"
+        f"{'size':>7} {'workers':>7} {'tiles':>5} {'render frames/s':>15} {'pixels steps/s':>14} "
+        f"{'ratio':>6}"
     )
     print(header)
     print("-" * len(header))
+    gl_names: set[str] = set()
     for size in sizes:
-        for workers in worker_counts:
-            with HandCameraRenderer(env, size, size, workers=workers) as renderer:
+        for workers, tiles in [(w, t) for w in worker_counts for t in sorted({1, args.tiles})]:
+            with HandCameraRenderer(env, size, size, workers=workers, tiles=tiles) as renderer:
+                if not gl_names:
+                    gl_names.update(renderer.gl_renderers)
+                    print(f"GL_RENDERER: {', '.join(sorted(gl_names))}")
                 renderer.render(state)  # warm: first frame allocates buffers
                 t_render = _timed(lambda r=renderer: r.render(state), steps)
                 render_rate = n * steps / t_render
@@ -117,7 +129,7 @@ def main(argv=None) -> int:
                     t_pix = _timed(pixels, steps, sync)
             ratio = t_pix / t_state
             print(
-                f"{size:>4}x{size:<3}{workers:>7} {render_rate:>15,.0f} "
+                f"{size:>4}x{size:<3}{workers:>7} {tiles:>5} {render_rate:>15,.0f} "
                 f"{n * steps / t_pix:>14,.0f} {ratio:>6.2f}",
                 flush=True,
             )

@@ -3,7 +3,7 @@
 Public API:
   networks.NetworkConfig, networks.make_apply_fn     the network and its inference function
   train.distill(dataset_dir, out_dir, ...)            behaviour cloning + DAgger rounds
-  load_student(dir) -> StudentPolicy                  .act(images, state), .predict_ball(images)
+  load_student(dir) -> StudentPolicy                  .act(images, state), .predict_ball(...)
   export.export_onnx(student, path)                   the inference function as ONNX
   collect / dataset                                   the image dataset (teacher-driven)
 

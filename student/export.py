@@ -112,7 +112,8 @@ def build_model(
     clip = np.float32(config.state_clip)
     s = g.op("Clip", [s, g.const("clip_lo", np.array(-clip)), g.const("clip_hi", np.array(clip))])
 
-    y = g.op("Concat", [latent, s], axis=1)
+    joint = g.op("Concat", [latent, s], axis=1)
+    y = joint
     for i in range(len(config.policy_hidden)):
         y = _activation(g, _dense(g, y, p[f"policy_{i}"], f"policy_{i}"), config.activation)
     g.nodes.append(
@@ -127,7 +128,7 @@ def build_model(
         )
     )
 
-    a = latent
+    a = joint  # the aux head reads [latent, normalised state] too
     if config.aux_hidden > 0:
         a = _activation(g, _dense(g, a, p["aux_0"], "aux_0"), config.activation)
     aux = _dense(g, a, p["aux_out"], "aux_out")

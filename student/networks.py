@@ -162,7 +162,7 @@ class StudentNetwork(nn.Module):
 
     def __call__(self, image: jax.Array, state: jax.Array) -> tuple[jax.Array, jax.Array]:
         latent = self.encoder(image)
-        return self.policy(latent, state), self.aux(latent)
+        return self.policy(latent, state), self.aux(latent, state)
 
     def policy(self, latent: jax.Array, state: jax.Array) -> jax.Array:
         act = ACTIVATIONS[self.config.activation]
@@ -171,16 +171,18 @@ class StudentNetwork(nn.Module):
             x = act(layer(x))
         return self.policy_out(x)
 
-    def aux(self, latent: jax.Array) -> jax.Array:
-        """Raw aux outputs [B, 7]: alpha logit, then the 6 displacements (m)."""
+    def aux(self, latent: jax.Array, state: jax.Array) -> jax.Array:
+        """Raw aux outputs [B, 7]: alpha logit, then the 6 displacements (m).
+
+        The ball comes from the image alone, but the displacements are in the base frame,
+        and where the camera points relative to the base is the arm's joint angles: the
+        head reads them from the state, as the policy MLP does.
+        """
         act = ACTIVATIONS[self.config.activation]
-        x = latent
+        x = jnp.concatenate([latent, state], axis=-1)
         for layer in self.aux_layers:
             x = act(layer(x))
         return self.aux_out(x)
-
-    def encode(self, image: jax.Array) -> jax.Array:
-        return self.encoder(image)
 
 
 def init_params(config: NetworkConfig, key: jax.Array) -> Any:
@@ -234,6 +236,8 @@ def describe(config: NetworkConfig, params: Any) -> str:
         f"-> {config.action_size}"
     )
     aux = f"{config.aux_hidden} -> " if config.aux_hidden else ""
-    lines.append(f"aux head latent -> {aux}{BALL_SIZE} (alpha logit, ball-camera, ball-base)")
+    lines.append(
+        f"aux head [latent + state] -> {aux}{BALL_SIZE} (alpha logit, ball-camera, ball-base)"
+    )
     lines.append(f"parameters: {param_count(params):,}")
     return "\n".join(lines)

@@ -89,7 +89,7 @@ def _check_image_shape(config: networks.NetworkConfig, shape: tuple, where: str)
 
 @dataclasses.dataclass(frozen=True)
 class StudentPolicy:
-    """A loaded student: ``act(images, state) -> action [B, 18]``, ``predict_ball(images)``.
+    """A loaded student: ``act(images, state) -> action [B, 18]``, ``predict_ball(images, state)``.
 
     ``images`` uint8 [B, H, W, 3k] (k = frame_stack stacked frames, oldest first; see
     ``FrameStacker``), ``state`` obs["state"] [B, 93]. The ball values are the alpha
@@ -104,14 +104,7 @@ class StudentPolicy:
 
     def __post_init__(self):
         apply = networks.make_apply_fn(self.network)
-        net = networks.StudentNetwork(self.network)
-
-        def ball(params, images):
-            latent = net.apply(params, networks.image_to_float(images), method="encode")
-            return networks.ball_from_aux(net.apply(params, latent, method="aux"))
-
         object.__setattr__(self, "_infer", jax.jit(apply))
-        object.__setattr__(self, "_ball", jax.jit(ball))
 
     @property
     def env_overrides(self) -> dict:
@@ -125,9 +118,9 @@ class StudentPolicy:
     def act(self, images, state) -> jax.Array:
         return self.infer(images, state)[0]
 
-    def predict_ball(self, images) -> jax.Array:
-        _check_image_shape(self.network, np.shape(images), "student.predict_ball")
-        return self._ball(self.params, jnp.asarray(images))
+    def predict_ball(self, images, state) -> jax.Array:
+        """The aux head's ball values [B, 7] (alpha probability, ball - camera, ball - base)."""
+        return self.infer(images, state)[1]
 
     def _check(self, images, state) -> None:
         _check_image_shape(self.network, np.shape(images), "student.act")

@@ -133,7 +133,7 @@ def test_tree_and_ball_geometry(model):
 def test_contacts_are_only_the_listed_pairs(model):
     m = model
     assert not m.geom_contype.any() and not m.geom_conaffinity.any()
-    robot = {pm.BASE_GEOM, *pm.SHANK_GEOMS}  # the shanks contain the feet
+    robot = {pm.BASE_TREE_GEOM, *pm.SHANK_GEOMS}  # the shanks contain the feet
     expected = {
         frozenset((pm.FLOOR_GEOM, g)) for g in (pm.BASE_GEOM, *pm.FOOT_GEOMS, *pm.THIGH_GEOMS)
     }
@@ -208,7 +208,7 @@ def test_tree_contacts_detected_in_mjx(model):
             assert not touching.any()
             continue
         assert touching.any(), name
-        expected = pm.BASE_GEOM if name.startswith("base") else f"{name[:2]}_shank"
+        expected = pm.BASE_TREE_GEOM if name.startswith("base") else f"{name[:2]}_shank"
         assert expected in others, (name, others)
 
 

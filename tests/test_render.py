@@ -239,6 +239,12 @@ def test_alpha_agrees_with_red_pixels_with_occlusion(forest_setup):
     assert n_in >= 5 and n_out >= 3 and n_hidden >= 5, (n_in, n_out, n_hidden)
 
 
+def _same_frames(a: np.ndarray, b: np.ndarray) -> None:
+    """Frames equal but for rasterisation ties at edges (a tile's place can flip a pixel)."""
+    assert a.shape == b.shape and a.dtype == b.dtype
+    assert np.mean(a != b) < 1e-3, np.mean(a != b)
+
+
 def test_batch_depth_and_workers_match(clear_env, clear_setup):
     """A batched State renders like the arrays; depth is finite; 2 workers give the same frames."""
     poser, renderer = clear_setup
@@ -246,12 +252,35 @@ def test_batch_depth_and_workers_match(clear_env, clear_setup):
     frames = renderer.render(state)
     assert frames.shape == (3, SIZE, SIZE, 3) and frames.dtype == np.uint8
     single = renderer.render(jax.tree.map(lambda x: x[1], state))
-    np.testing.assert_array_equal(single, frames[1])
+    _same_frames(single, frames[1])
     with render.HandCameraRenderer(clear_env, SIZE, SIZE, depth=True, workers=2) as pool:
+        assert len(pool.gl_renderers) == 2
         rgb, depth = pool.render(state)
-    np.testing.assert_array_equal(rgb, frames)
+        rgb_again, depth_again = pool.render(jax.tree.map(lambda x: x[:2], state))
+    _same_frames(rgb, frames)
+    _same_frames(rgb_again, frames[:2])
     assert depth.shape == (3, SIZE, SIZE) and depth.dtype == np.float32
     assert np.isfinite(depth).all() and (depth > 0).all()
+    np.testing.assert_array_equal(depth_again, depth[:2])
+
+
+def test_tiles_match_frame_by_frame(clear_env):
+    """Frames drawn as tiles of one buffer (several buffer-fulls, the last one partial) equal
+    frames drawn and read one at a time, in the same order; so does depth."""
+    state = jax.vmap(clear_env.reset)(jax.random.split(jax.random.PRNGKey(3), 11))
+    arrays = render.state_arrays(state)
+    arrays["qpos"][:, -6:] += np.random.default_rng(0).normal(0.0, 0.6, (11, 6))  # arm joints
+    with (
+        render.HandCameraRenderer(clear_env, SIZE, SIZE, depth=True, tiles=1) as one,
+        render.HandCameraRenderer(clear_env, SIZE, SIZE, depth=True, tiles=4) as tiled,
+    ):
+        assert (tiled._maker.rows, tiled._maker.cols) == (1, 4)
+        rgb_one, depth_one = one.render_arrays(**arrays)
+        rgb_tiled, depth_tiled = tiled.render_arrays(**arrays)
+    assert len({frame.tobytes() for frame in rgb_one}) == 11  # the frames differ
+    _same_frames(rgb_tiled, rgb_one)
+    close = np.isclose(depth_tiled, depth_one, rtol=1e-3)
+    assert close.mean() > 0.99, close.mean()
 
 
 def test_tracking_renderer_shares_code(clear_env):

@@ -145,7 +145,9 @@ def test_checkpoint_round_trip(tmp_path):
     action, ball = student.infer(inputs["image"], inputs["state"])
     np.testing.assert_allclose(action, want_action, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(ball, want_ball, rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(student.predict_ball(inputs["image"]), want_ball, atol=1e-6)
+    np.testing.assert_allclose(
+        student.predict_ball(inputs["image"], inputs["state"]), want_ball, atol=1e-6
+    )
     assert student.env_overrides == {"obstacles": False}
 
 
@@ -172,7 +174,10 @@ def test_checkpoint_mismatch_and_corruption(tmp_path):
     config["network"]["latent_size"] = 32
     raw["config"] = json.dumps(config)
     (tmp_path / policy.CHECKPOINT).write_bytes(flax.serialization.msgpack_serialize(raw))
-    with pytest.raises(policy.StudentMismatchError, match=r"the network config needs \(32, 64\)"):
+    with pytest.raises(
+        policy.StudentMismatchError,
+        match=r"has shape \(\d+, 64\), the network config needs \(\d+, 64\)",
+    ):
         policy.load_student(tmp_path)
 
     (tmp_path / policy.CHECKPOINT).write_bytes(b"\x00garbage")

@@ -4,13 +4,17 @@ python scripts/train_teacher.py --preset smoke --out runs/smoke
 python scripts/train_teacher.py --preset fast --out runs/fast env.obstacles=false
 python scripts/train_teacher.py --resume runs/fast --max-minutes 9     # one <10 min chunk
 python scripts/train_teacher.py --preset fast --init-from runs/stationary --out runs/moving
+python scripts/train_teacher.py --preset fast --out runs/fast \
+    --coordinator host0:1234 --num-processes 2 --process-id I   # on each host I (MULTI_GPU.md)
 """
 
 import argparse
 import sys
 from pathlib import Path
 
-from teacher import checkpoint, config, trainer
+import jax
+
+from teacher import checkpoint, config, distributed, trainer
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -23,6 +27,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-minutes", type=float, help="stop with a checkpoint before M minutes")
     ap.add_argument("--max-iterations", type=int, help="stop with a checkpoint after N iterations")
     ap.add_argument("--print-config", action="store_true", help="print the resolved config, exit")
+    distributed.add_flags(ap)
     args = ap.parse_args(argv)
 
     try:
@@ -41,7 +46,15 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if out is None:
             ap.error("--out DIR is needed (or --resume DIR)")
-        print(f"run directory {out}; preset {cfg.preset}; {config.iterations(cfg)} iterations")
+        try:
+            distributed.initialize(
+                args.coordinator, args.num_processes, args.process_id, args.auto_distributed
+            )
+        except ValueError as e:
+            ap.error(str(e))
+        main_process = distributed.is_main()  # the only one that prints progress
+        if main_process:
+            print(f"run directory {out}; preset {cfg.preset}; {config.iterations(cfg)} iterations")
         result = trainer.train(
             cfg,
             out,
@@ -49,15 +62,21 @@ def main(argv: list[str] | None = None) -> int:
             init_from=args.init_from,
             max_minutes=args.max_minutes,
             max_iterations=args.max_iterations,
+            log_fn=print if main_process else None,
         )
     except (config.ConfigError, checkpoint.CheckpointError, trainer.TrainingDiverged) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
     c = result.counters
     state = "stopped early (resume with --resume)" if result.stopped_early else "finished"
-    print(
-        f"{state} at iteration {c['iteration']}, {c['env_steps']:,} env steps; checkpoint in {out}"
-    )
+    if main_process:
+        print(
+            f"{state} at iteration {c['iteration']}, {c['env_steps']:,} env steps; "
+            f"checkpoint in {out}"
+        )
+    if jax.process_count() > 1:
+        params = distributed.digest(result.training_state.params)
+        print(f"process {jax.process_index()}/{jax.process_count()}: params digest {params}")
     return 0
 
 

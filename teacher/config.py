@@ -82,7 +82,7 @@ class PPOConfig:
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
     num_envs: int = 2048
-    """Parallel environments over all devices."""
+    """Parallel environments over all devices of all processes (num_envs / D per device)."""
     horizon: int = 24
     """Policy steps per env per iteration (rollout length)."""
     total_steps: int = 100_000_000
@@ -111,7 +111,7 @@ class TrainConfig:
     eval_steps: int = 500
     """Policy steps per evaluation, from fresh resets of train.num_envs envs."""
     num_devices: int = 0
-    """Data-parallel devices (0 = all of jax.local_devices())."""
+    """Data-parallel devices (0 = all of jax.devices(); a subset only in a single process)."""
 
 
 @dataclasses.dataclass(frozen=True)

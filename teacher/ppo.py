@@ -1,8 +1,9 @@
 """The PPO training iteration: rollout, GAE, epochs x minibatches, as one jitted,
 buffer-donating, data-parallel function.
 
-Data parallelism: `shard_map` over a 1-D mesh of local devices (axis "d"). The env
-state is split along its batch axis (each device steps num_envs / D envs); params,
+Data parallelism: `shard_map` over a 1-D mesh of devices (axis "d"), those of every
+process in a multi-process run (teacher/distributed.py). The env state is split along
+its batch axis (each device steps num_envs / D envs, D over all processes); params,
 optimiser state, normalisers, the adaptive lr and the key are replicated. Gradients,
 KL, normaliser moments and metrics are averaged across devices with `lax.pmean`/`psum`,
 so every device applies the same update. With one device this is plain PPO.
@@ -16,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 from flax import struct
-from jax.sharding import Mesh
+from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from teacher import acting
@@ -119,16 +120,21 @@ def init_training_state(cfg: Config, spec: EnvSpec, key: jax.Array) -> TrainingS
 
 
 def make_mesh(num_devices: int) -> Mesh:
-    devices = jax.local_devices()
+    """The first `num_devices` of jax.devices(); with several processes, all of them."""
+    devices = jax.devices()
     if num_devices > len(devices):
-        raise ValueError(f"train.num_devices={num_devices} but only {len(devices)} are local")
+        raise ValueError(f"train.num_devices={num_devices} but only {len(devices)} are visible")
+    if jax.process_count() > 1 and num_devices != len(devices):
+        raise ValueError(
+            f"train.num_devices={num_devices}: with {jax.process_count()} processes all "
+            f"{len(devices)} devices take part (leave it at 0; restrict with CUDA_VISIBLE_DEVICES)"
+        )
     return Mesh(np.asarray(devices[:num_devices]), (AXIS,))
 
 
 def replicate(tree: Any, mesh: Mesh) -> Any:
     """Put a host/device pytree on every device of `mesh` (the epoch's input layout)."""
-    sharding = jax.sharding.NamedSharding(mesh, P())
-    return jax.device_put(_strong(tree), sharding)
+    return jax.device_put(_strong(tree), NamedSharding(mesh, P()))
 
 
 def _strong(tree: Any) -> Any:
@@ -144,8 +150,15 @@ def make_reset_fn(vec: Any, mesh: Mesh) -> Callable[[jax.Array], Any]:
         return _strong(vec.reset(key))
 
     return jax.jit(
-        jax.shard_map(reset, mesh=mesh, in_specs=P(), out_specs=P(AXIS), check_vma=False)
+        jax.shard_map(reset, mesh=mesh, in_specs=P(), out_specs=P(AXIS), check_vma=False),
+        out_shardings=env_sharding(mesh),
     )
+
+
+def env_sharding(mesh: Mesh) -> NamedSharding:
+    """The env state's layout, pinned on every output: left to itself XLA replicates the
+    empty [B, 0] leaves, so a resumed state (placed with this) would compile anew."""
+    return NamedSharding(mesh, P(AXIS))
 
 
 def _global_mean(x: jax.Array) -> jax.Array:
@@ -343,4 +356,7 @@ def make_training_epoch(
         out_specs=(P(), P(AXIS), P()),
         check_vma=False,  # env outputs mix device-varying and constant leaves
     )
-    return jax.jit(sharded, donate_argnums=(0, 1))
+    replicated = NamedSharding(mesh, P())
+    return jax.jit(
+        sharded, donate_argnums=(0, 1), out_shardings=(replicated, env_sharding(mesh), replicated)
+    )

@@ -9,6 +9,10 @@ iteration, so no key is used twice and a resumed run draws the same numbers.
 Resume exactness: the checkpoint holds the whole TrainingState and the VecEnv state
 itself (env_state.msgpack), so "2 iterations, resume, 2 more" runs the same computation
 as "4 in one go" from the same arrays.
+
+Several processes (teacher/distributed.py) run this loop in step: each reads the
+checkpoint it resumes from, only process 0 writes files, and decisions taken from a
+local clock (the wall-clock budget) are process 0's.
 """
 
 import dataclasses
@@ -21,10 +25,9 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.sharding import NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from teacher import acting, checkpoint, ppo, report
+from teacher import acting, checkpoint, distributed, ppo, report
 from teacher import config as config_lib
 from teacher.schedules import mixing_beta
 
@@ -211,7 +214,7 @@ def train(
     default_env, default_vec = _default_env_fns() if make_env_fn is None else (None, None)
     make_env_fn = make_env_fn or default_env
     make_vec_fn = make_vec_fn or default_vec
-    num_dev = cfg.train.num_devices or len(jax.local_devices())
+    num_dev = cfg.train.num_devices or len(jax.devices())
     config_lib.validate(cfg, num_dev)
     mesh = ppo.make_mesh(num_dev)
     out = Path(out_dir) if out_dir is not None else None
@@ -242,7 +245,7 @@ def train(
         shapes = jax.eval_shape(phase.reset_fn, _env_key(cfg, phase.number))
         try:
             host_env = checkpoint.load_env_state(out, shapes, counters["iteration"])
-            env_state = jax.device_put(host_env, NamedSharding(mesh, P(ppo.AXIS)))
+            env_state = distributed.put(host_env, ppo.env_sharding(mesh))
         except checkpoint.CheckpointError as e:
             if isinstance(e, checkpoint.CheckpointMismatchError):
                 raise
@@ -250,7 +253,8 @@ def train(
                 log_fn(f"warning: {e}; envs restart (this resume is not exact)")
             key = jax.random.fold_in(_env_key(cfg, phase.number), counters["iteration"])
             env_state = phase.reset_fn(key)
-        checkpoint.truncate_metrics(out, counters["iteration"])
+        if distributed.is_main():
+            checkpoint.truncate_metrics(out, counters["iteration"])
     else:
         ts = template
         if init_from is not None:
@@ -261,7 +265,7 @@ def train(
                 params=loaded.params, obs_stats=loaded.obs_stats, value_stats=loaded.value_stats
             )
         env_state = phase.reset_fn(_env_key(cfg, phase.number))
-        if out is not None:
+        if out is not None and distributed.is_main():
             out.mkdir(parents=True, exist_ok=True)
             (out / checkpoint.METRICS).unlink(missing_ok=True)
     ts = ppo.replicate(ts, mesh)
@@ -281,11 +285,13 @@ def train(
         t0 = time.monotonic()
         mode = cfg.train.save_env_state
         keep_env = mode == "always" or (mode == "final" and final)
-        env_dev = env_dev if keep_env else None
-        checkpoint.save_checkpoint(out, cfg, ts_dev, counters, phase.meta, env_dev)
+        # gathering the env state is a collective: every process takes part, 0 writes
+        env_host = distributed.to_host(env_dev) if keep_env else None
+        if distributed.is_main():
+            checkpoint.save_checkpoint(out, cfg, ts_dev, counters, phase.meta, env_host)
+            report.plot_curves(out / checkpoint.METRICS, out / checkpoint.CURVES)
         if keep_env:
             last_env_it = counters["iteration"]
-        report.plot_curves(out / checkpoint.METRICS, out / checkpoint.CURVES)
         save_time = time.monotonic() - t0
         last_ckpt_it = counters["iteration"]
 
@@ -299,7 +305,7 @@ def train(
             # min over recent iterations: a compile (first call, phase switch) is no guide
             step_s = min(iter_times[-3:])
             projected = time.monotonic() - t_start + 1.5 * step_s + 2 * save_time + 5
-            if projected > 60 * max_minutes:
+            if distributed.from_main(projected > 60 * max_minutes):
                 stopped_early = True
                 break
         if phase.number == 1 and _phase1_done(cfg, counters):
@@ -350,7 +356,7 @@ def train(
             **metrics,
         }
         history.append(record)
-        if out is not None:
+        if out is not None and distributed.is_main():
             report.append_metrics(out / checkpoint.METRICS, record)
         if progress_fn is not None:
             progress_fn(counters["env_steps"], metrics)
@@ -366,7 +372,7 @@ def train(
                 final=last or (max_iterations is not None and calls >= max_iterations),
             )
 
-    if out is not None and (
+    if out is not None and distributed.from_main(
         counters["iteration"] != last_ckpt_it
         or not (out / checkpoint.CHECKPOINT).exists()
         or (cfg.train.save_env_state == "final" and last_env_it != counters["iteration"])

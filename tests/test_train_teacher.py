@@ -1,8 +1,10 @@
 """End-to-end teacher training on the real env (CPU, tiny sizes): exact resume, NaN
-safety, the 2-device data-parallel run, and the smoke preset's learning."""
+safety, the 2-device data-parallel run, two processes, and the smoke preset's learning."""
 
 import json
 import os
+import re
+import socket
 import subprocess
 import sys
 import textwrap
@@ -13,7 +15,7 @@ import jax
 import numpy as np
 import pytest
 
-from teacher import config, trainer
+from teacher import checkpoint, config, distributed, trainer
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -177,3 +179,74 @@ def test_smoke_preset_improves(tmp_path):
     last = np.mean([r["train/reward"] for r in records[-8:]])
     print(f"smoke: reward/step first {first:.4f} last {last:.4f}")
     assert last > 1.1 * first, (first, last)
+
+
+TWO_PROCESSES = textwrap.dedent(
+    """
+    import sys, jax
+    from jax.experimental import multihost_utils
+    from mujoco import mjx
+    sys.path[:0] = [{tests!r}, {scripts!r}]
+    import train_teacher
+    from test_train_teacher import TINY
+    from teacher import checkpoint, report
+
+    # MJX puts the model on jax.devices()[0], process 0's device; until pentapede/env.py
+    # passes device=jax.local_devices()[0] itself, give it this process's own device.
+    def local(put):
+        return lambda *args, device=None, **kw: put(*args, device or jax.local_devices()[0], **kw)
+    mjx.put_model, mjx.put_data = local(mjx.put_model), local(mjx.put_data)
+
+    pid = int(sys.argv[1])
+    if pid:
+        def no_writes(*args, **kwargs):
+            raise AssertionError("process 1 wrote a file")
+        checkpoint.atomic_write = report.append_metrics = report.plot_curves = no_writes
+    flags = ["--coordinator", {address!r}, "--num-processes", "2", "--process-id", str(pid)]
+    tiny = TINY + ["train.phase1_steps=0", "train.total_steps=64"]
+    assert train_teacher.main(["--out", {out!r}, "--max-iterations", "1", *flags, *tiny]) == 0
+    multihost_utils.sync_global_devices("checkpoint written")
+    assert train_teacher.main(["--resume", {out!r}, *flags]) == 0
+    """
+)
+
+
+def test_two_processes(tmp_path):
+    """Two processes of one CPU device each (jax.distributed, gloo collectives) share
+    one run directory: 1 iteration, then a resume for 1 more. Process 0 alone writes;
+    both end with the params the checkpoint holds."""
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        address = f"localhost:{s.getsockname()[1]}"
+    out = tmp_path / "run"
+    code = TWO_PROCESSES.format(
+        tests=str(REPO / "tests"), scripts=str(REPO / "scripts"), address=address, out=str(out)
+    )
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    env["JAX_PLATFORMS"] = "cpu"
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")])
+    paths = [tmp_path / f"process{pid}.log" for pid in (0, 1)]
+    procs = []
+    try:
+        for pid, path in enumerate(paths):
+            with open(path, "w") as log:
+                cmd = [sys.executable, "-c", code, str(pid)]
+                procs.append(subprocess.Popen(cmd, env=env, stdout=log, stderr=subprocess.STDOUT))
+        for p in procs:
+            p.wait(timeout=600)
+    finally:
+        for p in procs:
+            p.kill()  # a no-op for those that exited
+    logs = [path.read_text() for path in paths]
+    for p, log in zip(procs, logs, strict=True):
+        assert p.returncode == 0, log[-3000:]
+    digests = [
+        re.findall(rf"process {i}/2: params digest (\w+)", log) for i, log in enumerate(logs)
+    ]
+    assert len(digests[0]) == len(digests[1]) == 2, digests
+    assert digests[0] == digests[1], digests
+    saved = checkpoint.load_checkpoint(out)
+    assert saved.counters["iteration"] == 2
+    assert distributed.digest(saved.training_state["params"]) == digests[0][-1]
+    records = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    assert [r["iteration"] for r in records] == [1, 2]

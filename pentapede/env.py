@@ -73,7 +73,10 @@ class PentapedeEnv:
     def __init__(self, config: EnvConfig):
         self.config = config
         self.mj_model = model.load_model(obstacles=config.obstacles)
-        self.mjx_model = mjx.put_model(self.mj_model)
+        # This process's own device: in a multi-process run jax.devices()[0] (MJX's
+        # default) belongs to process 0.
+        self.device = jax.local_devices()[0]
+        self.mjx_model = mjx.put_model(self.mj_model, device=self.device)
         m = self.mj_model
 
         substeps = config.ctrl_dt / m.opt.timestep
@@ -130,7 +133,7 @@ class PentapedeEnv:
         data = mujoco.MjData(m)
         mujoco.mj_resetDataKeyframe(m, data, home.id)
         mujoco.mj_forward(m, data)
-        self._init_data = _strong(mjx.put_data(m, data))
+        self._init_data = _strong(mjx.put_data(m, data, device=self.device))
         self._parked_mocap = jnp.asarray(data.mocap_pos, dtype=jnp.float32)
         self._cos_half_fov = math.cos(math.radians(config.fov_deg) / 2)
         self._cos_max_tilt = math.cos(math.radians(config.max_tilt_deg))

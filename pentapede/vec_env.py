@@ -24,9 +24,21 @@ class VecEnv:
         self._reset = jax.vmap(env.reset)
         self._step = jax.vmap(env.step)
 
-    def reset(self, key: jax.Array) -> State:
-        """Batched first states, [num_envs, ...]."""
-        return self._reset(jax.random.split(key, self.num_envs))
+    def reset(self, key: jax.Array, stagger: bool = False) -> State:
+        """Batched first states, [num_envs, ...].
+
+        ``stagger``: each env's first episode starts at a uniformly drawn step of the
+        time limit (so it is cut short), as legged_gym does; otherwise every env of a
+        training batch truncates at the same step, every episode. Later episodes are
+        whole. Evaluation leaves it off.
+        """
+        state = self._reset(jax.random.split(key, self.num_envs))
+        if not stagger:
+            return state
+        limit = self.env.config.episode_steps
+        key_step = jax.random.fold_in(key, self.num_envs)
+        step = jax.random.randint(key_step, (self.num_envs,), 0, limit, dtype=jnp.int32)
+        return state.replace(info={**state.info, "step": step})
 
     def step(self, state: State, action: jax.Array) -> State:
         """Step every env with ``action`` [B, 18]; envs whose episode ended start a new one.

@@ -143,11 +143,12 @@ def _strong(tree: Any) -> Any:
 
 
 def make_reset_fn(vec: Any, mesh: Mesh) -> Callable[[jax.Array], Any]:
-    """jitted key -> env state [num_envs, ...], sharded over devices (each its own key)."""
+    """jitted key -> env state [num_envs, ...], sharded over devices (each its own key);
+    the first episodes' lengths are staggered (``VecEnv.reset``)."""
 
     def reset(key):
         key = jax.random.fold_in(key, jax.lax.axis_index(AXIS))
-        return _strong(vec.reset(key))
+        return _strong(vec.reset(key, stagger=True))
 
     return jax.jit(
         jax.shard_map(reset, mesh=mesh, in_specs=P(), out_specs=P(AXIS), check_vma=False),

@@ -270,6 +270,30 @@ def test_time_limit_is_truncation_not_termination(rollout):
         assert step[24, b] == 0 and step[25, b] == 1
 
 
+def test_staggered_reset_spreads_the_first_time_limits(env, env_fns):
+    """Training resets start each env's first episode at a random step; the episodes are
+    the same draws, only cut short, and such an env truncates at the time limit."""
+    vec = pentapede.VecEnv(env, 64)
+    key = jax.random.PRNGKey(5)
+    plain = jax.jit(vec.reset)(key)
+    staggered = jax.jit(lambda k: vec.reset(k, stagger=True))(key)
+    assert (np.asarray(plain.info["step"]) == 0).all()
+    steps = np.asarray(staggered.info["step"])
+    assert steps.min() >= 0 and steps.max() < EPISODE_STEPS
+    assert len(set(steps.tolist())) > EPISODE_STEPS // 2
+    np.testing.assert_array_equal(staggered.data.mocap_pos, plain.data.mocap_pos)
+
+    _, step = env_fns
+    b = int(np.argmax(steps))
+    state = jax.tree.map(lambda x: x[b], staggered)
+    home = jnp.asarray(env.mj_model.keyframe("home").ctrl) / env._action_scale
+    for _ in range(EPISODE_STEPS - 1 - int(steps[b])):
+        state = step(state, home)
+        assert not state.done
+    state = step(state, home)
+    assert state.done and state.info["truncation"] == 1
+
+
 def test_stationary_ball_stays_put(still_env):
     env, step = still_env
     state = env.reset(jax.random.PRNGKey(10))

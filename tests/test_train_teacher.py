@@ -185,17 +185,10 @@ TWO_PROCESSES = textwrap.dedent(
     """
     import sys, jax
     from jax.experimental import multihost_utils
-    from mujoco import mjx
     sys.path[:0] = [{tests!r}, {scripts!r}]
     import train_teacher
     from test_train_teacher import TINY
     from teacher import checkpoint, report
-
-    # MJX puts the model on jax.devices()[0], process 0's device; until pentapede/env.py
-    # passes device=jax.local_devices()[0] itself, give it this process's own device.
-    def local(put):
-        return lambda *args, device=None, **kw: put(*args, device or jax.local_devices()[0], **kw)
-    mjx.put_model, mjx.put_data = local(mjx.put_model), local(mjx.put_data)
 
     pid = int(sys.argv[1])
     if pid:

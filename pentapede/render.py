@@ -56,7 +56,16 @@ _COM_MODES = (
 
 
 def default_workers() -> int:
-    """The cores this process may use (``os.sched_getaffinity``), at least 1."""
+    """Render processes to use by default: 1 on a GPU host, else the cores this process may use.
+
+    On a GPU, contexts of several processes are time-sliced by the driver and queue
+    rather than overlap (docs/BENCHMARKS.md: 16 workers drew no faster than one);
+    on a CPU (llvmpipe) each worker adds a core.
+    """
+    from pentapede import gl
+
+    if gl.has_gpu_device():
+        return 1
     try:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # not Linux

@@ -15,13 +15,14 @@ The physics-only figure is the jitted ``VecEnv.step`` alone (zero actions).
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import sys
 import time
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    from pentapede.render import DEFAULT_TILES, default_workers
+    from pentapede.render import DEFAULT_TILES
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--num-envs", type=int, default=256, help="batch size B (default 256)")
@@ -29,7 +30,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument(
         "--workers",
         type=int,
-        default=default_workers(),
+        default=len(os.sched_getaffinity(0)),
         help="render processes for the multi-worker rows (default: all cores)",
     )
     p.add_argument("--sizes", default="64,128", help="square image sizes, px (default 64,128)")

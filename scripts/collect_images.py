@@ -31,7 +31,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--width", type=int, default=d.width)
     p.add_argument("--height", type=int, default=d.height)
     p.add_argument("--seed", type=int, default=d.seed)
-    p.add_argument("--workers", type=int, default=d.workers, help="render processes (0: all cores)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=d.workers,
+        help="render processes (0: 1 on a GPU host, all cores on a CPU)",
+    )
     p.add_argument(
         "--env",
         action="append",

@@ -37,7 +37,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--lr", type=float, help="Adam learning rate")
     p.add_argument("--no-augment", action="store_true", help="no image augmentation")
     p.add_argument("--seed", type=int)
-    p.add_argument("--workers", type=int, help="render processes for DAgger (0: all cores)")
+    p.add_argument(
+        "--workers",
+        type=int,
+        help="render processes for DAgger (0: 1 on a GPU host, all cores on a CPU)",
+    )
     p.add_argument(
         "overrides",
         nargs="*",

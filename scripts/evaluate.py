@@ -40,7 +40,10 @@ def main():
     parser.add_argument("--json", help="write the metrics here")
     parser.add_argument("--env", nargs="*", default=[], metavar="KEY=VALUE", help="env overrides")
     parser.add_argument(
-        "--workers", type=int, default=0, help="student only: render processes (0: all cores)"
+        "--workers",
+        type=int,
+        default=0,
+        help="student only: render processes (0: 1 on a GPU host, all cores on a CPU)",
     )
     args = parser.parse_args()
     if args.episodes < 1:

@@ -99,7 +99,7 @@ class DaggerConfig:
     train_steps: int = 5_000
     """Gradient steps on the aggregated data after each round."""
     workers: int = 0
-    """Render processes; 0 takes every core, 1 renders in-process."""
+    """Render processes; 0: ``pentapede.render.default_workers()``, 1 renders in-process."""
 
     def __post_init__(self):
         def need(ok, message):

@@ -34,6 +34,8 @@ import numpy as np
 NEAR_M, FAR_M = 0.01, 100.0  # clip planes, m
 MAX_BUFFER_PX = 2048  # the tiled offscreen buffer's largest side, px
 DEFAULT_TILES = 1024  # frames per readback by default (32 x 32 tiles at 64x64)
+# The workers' shared frames at most: /dev/shm is 64 MB in a default Docker container.
+SHARED_BYTES = 32 * 2**20
 
 HAND_CAMERA = "hand_camera"
 _WORKER_RUN_NAME = "__pentapede_render_worker__"
@@ -420,13 +422,25 @@ class CameraRenderer:
         return (rgb, dep) if self.depth else rgb
 
     def _render_pool(self, arrays, rgb, dep) -> None:
+        """Split the batch over the workers, in chunks that fit the shared block."""
         if not self._conns:
             raise RuntimeError("render: this renderer is closed")
         n = rgb.shape[0]
-        if self._frames is None or self._frames.capacity < n:
+        frame_bytes = self.height * self.width * (3 + (4 if self.depth else 0))
+        chunk = max(1, min(n, SHARED_BYTES // frame_bytes))
+        if self._frames is None or self._frames.capacity < chunk:
             if self._frames is not None:
                 self._frames.close(unlink=True)
-            self._frames = _SharedFrames(n, self.height, self.width, self.depth)
+            self._frames = _SharedFrames(chunk, self.height, self.width, self.depth)
+        for lo in range(0, n, chunk):
+            hi = min(n, lo + chunk)
+            self._render_chunk({k: v[lo:hi] for k, v in arrays.items()}, hi - lo)
+            rgb[lo:hi] = self._frames.rgb[: hi - lo]
+            if dep is not None:
+                dep[lo:hi] = self._frames.depth[: hi - lo]
+
+    def _render_chunk(self, arrays, n: int) -> None:
+        """Workers draw ``arrays`` ([n, ...]) into rows 0..n-1 of the shared frames."""
         frames = self._frames
         bounds = np.linspace(0, n, len(self._conns) + 1).astype(int)
         busy = []
@@ -446,9 +460,6 @@ class CameraRenderer:
                 errors.append(msg)
         if errors:
             raise RuntimeError(f"render worker failed:\n{errors[0]}")
-        rgb[:] = frames.rgb[:n]
-        if dep is not None:
-            dep[:] = frames.depth[:n]
 
     def close(self) -> None:
         """Free the GL context(s), stop the workers and free the shared frames."""

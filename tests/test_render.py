@@ -245,9 +245,11 @@ def _same_frames(a: np.ndarray, b: np.ndarray) -> None:
     assert np.mean(a != b) < 1e-3, np.mean(a != b)
 
 
-def test_batch_depth_and_workers_match(clear_env, clear_setup):
-    """A batched State renders like the arrays; depth is finite; 2 workers give the same frames."""
+def test_batch_depth_and_workers_match(clear_env, clear_setup, monkeypatch):
+    """A batched State renders like the arrays; depth is finite; 2 workers give the same
+    frames, also when the batch passes through the shared block in chunks."""
     poser, renderer = clear_setup
+    monkeypatch.setattr(render, "SHARED_BYTES", 2 * SIZE * SIZE * (3 + 4))  # 2 frames a chunk
     state = jax.vmap(clear_env.reset)(jax.random.split(jax.random.PRNGKey(0), 3))
     frames = renderer.render(state)
     assert frames.shape == (3, SIZE, SIZE, 3) and frames.dtype == np.uint8

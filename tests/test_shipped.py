@@ -1,0 +1,51 @@
+"""The checkpoints shipped in data/ load with the current code and drive the current env.
+
+A network or env change that the shipped teacher or student no longer fits fails here,
+not on a user's machine (the README's first command plays the shipped teacher).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+import teacher
+from student import policy as student_policy
+
+DATA = Path(__file__).resolve().parent.parent / "data"
+EVAL_KEYS = {"episodes", "return", "in_view", "xy_distance", "fall_rate", "tree_collision_rate"}
+
+
+def _eval(path: Path) -> dict:
+    metrics = json.loads(path.read_text())
+    assert EVAL_KEYS <= set(metrics), sorted(EVAL_KEYS - set(metrics))
+    return metrics
+
+
+def test_shipped_teacher_loads_and_acts():
+    policy = teacher.load_policy(DATA / "teacher")
+    env = policy.make_env()
+    policy.check_env(env)
+    state = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    obs = jax.tree.map(lambda x: x[None], state.obs)
+    action = np.asarray(policy.policy_fn(obs))
+    assert action.shape == (1, env.action_size) and np.isfinite(action).all()
+    assert _eval(DATA / "teacher" / "eval.json")["episodes"] == 256
+
+
+@pytest.mark.skipif(not (DATA / "student").is_dir(), reason="no student shipped")
+def test_shipped_student_loads_and_acts():
+    student = student_policy.load_student(DATA / "student")
+    env = student.make_env()
+    student.check_env(env)
+    h, w, c = student.network.image_shape
+    images = np.zeros((2, h, w, c), np.uint8)
+    state = np.zeros((2, student.network.state_size), np.float32)
+    action, ball = student.infer(images, state)
+    assert action.shape == (2, env.action_size) and ball.shape == (2, 7)
+    assert np.isfinite(np.asarray(action)).all()
+    _eval(DATA / "student" / "eval.json")

@@ -2,8 +2,8 @@
 
 Also prints C MuJoCo's single-thread physics steps/s of the same model beside it.
 Each figure times the third call of a jitted ``lax.scan`` over ``--steps`` control
-steps, with actions near the home pose plus noise. All cases are compiled first,
-concurrently on a thread pool, then timed one at a time.
+steps, with actions near the home pose plus noise. All cases are compiled first
+(each on a thread pool while the next one is traced), then timed one at a time.
 
   python scripts/bench_env.py --num-envs 1 64 1024 8192 --steps 100
 """
@@ -86,14 +86,17 @@ def main():
 
     device = jax.devices()[0]
     print(f"device: {device.device_kind} ({jax.default_backend()}), jax {jax.__version__}")
-    # Trace every case, compile them all at once on a thread pool (XLA compiles with the
-    # GIL released), then time them one after the other.
+    # Trace the cases one by one (Python, under the GIL) and hand each to a thread pool to
+    # compile while the next is traced (XLA compiles with the GIL released); then time
+    # them one after the other.
     envs = {obstacles: pentapede.make_env(obstacles=obstacles) for obstacles in (True, False)}
-    cases = [MjxRun(envs[o], n, args.steps) for o in envs for n in args.num_envs]
     t0 = time.perf_counter()
-    with ThreadPoolExecutor(max_workers=min(len(cases), os.cpu_count() or 1)) as pool:
-        list(pool.map(MjxRun.compile, cases))
-    print(f"compiled {len(cases)} cases in {time.perf_counter() - t0:.0f} s")
+    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+        jobs = [
+            pool.submit(MjxRun(envs[o], n, args.steps).compile) for o in envs for n in args.num_envs
+        ]
+        cases = [job.result() for job in jobs]
+    print(f"traced and compiled {len(cases)} cases in {time.perf_counter() - t0:.0f} s")
     rows = []
     for obstacles, env in envs.items():
         c_rate = bench_c_mujoco(env)

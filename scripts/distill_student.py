@@ -4,6 +4,8 @@
   python scripts/distill_student.py data/images --out runs/student --teacher runs/teacher \\
       --bc-steps 20000 --dagger-rounds 4 --dagger-envs 64 --dagger-steps 500 \\
       --dagger-train-steps 5000 --frame-stack 1
+  python scripts/distill_student.py data/images --out runs/student2 --teacher runs/teacher \\
+      --init-from runs/student --bc-steps 0 --dagger-rounds 4     # a later chunk
 
 DATASET is a directory written by scripts/collect_images.py. DAgger needs the teacher
 that labelled it (--teacher; checked against the dataset's teacher sha256) and runs
@@ -27,6 +29,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("dataset", help="image dataset directory (manifest.json + shards)")
     p.add_argument("--out", required=True, help="student directory to write")
     p.add_argument("--teacher", help="teacher run directory (needed for DAgger)")
+    p.add_argument(
+        "--init-from",
+        metavar="STUDENT_DIR",
+        help="start from this student's params (same network), e.g. more DAgger rounds in a "
+        "later chunk with --bc-steps 0",
+    )
     p.add_argument("--bc-steps", type=int, help="behaviour-cloning gradient steps")
     p.add_argument("--dagger-rounds", type=int, help="DAgger rounds after BC (0: BC only)")
     p.add_argument("--dagger-envs", type=int, help="envs the student drives per round")
@@ -124,6 +132,7 @@ def main(argv=None) -> int:
             dagger_cfg=dagger_cfg,
             teacher_dir=args.teacher,
             log_fn=lambda line: print(line, flush=True),
+            init_from=args.init_from,
         )
     except (dataset.DatasetError, train_lib.DistillError, CheckpointError) as err:
         print(f"distill_student: {_one_line(err)}", file=sys.stderr)

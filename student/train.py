@@ -553,9 +553,15 @@ def distill(
     teacher_dir: str | Path | None = None,
     log_fn: Callable[[str], None] | None = print,
     renderer=None,
+    init_from: str | Path | None = None,
 ) -> dict:
     """Behaviour cloning on ``dataset_dir``, then ``dagger_cfg.rounds`` DAgger rounds with the
     teacher in ``teacher_dir``; checkpoints in ``out_dir`` after BC and each round.
+
+    ``init_from``: a student directory whose params and state normaliser this run starts
+    from (its network must be this one), e.g. to go on with DAgger rounds in a later
+    chunk (``bc_steps=0``); the optimiser starts afresh and earlier DAgger data is not
+    carried over.
 
     Raises ``student.dataset.DatasetError`` (missing / empty / corrupt dataset) or
     ``DistillError`` / ``teacher.CheckpointError`` (teacher missing, mismatched).
@@ -587,6 +593,12 @@ def distill(
         env = teacher_policy.make_env(**env_overrides)
         teacher_policy.check_env(env)
         teacher_info = {"path": str(teacher_dir), "sha256": digest}
+    initial = policy.load_student(init_from) if init_from is not None else None
+    if initial is not None and initial.network != net_cfg:
+        raise DistillError(
+            f"--init-from {init_from}: its network {initial.network.to_dict()} is not this "
+            f"run's {net_cfg.to_dict()}"
+        )
     data = dataset_lib.load_dataset(dataset_dir)
     if env is None:
         import pentapede
@@ -603,8 +615,12 @@ def distill(
     metrics_path.write_text("")
     samples = Samples(data, net_cfg.frame_stack)
     train_rows, val_rows = split_episodes(data["episode"], train_cfg.val_fraction, train_cfg.seed)
-    normalizer = networks.make_normalizer(data["state"][train_rows])
+    normalizer = (
+        initial.normalizer if initial else networks.make_normalizer(data["state"][train_rows])
+    )
     trainer = Trainer(net_cfg, train_cfg, normalizer, log_fn, metrics_path)
+    if initial is not None:
+        trainer.params = jax.tree.map(jnp.asarray, initial.params)
     if log_fn:
         log_fn(
             f"distill: {len(samples)} frames ({len(train_rows)} train, {len(val_rows)} val) from "
@@ -633,6 +649,7 @@ def distill(
                 "env_config": config_dict(env),
                 "teacher": teacher_info,
                 "dataset": dataset_info,
+                "init_from": str(init_from) if init_from is not None else None,
                 "counters": dict(counters),
                 "last_metrics": last,
             },

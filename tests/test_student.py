@@ -201,6 +201,28 @@ def test_bc_loss_falls(distilled):
     assert any(line.startswith("bc step    150/150") for line in distilled["lines"])
 
 
+def test_init_from_a_saved_student(distilled, dataset_dir, tmp_path):
+    """A later chunk starts from the saved params and normaliser: its first score on the
+    held-out episodes is the saved student's last; another network is refused."""
+    out = tmp_path / "again"
+    cfg = train_lib.TrainConfig(
+        bc_steps=1, batch_size=32, learning_rate=1e-3, log_every=50, val_fraction=0.25
+    )
+    train_lib.distill(
+        dataset_dir, out, network_overrides=NET, train_cfg=cfg, log_fn=None,
+        init_from=distilled["out"],
+    )  # fmt: skip
+    first = json.loads((out / policy.METRICS).read_text().splitlines()[0])
+    saved = distilled["records"][-1]
+    assert first["val/action_mse"] == pytest.approx(saved["val/action_mse"], rel=1e-4)
+    assert json.loads((out / policy.CONFIG).read_text())["init_from"] == str(distilled["out"])
+    with pytest.raises(train_lib.DistillError, match="is not this run's"):
+        train_lib.distill(
+            dataset_dir, tmp_path / "other", network_overrides={**NET, "latent_size": 8},
+            train_cfg=cfg, log_fn=None, init_from=distilled["out"],
+        )  # fmt: skip
+
+
 def test_dagger_round(distilled, teacher):
     out = distilled["out"]
     shard = dataset.load_shard(out / "dagger" / "round_001.npz")

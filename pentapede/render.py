@@ -156,8 +156,8 @@ class _FrameMaker:
             for r in range(self.rows)
             for c in range(self.cols)
         ]
-        self._rgb = np.empty((buffer_h, buffer_w, 3), np.uint8)
-        self._depth = np.empty((buffer_h, buffer_w), np.float32) if depth else None
+        self._rgb = np.empty(buffer_h * buffer_w * 3, np.uint8)  # flat: a read may be narrower
+        self._depth = np.empty(buffer_h * buffer_w, np.float32) if depth else None
         extent = model.stat.extent  # depth: undo the reversed-Z projection, as mujoco.Renderer
         near = np.float32(model.vis.map.znear * extent)
         far = np.float32(model.vis.map.zfar * extent)
@@ -189,12 +189,15 @@ class _FrameMaker:
             self._read(count, rgb[part], None if depth is None else depth[part])
 
     def _read(self, count: int, rgb: np.ndarray, depth: np.ndarray | None) -> None:
-        """Read the top ``ceil(count / cols)`` tile rows back and cut them into frames."""
-        h, w, cols = self.height, self.width, self.cols
-        used = -(-count // cols)
+        """Read the used tiles back (the top ``ceil(count / cols)`` rows; of a single row only
+        its first ``count`` tiles) and cut them into frames."""
+        h, w = self.height, self.width
+        used = -(-count // self.cols)
+        cols = self.cols if used > 1 else count
         rect = mujoco.MjrRect(0, (self.rows - used) * h, cols * w, used * h)
-        rgb_buf = self._rgb[: used * h]
-        depth_buf = None if depth is None else self._depth[: used * h]
+        pixels = used * h * cols * w
+        rgb_buf = self._rgb[: 3 * pixels].reshape(used * h, cols * w, 3)
+        depth_buf = None if depth is None else self._depth[:pixels].reshape(used * h, cols * w)
         mujoco.mjr_readPixels(rgb_buf, depth_buf, rect, self.context)
         rgb[:] = _tiles(rgb_buf[::-1], used, h, cols, w)[:count]
         if depth is not None:

@@ -266,23 +266,25 @@ def test_batch_depth_and_workers_match(clear_env, clear_setup, monkeypatch):
     np.testing.assert_array_equal(depth_again, depth[:2])
 
 
-def test_tiles_match_frame_by_frame(clear_env):
-    """Frames drawn as tiles of one buffer (several buffer-fulls, the last one partial) equal
-    frames drawn and read one at a time, in the same order; so does depth."""
+def test_tiles_match_frame_by_frame(clear_env, monkeypatch):
+    """Frames drawn as tiles of one buffer (several buffer-fulls, the last one partial; one
+    row of tiles, and a 2 x 2 grid) equal frames drawn and read one at a time, in the same
+    order; so does depth."""
     state = jax.vmap(clear_env.reset)(jax.random.split(jax.random.PRNGKey(3), 11))
     arrays = render.state_arrays(state)
     arrays["qpos"][:, -6:] += np.random.default_rng(0).normal(0.0, 0.6, (11, 6))  # arm joints
-    with (
-        render.HandCameraRenderer(clear_env, SIZE, SIZE, depth=True, tiles=1) as one,
-        render.HandCameraRenderer(clear_env, SIZE, SIZE, depth=True, tiles=4) as tiled,
-    ):
-        assert (tiled._maker.rows, tiled._maker.cols) == (1, 4)
+    with render.HandCameraRenderer(clear_env, SIZE, SIZE, depth=True, tiles=1) as one:
         rgb_one, depth_one = one.render_arrays(**arrays)
-        rgb_tiled, depth_tiled = tiled.render_arrays(**arrays)
     assert len({frame.tobytes() for frame in rgb_one}) == 11  # the frames differ
-    _same_frames(rgb_tiled, rgb_one)
-    close = np.isclose(depth_tiled, depth_one, rtol=1e-3)
-    assert close.mean() > 0.99, close.mean()
+    for grid in ((1, 4), (2, 2)):
+        if grid == (2, 2):
+            monkeypatch.setattr(render, "MAX_BUFFER_PX", 2 * SIZE)  # 2 tiles a row at most
+        with render.HandCameraRenderer(clear_env, SIZE, SIZE, depth=True, tiles=4) as tiled:
+            assert (tiled._maker.rows, tiled._maker.cols) == grid
+            rgb_tiled, depth_tiled = tiled.render_arrays(**arrays)
+        _same_frames(rgb_tiled, rgb_one)
+        close = np.isclose(depth_tiled, depth_one, rtol=1e-3)
+        assert close.mean() > 0.99, (grid, close.mean())
 
 
 def test_tracking_renderer_shares_code(clear_env):

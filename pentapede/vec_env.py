@@ -68,3 +68,24 @@ class VecEnv:
             obs=jax.tree.map(pick, fresh.obs, nxt.obs),
             info=info,
         )
+
+
+# What a later step reads of a state's mjx.Data: mjx.step recomputes every other field
+# (kinematics, contacts, constraints, ...) from these before anything reads it, and the
+# env applies no external forces (qfrc_applied, xfrc_applied stay zero).
+INTEGRATION_FIELDS = (
+    "time", "qpos", "qvel", "act", "ctrl", "qacc_warmstart", "mocap_pos", "mocap_quat"
+)  # fmt: skip
+
+
+def integration_state(state: State) -> State:
+    """``state`` with ``data`` cut to :data:`INTEGRATION_FIELDS` (a dict): what a resumed run
+    needs to step on exactly (about 5% of the whole state)."""
+    return state.replace(data={f: getattr(state.data, f) for f in INTEGRATION_FIELDS})
+
+
+def from_integration_state(saved: State, like: State) -> State:
+    """A full state from :func:`integration_state`'s ``saved``; its other data fields come
+    from ``like`` (any state of the same batch, e.g. a fresh reset) and are stale until the
+    next step recomputes them: step it before reading them (render, contacts)."""
+    return saved.replace(data=like.data.replace(**saved.data))

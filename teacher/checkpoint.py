@@ -4,8 +4,9 @@ Layout of a run directory:
   checkpoint.msgpack  training state (params, optimiser, normalisers, adaptive lr, key),
                       counters (iteration, env steps, phase, phase-switch window) and the
                       env meta (obs keys and sizes, action size and mask, variant fields)
-  env_state.msgpack   the VecEnv state at the same iteration (leaves of the pytree), so
-                      a resumed run continues the very same episodes
+  env_state.msgpack   the VecEnv state at the same iteration, cut to what the next step
+                      reads (``pentapede.vec_env.integration_state``; leaves of the
+                      pytree), so a resumed run continues the very same episodes
   config.json         the resolved Config
   metrics.jsonl       one JSON line per iteration
   curves.png          training curves
@@ -29,6 +30,9 @@ from teacher import config as config_lib
 FORMAT_VERSION = 1
 CHECKPOINT = "checkpoint.msgpack"
 ENV_STATE = "env_state.msgpack"
+# env_state.msgpack holds pentapede.vec_env.integration_state (the older "full" format
+# held the whole State and is not read)
+ENV_STATE_FORMAT = "integration"
 CONFIG = "config.json"
 METRICS = "metrics.jsonl"
 CURVES = "curves.png"
@@ -119,6 +123,7 @@ def save_checkpoint(
         leaves = jax.tree.leaves(_to_host(env_state))
         payload = {
             "iteration": int(counters["iteration"]),
+            "format": ENV_STATE_FORMAT,
             "leaves": {str(i): x for i, x in enumerate(leaves)},
         }
         atomic_write(directory / ENV_STATE, flax.serialization.msgpack_serialize(payload))
@@ -195,9 +200,15 @@ def load_env_state(directory: str | os.PathLike, template: Any, iteration: int) 
     try:
         raw = flax.serialization.msgpack_restore(path.read_bytes())
         saved_iteration = int(raw["iteration"])
+        saved_format = raw.get("format", "full")
         leaves = [raw["leaves"][str(i)] for i in range(len(raw["leaves"]))]
     except Exception as e:
         raise CheckpointError(f"corrupt {path}: {type(e).__name__}: {e}") from None
+    if saved_format != ENV_STATE_FORMAT:
+        raise CheckpointError(
+            f"{path} holds the {saved_format!r} env state of an older version, this code reads "
+            f"{ENV_STATE_FORMAT!r}"
+        )
     if saved_iteration != iteration:
         raise CheckpointError(
             f"{path} is from iteration {saved_iteration}, the checkpoint from {iteration}"

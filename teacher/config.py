@@ -103,9 +103,10 @@ class TrainConfig:
     checkpoint_every: int = 50
     """Iterations between checkpoints (also written at the end and on --max-minutes)."""
     save_env_state: str = "final"
-    """When to save the VecEnv state (about 60 kB per env): 'final' (at a stop: the end,
-    --max-minutes, max_iterations; resuming from there is exact), 'always' (also every
-    checkpoint), 'never'. A resume without a matching env state restarts the envs."""
+    """When to save the VecEnv state (its integration state, 2.4 kB per env): 'final' (at a
+    stop: the end, --max-minutes, max_iterations; resuming from there is exact), 'always'
+    (also every checkpoint), 'never'. A resume without a matching env state restarts the
+    envs."""
     eval_every: int = 0
     """Iterations between deterministic evaluations (eval/ metrics); 0 = none."""
     eval_steps: int = 500

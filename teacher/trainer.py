@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import PartitionSpec as P
 
+from pentapede.vec_env import from_integration_state, integration_state
 from teacher import acting, checkpoint, distributed, ppo, report
 from teacher import config as config_lib
 from teacher.schedules import mixing_beta
@@ -242,10 +243,12 @@ def train(
     if saved:
         checkpoint.check_compatible(saved.meta, phase.meta, str(out))
         ts = checkpoint.restore_into(template, saved.training_state, "training state", out)
-        shapes = jax.eval_shape(phase.reset_fn, _env_key(cfg, phase.number))
+        key = _env_key(cfg, phase.number)
+        shapes = jax.eval_shape(lambda k: integration_state(phase.reset_fn(k)), key)
         try:
             host_env = checkpoint.load_env_state(out, shapes, counters["iteration"])
-            env_state = distributed.put(host_env, ppo.env_sharding(mesh))
+            saved_env = distributed.put(host_env, ppo.env_sharding(mesh))
+            env_state = from_integration_state(saved_env, phase.reset_fn(key))
         except checkpoint.CheckpointError as e:
             if isinstance(e, checkpoint.CheckpointMismatchError):
                 raise
@@ -286,7 +289,7 @@ def train(
         mode = cfg.train.save_env_state
         keep_env = mode == "always" or (mode == "final" and final)
         # gathering the env state is a collective: every process takes part, 0 writes
-        env_host = distributed.to_host(env_dev) if keep_env else None
+        env_host = distributed.to_host(integration_state(env_dev)) if keep_env else None
         if distributed.is_main():
             checkpoint.save_checkpoint(out, cfg, ts_dev, counters, phase.meta, env_host)
             report.plot_curves(out / checkpoint.METRICS, out / checkpoint.CURVES)

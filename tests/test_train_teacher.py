@@ -45,7 +45,7 @@ _RUNS: dict = {}
 
 @pytest.fixture(scope="session")
 def tiny_runs(tmp_path_factory):
-    """Run A: 2 iterations, then resume for 2 more. Run B: 4 iterations in one go.
+    """Run A: 1 iteration, then resume for 3 more. Run B: 4 iterations in one go.
     Made once per session (test_checkpoint.py imports this fixture too)."""
     if not _RUNS:
         _RUNS.update(_make_tiny_runs(tmp_path_factory))
@@ -56,7 +56,7 @@ def _make_tiny_runs(tmp_path_factory):
     cfg = tiny_config()
     a_dir = tmp_path_factory.mktemp("run_a")
     b_dir = tmp_path_factory.mktemp("run_b")
-    first = trainer.train(cfg, a_dir, max_iterations=2, log_fn=None)
+    first = trainer.train(cfg, a_dir, max_iterations=1, log_fn=None)
     resumed = trainer.train(cfg, a_dir, resume=True, log_fn=None)
     whole = trainer.train(cfg, b_dir, log_fn=None)
     return {"cfg": cfg, "a": a_dir, "b": b_dir, "first": first, "resumed": resumed, "whole": whole}
@@ -64,9 +64,10 @@ def _make_tiny_runs(tmp_path_factory):
 
 def test_resume_equals_one_go(tiny_runs):
     first, resumed, whole = tiny_runs["first"], tiny_runs["resumed"], tiny_runs["whole"]
-    assert first.stopped_early and first.counters["iteration"] == 2
+    assert first.stopped_early and first.counters["iteration"] == 1
     assert resumed.counters["iteration"] == whole.counters["iteration"] == 4
-    # The run crosses the phase switch (64 steps = 2 iterations) during the resumed part.
+    # The resumed part steps on from the saved env state (iteration 2, phase 1), then
+    # crosses the phase switch (64 steps = 2 iterations).
     assert resumed.counters["phase"] == whole.counters["phase"] == 2
     for x, y in zip(
         jax.tree.leaves(resumed.training_state), jax.tree.leaves(whole.training_state), strict=True

@@ -111,7 +111,7 @@ class _FrameMaker:
     def __init__(
         self, model: mujoco.MjModel, camera: str, width: int, height: int, depth: bool, tiles: int
     ):
-        self.width, self.height, self.depth = width, height, depth
+        self.width, self.height = width, height
         self.cols = max(1, min(tiles, MAX_BUFFER_PX // width))
         self.rows = max(1, min(-(-tiles // self.cols), MAX_BUFFER_PX // height))
         buffer_w, buffer_h = self.cols * width, self.rows * height
@@ -566,9 +566,9 @@ def write_video(
     if not writer.isOpened():
         raise RuntimeError(f"write_video: OpenCV cannot open {path} for writing (mp4v)")
     total = 0.0
-    with (
-        TrackingRenderer(env, width, height) as track,
-        HandCameraRenderer(env, inset, inset) as hand,
+    with (  # one frame per call: no tiled buffer
+        TrackingRenderer(env, width, height, tiles=1) as track,
+        HandCameraRenderer(env, inset, inset, tiles=1) as hand,
     ):
         try:
             for t in range(steps):

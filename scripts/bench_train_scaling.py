@@ -13,6 +13,7 @@ Efficiency = steps/s at D / (D x steps/s at 1 device).
 """
 
 import argparse
+import sys
 
 import jax
 import numpy as np
@@ -35,10 +36,20 @@ def main() -> None:
     ap.add_argument("--envs-per-device", type=int, default=8192)
     ap.add_argument("--iterations", type=int, default=5, help="timed iterations per D")
     args = ap.parse_args()
+    if args.envs_per_device < 1 or args.iterations < 1:
+        ap.error("--envs-per-device and --iterations must be >= 1")
+    try:
+        run(args)
+    except (config.ConfigError, ValueError) as e:
+        sys.exit(f"bench_train_scaling: {' '.join(str(e).split())}")
 
+
+def run(args) -> None:
     base = config.make_config(args.preset, args.overrides)
     t = base.train
     num_minibatches = t.num_envs * t.horizon // base.ppo.minibatch_size
+    if num_minibatches < 1:
+        raise ValueError("ppo.minibatch_size is larger than train.num_envs x train.horizon")
     devices = jax.devices()
     kind = devices[0].device_kind
     print(f"jax {jax.__version__} {jax.default_backend()}: {len(devices)} x {kind}")
@@ -60,11 +71,19 @@ def main() -> None:
                 "train.eval_every=0",
             ],
         )
+        print(
+            f"{d} device(s): compiling, then {args.iterations} timed iterations ...",
+            file=sys.stderr,
+            flush=True,
+        )
         result = trainer.train(cfg, None, log_fn=None)
         step_s = float(np.median([r["train/iteration_s"] for r in result.history[1:]]))
         rate = batch / step_s
         single = single or rate
-        print(f"| {d} | {num_envs} | {step_s:.3f} | {rate:,.0f} | {rate / (d * single):.2f} |")
+        print(
+            f"| {d} | {num_envs} | {step_s:.3f} | {rate:,.0f} | {rate / (d * single):.2f} |",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

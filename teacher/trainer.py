@@ -6,9 +6,10 @@ NaN safety. Keys: everything derives from `train.seed`; the training key lives i
 TrainingState; env resets and evaluations use keys folded from the seed by phase and
 iteration, so no key is used twice and a resumed run draws the same numbers.
 
-Resume exactness: the checkpoint holds the whole TrainingState and the VecEnv state
-itself (env_state.msgpack), so "2 iterations, resume, 2 more" runs the same computation
-as "4 in one go" from the same arrays.
+Resume exactness: the checkpoint holds the whole TrainingState and the VecEnv state's
+integration part (env_state.msgpack: what the next step reads, see
+pentapede.vec_env.integration_state), so "1 iteration, resume, 3 more" runs the same
+computation as "4 in one go" from the same arrays.
 
 Several processes (teacher/distributed.py) run this loop in step: each reads the
 checkpoint it resumes from, only process 0 writes files, and decisions taken from a

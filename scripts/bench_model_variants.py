@@ -68,11 +68,35 @@ VARIANTS = {
         "c, trees vs a base capsule, not the box",
         dict(lean=True, limits=False, iterations=2, trees=True, base_capsule=True),
     ),
+    "i": (
+        "h, the floor meets the feet only",
+        dict(
+            lean=True, limits=False, iterations=2, trees=True, base_capsule=True, floor_feet_only=True
+        ),
+    ),
+    "j": (
+        "i, trees vs base + front shanks only",
+        dict(
+            lean=True,
+            limits=False,
+            iterations=2,
+            trees=True,
+            base_capsule=True,
+            floor_feet_only=True,
+            front_shanks_only=True,
+        ),
+    ),
 }
 
 
 def build_variant(
-    lean: bool, limits: bool, iterations: int, trees: bool, base_capsule: bool = False
+    lean: bool,
+    limits: bool,
+    iterations: int,
+    trees: bool,
+    base_capsule: bool = False,
+    floor_feet_only: bool = False,
+    front_shanks_only: bool = False,
 ) -> mujoco.MjModel:
     """The shipped model with these settings applied (each one set, whatever the XML has)."""
     spec = mujoco.MjSpec.from_file(str(pm.MODEL_PATH))
@@ -101,6 +125,15 @@ def build_variant(
     )
     for p in tree_pairs:
         spec.delete(p)
+    # The floor against the base box and the thighs (frictionless, like the tree pairs):
+    # contacts that only ever end an episode. Feet only = the env finds falls from the
+    # geoms' poses instead (pentapede.env), and MJX has 12 fewer contact rows.
+    for p in [p for p in spec.pairs if p.name.startswith(f"{pm.FLOOR_GEOM}/")]:
+        if p.geomname2 not in pm.FOOT_GEOMS:
+            spec.delete(p)
+    if not floor_feet_only:
+        for g in (pm.BASE_GEOM, *pm.THIGH_GEOMS):
+            spec.add_pair(name=f"{pm.FLOOR_GEOM}/{g}", geomname1=pm.FLOOR_GEOM, geomname2=g, **params)
     # The base against the trees: its box (MJX's general convex collider for capsule-box)
     # or a capsule along x around it (capsule-capsule, closed form).
     proxy = pm.BASE_TREE_GEOM
@@ -120,7 +153,8 @@ def build_variant(
         )
     base = proxy if base_capsule else pm.BASE_GEOM
     if trees:
-        robot = [base, *pm.SHANK_GEOMS] + ([] if lean else [*pm.FOOT_GEOMS])
+        shanks = pm.SHANK_GEOMS[:2] if front_shanks_only else pm.SHANK_GEOMS  # LF, RF first
+        robot = [base, *shanks] + ([] if lean else [*pm.FOOT_GEOMS])
         for tree in pm.TREE_BODIES:
             for g in robot:
                 spec.add_pair(name=f"{tree}/{g}", geomname1=tree, geomname2=g, **params)

@@ -71,7 +71,12 @@ VARIANTS = {
     "i": (
         "h, the floor meets the feet only",
         dict(
-            lean=True, limits=False, iterations=2, trees=True, base_capsule=True, floor_feet_only=True
+            lean=True,
+            limits=False,
+            iterations=2,
+            trees=True,
+            base_capsule=True,
+            floor_feet_only=True,
         ),
     ),
     "j": (
@@ -133,7 +138,9 @@ def build_variant(
             spec.delete(p)
     if not floor_feet_only:
         for g in (pm.BASE_GEOM, *pm.THIGH_GEOMS):
-            spec.add_pair(name=f"{pm.FLOOR_GEOM}/{g}", geomname1=pm.FLOOR_GEOM, geomname2=g, **params)
+            spec.add_pair(
+                name=f"{pm.FLOOR_GEOM}/{g}", geomname1=pm.FLOOR_GEOM, geomname2=g, **params
+            )
     # The base against the trees: its box (MJX's general convex collider for capsule-box)
     # or a capsule along x around it (capsule-capsule, closed form).
     proxy = pm.BASE_TREE_GEOM

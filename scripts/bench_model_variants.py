@@ -68,30 +68,12 @@ VARIANTS = {
         "c, trees vs a base capsule, not the box",
         dict(lean=True, limits=False, iterations=2, trees=True, base_capsule=True),
     ),
-    "i": (
-        "h, the floor meets the feet only",
-        dict(
-            lean=True,
-            limits=False,
-            iterations=2,
-            trees=True,
-            base_capsule=True,
-            floor_feet_only=True,
-        ),
-    ),
-    "j": (
-        "i, trees vs base + front shanks only",
-        dict(
-            lean=True,
-            limits=False,
-            iterations=2,
-            trees=True,
-            base_capsule=True,
-            floor_feet_only=True,
-            front_shanks_only=True,
-        ),
-    ),
 }
+VARIANTS["i"] = ("h, the floor meets the feet only", {**VARIANTS["h"][1], "floor_feet_only": True})
+VARIANTS["j"] = (
+    "i, trees vs base + front shanks only",
+    {**VARIANTS["i"][1], "front_shanks_only": True},
+)
 
 
 def build_variant(

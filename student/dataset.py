@@ -15,12 +15,12 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-import os
-import tempfile
 import zipfile
 from pathlib import Path
 
 import numpy as np
+
+from teacher.checkpoint import atomic_write
 
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
@@ -53,22 +53,6 @@ def sha256_file(path: str | Path, chunk: int = 1 << 20) -> str:
     return digest.hexdigest()
 
 
-def atomic_write_bytes(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and ``os.replace``."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
 def write_shard(path: str | Path, arrays: dict[str, np.ndarray]) -> str:
     """Write one shard atomically; return its sha256. All arrays must share the row count."""
     missing = sorted(set(SHARD_FIELDS) - set(arrays))
@@ -80,7 +64,7 @@ def write_shard(path: str | Path, arrays: dict[str, np.ndarray]) -> str:
     buf = io.BytesIO()
     np.savez(buf, **{k: np.asarray(arrays[k], SHARD_FIELDS[k]) for k in SHARD_FIELDS})
     data = buf.getvalue()
-    atomic_write_bytes(path, data)
+    atomic_write(path, data)
     return hashlib.sha256(data).hexdigest()
 
 
@@ -95,7 +79,7 @@ def load_shard(path: str | Path) -> dict[str, np.ndarray]:
 
 
 def write_manifest(directory: str | Path, manifest: dict) -> None:
-    atomic_write_bytes(Path(directory) / MANIFEST, json.dumps(manifest, indent=2).encode())
+    atomic_write(Path(directory) / MANIFEST, json.dumps(manifest, indent=2).encode())
 
 
 def read_manifest(directory: str | Path) -> dict:

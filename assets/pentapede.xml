@@ -47,6 +47,7 @@
       <default class="leg_visual">
         <geom type="capsule" density="0" rgba="0.15 0.15 0.15 1"/>
       </default>
+      <!-- Thighs: no pairs; the env ends an episode when one dips below the floor. -->
       <default class="thigh">
         <geom type="capsule" size="0.045" rgba="0.85 0.55 0.1 1"/>
       </default>
@@ -81,14 +82,11 @@
            cylinder from the floor up to 1.3 m, top of the cap at 1.5 m. The
            lower cap sinks into the floor. -->
       <geom type="capsule" size="0.2 0.65" pos="0 0 0.65" rgba="0.45 0.3 0.15 1"/>
+      <!-- Tree contacts: frictionless (condim 1), one constraint row each. -->
       <pair condim="1" solref="0.02 1" solimp="0.9 0.95 0.001"/>
     </default>
     <default class="foot_floor">
       <pair condim="3" friction="0.9 0.9 0.005 0.0001 0.0001" solref="0.02 1" solimp="0.9 0.95 0.001"/>
-    </default>
-    <!-- Termination and tree contacts: frictionless (condim 1), one constraint row each. -->
-    <default class="body_floor">
-      <pair condim="1" solref="0.02 1" solimp="0.9 0.95 0.001"/>
     </default>
   </default>
 
@@ -107,7 +105,8 @@
       <camera name="track" mode="trackcom" pos="0 -3.5 2.5" xyaxes="1 0 0 0 0.6 0.8"/>
       <inertial mass="19.2035" pos="0.0025 0 0.0502071" quat="0.5 0.5 0.5 0.5"
         diaginertia="0.639559 0.624031 0.217374"/>
-      <!-- Trunk: Menagerie's box + side cylinders + end boxes, as one box. -->
+      <!-- Trunk: Menagerie's box + side cylinders + end boxes, as one box. No pairs: the
+           env ends an episode when it dips below the floor. -->
       <geom name="base" type="box" size="0.52 0.14 0.09" rgba="0.85 0.55 0.1 1"/>
       <!-- The trunk against the trees: an invisible capsule around the box (same length
            and width; 5 cm taller). MJX collides capsule-capsule in closed form, a capsule
@@ -303,15 +302,14 @@
   </worldbody>
 
   <contact>
+    <!-- The floor meets the feet only. A fall (the base box or a thigh below the floor)
+         is found from those geoms' poses in pentapede/env.py: floor pairs with them
+         would only ever end an episode, yet MJX computes every candidate contact each
+         step (box-plane 4, capsule-plane 2: 12 contact rows). -->
     <pair class="foot_floor" name="floor/LF_foot" geom1="floor" geom2="LF_foot"/>
     <pair class="foot_floor" name="floor/RF_foot" geom1="floor" geom2="RF_foot"/>
     <pair class="foot_floor" name="floor/LH_foot" geom1="floor" geom2="LH_foot"/>
     <pair class="foot_floor" name="floor/RH_foot" geom1="floor" geom2="RH_foot"/>
-    <pair class="body_floor" name="floor/base" geom1="floor" geom2="base"/>
-    <pair class="body_floor" name="floor/LF_thigh" geom1="floor" geom2="LF_thigh"/>
-    <pair class="body_floor" name="floor/RF_thigh" geom1="floor" geom2="RF_thigh"/>
-    <pair class="body_floor" name="floor/LH_thigh" geom1="floor" geom2="LH_thigh"/>
-    <pair class="body_floor" name="floor/RH_thigh" geom1="floor" geom2="RH_thigh"/>
     <pair class="tree" name="tree_0/base_tree" geom1="tree_0" geom2="base_tree"/>
     <pair class="tree" name="tree_0/LF_shank" geom1="tree_0" geom2="LF_shank"/>
     <pair class="tree" name="tree_0/RF_shank" geom1="tree_0" geom2="RF_shank"/>

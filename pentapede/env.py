@@ -67,6 +67,21 @@ def _strong(tree):
     return jax.tree.map(lambda x: jnp.asarray(np.asarray(x)), tree)
 
 
+def _fall_shapes(m: mujoco.MjModel, geoms: np.ndarray):
+    """Half extents [G, 3] and radii [G] of boxes and capsules for ``lowest_above_plane``."""
+    size = m.geom_size[geoms]
+    types = m.geom_type[geoms]
+    box, capsule = mujoco.mjtGeom.mjGEOM_BOX, mujoco.mjtGeom.mjGEOM_CAPSULE
+    if not np.isin(types, (box, capsule)).all():
+        raise ValueError("pentapede.xml: the fall geoms must be boxes or capsules")
+    is_box = types == box
+    segment = np.zeros_like(size)
+    segment[:, 2] = size[:, 1]  # a capsule's half-length runs along its local z
+    half = np.where(is_box[:, None], size, segment)
+    radius = np.where(is_box, 0.0, size[:, 0])
+    return half, radius
+
+
 class PentapedeEnv:
     """ANYmal C + WidowX-250s tracking a red ball among trees (SPEC.md)."""
 
@@ -99,8 +114,8 @@ class PentapedeEnv:
         tree_bodies = [body(f"tree_{i}") for i in range(model.NUM_TREES)]
         self._tree_mocap = np.array([m.body_mocapid[b] for b in tree_bodies])
         self._tree_geoms = np.array([geom(f"tree_{i}") for i in range(model.NUM_TREES)])
-        self._floor = geom("floor")
-        self._fall_geoms = np.array([geom(g) for g in ("base", *model.THIGH_GEOMS)])
+        self._fall_geoms = np.array([geom(g) for g in model.FALL_GEOMS])
+        self._fall_half, self._fall_radius = _fall_shapes(m, self._fall_geoms)
 
         # Tree capsule axis relative to its body (vertical): for the line-of-sight test.
         g0 = self._tree_geoms[0]
@@ -134,6 +149,12 @@ class PentapedeEnv:
         mujoco.mj_resetDataKeyframe(m, data, home.id)
         mujoco.mj_forward(m, data)
         self._init_data = _strong(mjx.put_data(m, data, device=self.device))
+        # The floor plane for ground_clearance: a point of it and its normal (world-fixed).
+        floor = geom(model.FLOOR_GEOM)
+        if m.geom_type[floor] != mujoco.mjtGeom.mjGEOM_PLANE or m.geom_bodyid[floor] != 0:
+            raise ValueError("pentapede.xml: the floor must be a plane fixed in the world")
+        self._floor_origin = np.array(data.geom_xpos[floor])
+        self._floor_normal = np.array(data.geom_xmat[floor].reshape(3, 3)[:, 2])
         self._parked_mocap = jnp.asarray(data.mocap_pos, dtype=jnp.float32)
         self._cos_half_fov = math.cos(math.radians(config.fov_deg) / 2)
         self._cos_max_tilt = math.cos(math.radians(config.max_tilt_deg))
@@ -211,12 +232,9 @@ class PentapedeEnv:
         touching = contact.dist < 0
         tree_contacts = jnp.sum(touching & jnp.isin(contact.geom, self._tree_geoms).any(-1))
         tree_contacts = tree_contacts.astype(jnp.float32)
-        ground_hit = touching & (
-            ((contact.geom[:, 0] == self._floor) & jnp.isin(contact.geom[:, 1], self._fall_geoms))
-            | ((contact.geom[:, 1] == self._floor) & jnp.isin(contact.geom[:, 0], self._fall_geoms))
-        )
+        ground_hit = jnp.any(self.ground_clearance(data) < 0)
         tipped = aux["up_z"] < self._cos_max_tilt
-        fell = (jnp.any(ground_hit) | tipped) & ~exploded
+        fell = (ground_hit | tipped) & ~exploded
 
         terms = rewards.reward_terms(
             cfg, aux["alpha"], aux["b_d"], aux["c_d"], aux["ball_xy"], aux["base_xy"], tree_contacts
@@ -295,6 +313,23 @@ class PentapedeEnv:
             )
             alpha = alpha * (1.0 - blocked.astype(jnp.float32))
         return cam_pos, c_d, ball, alpha, b_d
+
+    def ground_clearance(self, data: mjx.Data) -> jax.Array:
+        """Height of the lowest point of the base box and of each thigh above the floor: [5] m.
+
+        Below 0 = a fall (``model.FALL_GEOMS`` touch the ground): what a floor pair's contact
+        distance < 0 would say. After ``mjx.step``, ``geom_xpos`` and ``geom_xmat`` are the
+        poses the last substep's collision used.
+        """
+        g = self._fall_geoms
+        return geometry.lowest_above_plane(
+            data.geom_xpos[g],
+            data.geom_xmat[g].reshape(-1, 3, 3),
+            self._fall_half,
+            self._fall_radius,
+            self._floor_normal,
+            self._floor_origin,
+        )
 
     def _observe(self, data: mjx.Data, prev_action: jax.Array):
         """Observation dict and the geometry the reward needs."""

@@ -1,4 +1,5 @@
-"""Pure geometry of the task: the camera's cone, line of sight, ball motion, tree layout.
+"""Pure geometry of the task: the camera's cone, line of sight, ball motion, tree layout,
+geoms against the floor.
 
 All functions are jittable and act on one env (vmap for a batch). Lengths in m.
 """
@@ -51,6 +52,25 @@ def segment_distance(p0, p1, q0, q1) -> jax.Array:
     closest_p = p0 + s[..., None] * d1
     closest_q = q0 + t[..., None] * d2
     return jnp.linalg.norm(closest_p - closest_q, axis=-1)
+
+
+def lowest_above_plane(pos, mat, half_extents, radius, normal, origin) -> jax.Array:
+    """Height of each geom's lowest point above a plane: [G] m, < 0 where it dips below.
+
+    Each geom is a box of ``half_extents`` [G, 3] along its own axes, swept by a sphere of
+    ``radius`` [G]: a box is (its half sizes, 0), a capsule ((0, 0, half-length), radius).
+    The box's lowest corner (the min over its 8) lies sum_i h_i |n . axis_i| below its
+    centre, so this is MuJoCo's plane-box and plane-capsule contact distance, the smallest
+    of each geom's contacts.
+
+    Args:
+      pos: [G, 3] geom centres. mat: [G, 3, 3] geom -> world rotations (columns: axes).
+      half_extents: [G, 3]. radius: [G]. normal: [3] unit plane normal.
+      origin: [3] a point of the plane.
+    """
+    along = jnp.einsum("gij,i->gj", mat, normal)  # the normal on each geom's axes
+    centre = (pos - origin) @ normal
+    return centre - jnp.sum(half_extents * jnp.abs(along), -1) - radius
 
 
 def line_of_sight_blocked(eye, target, axis_bottom, axis_top, radius) -> jax.Array:

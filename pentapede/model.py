@@ -24,12 +24,15 @@ ARM_JOINTS = (
 )
 JOINTS = LEG_JOINTS + ARM_JOINTS
 
-BASE_GEOM = "base"
+BASE_GEOM = "base"  # the trunk box
 BASE_TREE_GEOM = "base_tree"  # invisible capsule around the base box, for the tree pairs only
-FLOOR_GEOM = "floor"
+FLOOR_GEOM = "floor"  # a plane; its only pairs are with the feet
 FOOT_GEOMS = tuple(f"{leg}_foot" for leg in LEGS)
 THIGH_GEOMS = tuple(f"{leg}_thigh" for leg in LEGS)
 SHANK_GEOMS = tuple(f"{leg}_shank" for leg in LEGS)
+# The robot falls when one of these dips below the floor (SPEC: "base or thighs touch the
+# ground"). They have no floor pairs: the env finds it from their poses.
+FALL_GEOMS = (BASE_GEOM, *THIGH_GEOMS)
 
 NUM_TREES = 10
 TREE_RADIUS = 0.2  # m

@@ -4,12 +4,13 @@ import math
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
 
 import pentapede
 from pentapede import geometry, model
-from pentapede.env import BALL_SIZE, PRIVILEGED_SIZE, privileged_slices
+from pentapede.env import BALL_SIZE, LEG_SCALE, PRIVILEGED_SIZE, privileged_slices
 
 # Shared envs and their jitted functions (one compile per variant for the whole suite).
 
@@ -240,6 +241,137 @@ def test_segment_distance_hand_cases():
         jnp.array([0.5, 0.0, 1.0]),
     )
     assert abs(float(d) - 1.0) < 1e-6  # passes 1 m above the top
+
+
+def test_lowest_above_plane_hand_cases():
+    up, origin = jnp.array([0.0, 0.0, 1.0]), jnp.zeros(3)
+    c, s = math.cos(math.pi / 4), math.sin(math.pi / 4)
+    level = jnp.eye(3)
+    rolled = jnp.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])  # 90 deg about x
+    pitched = jnp.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])  # 45 deg about y
+    box = jnp.array([0.5, 0.2, 0.1])
+    cap = jnp.array([0.0, 0.0, 0.2])  # a capsule of half-length 0.2 along its z, radius 0.05
+    pos = jnp.array([[0.0, 0.0, 0.3]] * 5)
+    mat = jnp.stack([level, rolled, pitched, level, rolled])
+    half = jnp.stack([box, box, box, cap, cap])
+    radius = jnp.array([0.0, 0.0, 0.0, 0.05, 0.05])
+    got = geometry.lowest_above_plane(pos, mat, half, radius, up, origin)
+    expected = [
+        0.3 - 0.1,  # level box: its bottom face
+        0.3 - 0.2,  # rolled onto its side: the 0.2 half-width points down
+        0.3 - (0.5 + 0.1) * c,  # pitched 45 deg: a corner 0.42 m below the centre, in the floor
+        0.3 - 0.2 - 0.05,  # upright capsule: lower end of the segment less the radius
+        0.3 - 0.05,  # lying capsule
+    ]
+    np.testing.assert_allclose(got, expected, atol=1e-6)
+    lifted = geometry.lowest_above_plane(pos, mat, half, radius, up, jnp.array([0.0, 0.0, -0.5]))
+    np.testing.assert_allclose(lifted, np.array(expected) + 0.5, atol=1e-6)
+
+
+def _model_with_fall_pairs(m):
+    """The shipped model plus the floor pairs it once had for falls (base box, thighs; condim 1)."""
+    spec = mujoco.MjSpec.from_file(str(model.MODEL_PATH))
+    for g in model.FALL_GEOMS:
+        name = f"{model.FLOOR_GEOM}/{g}"
+        spec.add_pair(name=name, geomname1=model.FLOOR_GEOM, geomname2=g, condim=1)
+    with_pairs = spec.compile()
+    assert with_pairs.npair == m.npair + len(model.FALL_GEOMS) and with_pairs.ngeom == m.ngeom
+    return with_pairs
+
+
+def _lowest_by_corners(m, d, g):
+    """z of geom g's lowest point (floor z = 0): min over a box's 8 corners, or a capsule's
+    segment ends less its radius. Numpy, for the test only."""
+    pos, mat, size = d.geom_xpos[g], d.geom_xmat[g].reshape(3, 3), m.geom_size[g]
+    if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX:
+        signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)])
+        return (pos + (signs * size) @ mat.T)[:, 2].min()
+    ends = pos + np.outer([-1, 1], size[1] * mat[:, 2])
+    return ends[:, 2].min() - size[0]
+
+
+def test_ground_clearance_matches_floor_contacts(env):
+    """A fall from geometry (the env's) = a floor contact with dist < 0 on the model with the
+    base and thigh floor pairs put back, C MuJoCo's collider, over random poses of the robot
+    and poses placed 0.01-0.1 mm either side of the threshold."""
+    m = _model_with_fall_pairs(env.mj_model)
+    floor = m.geom(model.FLOOR_GEOM).id
+    fall = [m.geom(g).id for g in model.FALL_GEOMS]
+    np.testing.assert_array_equal(env._fall_geoms, fall)
+    d = mujoco.MjData(m)
+    rng = np.random.default_rng(0)
+    limited = m.jnt_limited[1:].astype(bool)
+    lo = np.where(limited, m.jnt_range[1:, 0], -math.pi)
+    hi = np.where(limited, m.jnt_range[1:, 1], math.pi)
+
+    def pose(z):
+        quat = rng.normal(size=4)
+        return np.concatenate(
+            [rng.uniform(-2, 2, 2), [z], quat / np.linalg.norm(quat), rng.uniform(lo, hi)]
+        )
+
+    def place(qpos):
+        d.qpos[:] = qpos
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_collision(m, d)
+
+    poses, margins = [], []
+    for _ in range(1000):  # anywhere from the base in the floor to well above it
+        poses.append(pose(rng.uniform(0.0, 0.8)))
+        margins.append(np.nan)
+    for _ in range(200):  # the lowest fall geom 0.1 mm or 0.01 mm from the floor
+        qpos = pose(0.5)
+        place(qpos)
+        lowest = min(_lowest_by_corners(m, d, g) for g in fall)
+        for margin in (-1e-4, -1e-5, 1e-5, 1e-4):
+            poses.append(qpos + np.eye(m.nq)[2] * (margin - lowest))
+            margins.append(margin)
+
+    touching, xpos, xmat = [], [], []
+    for qpos in poses:
+        place(qpos)
+        c = d.contact[: d.ncon]
+        on_floor = ((c.geom1 == floor) & np.isin(c.geom2, fall)) | (
+            (c.geom2 == floor) & np.isin(c.geom1, fall)
+        )
+        touching.append(bool((on_floor & (c.dist < 0)).any()))
+        xpos.append(d.geom_xpos.copy())
+        xmat.append(d.geom_xmat.reshape(-1, 3, 3).copy())
+    touching, margins = np.array(touching), np.array(margins)
+
+    @jax.jit
+    def clearance(xpos, xmat):
+        data = env._init_data
+        return jax.vmap(lambda p, r: env.ground_clearance(data.replace(geom_xpos=p, geom_xmat=r)))(
+            xpos, xmat
+        )
+
+    got = np.asarray(clearance(jnp.asarray(np.stack(xpos)), jnp.asarray(np.stack(xmat))))
+    fell = (got < 0).any(-1)
+    np.testing.assert_array_equal(fell, touching)
+    near = np.isfinite(margins)
+    np.testing.assert_array_equal(touching[near], margins[near] < 0)
+    assert 0.2 < touching[~near].mean() < 0.8, "random poses: both falls and not"
+    np.testing.assert_allclose(got[near].min(-1), margins[near], atol=2e-6)
+
+
+def test_base_on_the_floor_ends_the_episode(still_env):
+    """Upright with the legs up, the trunk box 1 cm into the floor: a fall, a termination (not
+    a tilt, not a time limit). 1 cm above the floor: none."""
+    env, step = still_env
+    state = env.reset(jax.random.PRNGKey(11))
+    legs = jnp.array([0.0, -1.0, -0.25] * 2 + [0.0, 1.0, 0.25] * 2)  # thighs level, shanks up
+    action = jnp.full(18, 0.0).at[:12].set(legs)  # weakly typed, like the other still_env calls
+    bottom = env.mj_model.geom(model.BASE_GEOM).size[2]  # 0.09 m below the base origin
+    for z, fell in ((bottom - 0.01, 1.0), (bottom + 0.01, 0.0)):
+        qpos = state.data.qpos.at[2].set(z).at[7:19].set(legs * LEG_SCALE)
+        out = step(state.replace(data=state.data.replace(qpos=qpos)), action)
+        clearance = np.asarray(env.ground_clearance(out.data))
+        assert (clearance[0] < 0) == fell and (clearance[1:] > 0).all(), (z, clearance)
+        assert float(out.metrics["fell"]) == fell and float(out.done) == fell, z
+        assert float(out.info["truncation"]) == 0.0 and float(out.metrics["nan_reset"]) == 0.0
+        up = np.asarray(out.data.xmat[env._base]).reshape(3, 3)[2, 2]
+        assert up > 0.99, "upright: the fall is the floor's, not a tilt"
 
 
 def test_exploded_physics_is_reset_and_counted(env, env_fns):

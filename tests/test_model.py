@@ -134,9 +134,8 @@ def test_contacts_are_only_the_listed_pairs(model):
     m = model
     assert not m.geom_contype.any() and not m.geom_conaffinity.any()
     robot = {pm.BASE_TREE_GEOM, *pm.SHANK_GEOMS}  # the shanks contain the feet
-    expected = {
-        frozenset((pm.FLOOR_GEOM, g)) for g in (pm.BASE_GEOM, *pm.FOOT_GEOMS, *pm.THIGH_GEOMS)
-    }
+    # The floor meets the feet only; the env finds falls (FALL_GEOMS below it) from poses.
+    expected = {frozenset((pm.FLOOR_GEOM, g)) for g in pm.FOOT_GEOMS}
     expected |= {frozenset((t, g)) for t in pm.TREE_BODIES for g in robot}
     assert _pair_names(model) == expected
     assert m.npair == len(expected)
@@ -214,7 +213,7 @@ def test_tree_contacts_detected_in_mjx(model):
 
 def test_no_tree_pairs_without_obstacles():
     m = pm.load_model(obstacles=False)
-    assert m.npair == 9
+    assert m.npair == len(pm.FOOT_GEOMS)  # the floor and the feet
     assert not any(name.startswith("tree_") for pair in _pair_names(m) for name in pair)
     assert m.body(pm.TREE_BODIES[0]).id > 0  # trees still exist as bodies
 

@@ -88,6 +88,14 @@ class NetworkConfig:
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
+    def differences(self, other: NetworkConfig) -> list[str]:
+        """Fields in which ``other`` is another network: params of one don't serve the other.
+        ``frame_stride`` counts only where frames are stacked (one frame has no spacing)."""
+        a, b = self.to_dict(), other.to_dict()
+        if self.frame_stack == other.frame_stack == 1:
+            del a["frame_stride"], b["frame_stride"]
+        return [k for k in a if a[k] != b[k]]
+
     @classmethod
     def from_dict(cls, d: dict) -> NetworkConfig:
         names = {f.name for f in dataclasses.fields(cls)}

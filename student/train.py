@@ -594,10 +594,12 @@ def distill(
         teacher_policy.check_env(env)
         teacher_info = {"path": str(teacher_dir), "sha256": digest}
     initial = policy.load_student(init_from) if init_from is not None else None
-    if initial is not None and initial.network != net_cfg:
+    differing = initial.network.differences(net_cfg) if initial is not None else []
+    if differing:
+        saved, this = initial.network.to_dict(), net_cfg.to_dict()
         raise DistillError(
-            f"--init-from {init_from}: its network {initial.network.to_dict()} is not this "
-            f"run's {net_cfg.to_dict()}"
+            f"--init-from {init_from}: its network is not this run's: "
+            + ", ".join(f"{k} {saved[k]} (this run: {this[k]})" for k in differing)
         )
     data = dataset_lib.load_dataset(dataset_dir)
     if env is None:

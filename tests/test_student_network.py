@@ -3,6 +3,7 @@ augmentation, checkpoints (round trip, corrupt, mismatched) and the ONNX export'
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import flax.serialization
@@ -61,6 +62,16 @@ def test_config_is_validated():
         networks.NetworkConfig(conv_kernel=4)
     with pytest.raises(ValueError, match="unknown fields"):
         networks.NetworkConfig.from_dict({"latent": 3})
+
+
+def test_network_differences():
+    """Params serve another config only where nothing but a single frame's stride differs."""
+    one = networks.NetworkConfig(frame_stack=1, frame_stride=2)
+    assert one.differences(networks.NetworkConfig(frame_stack=1, frame_stride=5)) == []
+    stacked = networks.NetworkConfig(frame_stack=3, frame_stride=2)
+    assert stacked.differences(dataclasses.replace(stacked, frame_stride=5)) == ["frame_stride"]
+    assert one.differences(stacked) == ["frame_stack"]
+    assert one.differences(dataclasses.replace(one, latent_size=8)) == ["latent_size"]
 
 
 def test_stack_index_and_the_runtime_stacker_agree():

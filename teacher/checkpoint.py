@@ -18,7 +18,6 @@ state first: checkpoint.msgpack is the commit point, and both carry the iteratio
 import dataclasses
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -62,18 +61,18 @@ class Checkpoint(NamedTuple):
 
 def atomic_write(path: str | Path, data: bytes) -> None:
     """Write ``data`` to ``path`` through a temporary file in the same folder and ``os.replace``:
-    a crash leaves the old file or the new one, never half, and no temporary file behind."""
+    a crash leaves the old file or the new one, never half, and no temporary file behind.
+    The file gets the usual permissions (the umask's), as ``open`` gives."""
     path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
-        with os.fdopen(fd, "wb") as f:
+        with open(tmp, "wb") as f:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
     except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+        tmp.unlink(missing_ok=True)
         raise
 
 

@@ -2,6 +2,7 @@
 refused. Uses the runs made in test_train_teacher.py (session fixture)."""
 
 import dataclasses
+import os
 
 import jax
 import numpy as np
@@ -85,5 +86,12 @@ def test_missing_and_corrupt_refused(tiny_runs, tmp_path):
 def test_atomic_write_leaves_no_temp_files(tmp_path):
     checkpoint.atomic_write(tmp_path / "x.bin", b"abc")
     checkpoint.atomic_write(tmp_path / "x.bin", b"defg")
+    assert (tmp_path / "x.bin").read_bytes() == b"defg"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.bin"]
+    umask = os.umask(0)
+    os.umask(umask)
+    assert (tmp_path / "x.bin").stat().st_mode & 0o777 == 0o666 & ~umask  # as open() gives
+    with pytest.raises(TypeError):  # a write that fails: the old file stays, no temporary
+        checkpoint.atomic_write(tmp_path / "x.bin", None)
     assert (tmp_path / "x.bin").read_bytes() == b"defg"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["x.bin"]

@@ -32,8 +32,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument(
         "--init-from",
         metavar="STUDENT_DIR",
-        help="start from this student's params (same network), e.g. more DAgger rounds in a "
-        "later chunk with --bc-steps 0",
+        help="start from this student's params (same network) and aggregate its DAgger rounds "
+        "again, e.g. more DAgger rounds in a later chunk with --bc-steps 0",
     )
     p.add_argument("--bc-steps", type=int, help="behaviour-cloning gradient steps")
     p.add_argument("--dagger-rounds", type=int, help="DAgger rounds after BC (0: BC only)")

@@ -544,6 +544,54 @@ def network_for_dataset(manifest: dict, **overrides) -> networks.NetworkConfig:
     return networks.NetworkConfig(**{**base, **overrides})
 
 
+def prior_dagger_rounds(
+    initial: policy.StudentPolicy, manifest: dict, log_fn
+) -> tuple[list[dict], int]:
+    """The DAgger rounds a saved student was trained on, to aggregate again in a later chunk:
+    its config's ``dagger_data`` (or, for a student saved before that key, the rounds in its
+    metrics.jsonl, files under its ``dagger/``). A round whose file is gone (a student
+    shipped without its data) is left out with a warning; one whose sha256 differs, or a
+    student labelled by another teacher than the dataset's, is refused. Returns the rounds
+    found and how many rounds the student went through (later rounds are numbered on)."""
+    config, directory = initial.config, initial.directory
+    if "dagger_data" in config:
+        entries = [dict(e) for e in config["dagger_data"]]
+    else:
+        metrics = directory / policy.METRICS
+        lines = metrics.read_text().splitlines() if metrics.is_file() else []
+        records = [json.loads(line) for line in lines]
+        done = config.get("counters", {}).get("dagger_rounds", 0)  # rounds it was trained on
+        rounds = directory / "dagger"
+        entries = [
+            {"path": str(rounds / f"round_{r['round']:03d}.npz"), "sha256": r["sha256"]}
+            for r in records
+            if r.get("phase") == "dagger" and r["round"] <= done
+        ]
+    if not entries:
+        return [], 0
+    teacher = config.get("teacher", {}).get("sha256")
+    labelled_by = manifest.get("teacher", {}).get("sha256")
+    if teacher and labelled_by and teacher != labelled_by:
+        raise DistillError(
+            f"--init-from {directory}: its DAgger rounds were labelled by teacher "
+            f"{teacher[:12]}..., the dataset by {labelled_by[:12]}..."
+        )
+    found = []
+    for entry in entries:
+        path = Path(entry["path"])
+        if not path.is_file():
+            if log_fn:
+                log_fn(f"warning: DAgger round {path} of {directory} is gone; going on without it")
+            continue
+        digest = dataset_lib.sha256_file(path)
+        if digest != entry["sha256"]:
+            raise DistillError(f"DAgger round {path}: sha256 {digest[:12]}... is not the saved one")
+        found.append({"path": str(path.resolve()), "sha256": digest})
+    if log_fn:
+        log_fn(f"--init-from {directory}: aggregating {len(found)} of {len(entries)} DAgger rounds")
+    return found, len(entries)
+
+
 def distill(
     dataset_dir: str | Path,
     out_dir: str | Path,
@@ -560,8 +608,9 @@ def distill(
 
     ``init_from``: a student directory whose params and state normaliser this run starts
     from (its network must be this one), e.g. to go on with DAgger rounds in a later
-    chunk (``bc_steps=0``); the optimiser starts afresh and earlier DAgger data is not
-    carried over.
+    chunk (``bc_steps=0``): its DAgger rounds are aggregated again (``prior_dagger_rounds``)
+    and the new rounds are numbered on from them (beta schedule, episode ids); the
+    optimiser starts afresh.
 
     Raises ``student.dataset.DatasetError`` (missing / empty / corrupt dataset) or
     ``DistillError`` / ``teacher.CheckpointError`` (teacher missing, mismatched).
@@ -620,6 +669,16 @@ def distill(
     normalizer = (
         initial.normalizer if initial else networks.make_normalizer(data["state"][train_rows])
     )
+    dagger_data, prior_rounds = [], 0  # DAgger rounds trained on: {"path", "sha256", "frames"}
+    if initial is not None:
+        dagger_data, prior_rounds = prior_dagger_rounds(initial, manifest, log_fn)
+        for entry in dagger_data:
+            arrays = dataset_lib.load_shard(entry["path"])
+            entry["frames"] = int(len(arrays["state"]))
+            samples.add(arrays)
+            train_rows = np.concatenate(
+                [train_rows, np.arange(len(samples) - len(arrays["state"]), len(samples))]
+            )
     trainer = Trainer(net_cfg, train_cfg, normalizer, log_fn, metrics_path)
     if initial is not None:
         trainer.params = jax.tree.map(jnp.asarray, initial.params)
@@ -652,6 +711,7 @@ def distill(
                 "teacher": teacher_info,
                 "dataset": dataset_info,
                 "init_from": str(init_from) if init_from is not None else None,
+                "dagger_data": dagger_data,
                 "counters": dict(counters),
                 "last_metrics": last,
             },
@@ -684,7 +744,7 @@ def distill(
         (out / "dagger").mkdir(exist_ok=True)
         key = jax.random.fold_in(jax.random.PRNGKey(train_cfg.seed), 1)
         try:
-            for r in range(1, dagger_cfg.rounds + 1):
+            for r in range(prior_rounds + 1, prior_rounds + dagger_cfg.rounds + 1):
                 start = time.perf_counter()
                 beta = dagger_cfg.beta_of(r)
                 arrays, stats = collector.rollout(
@@ -697,16 +757,19 @@ def distill(
                     record_every,
                     r * DAGGER_EPISODE_OFFSET,
                 )
-                digest = dataset_lib.write_shard(out / "dagger" / f"round_{r:03d}.npz", arrays)
+                shard = (out / "dagger" / f"round_{r:03d}.npz").resolve()
+                digest = dataset_lib.write_shard(shard, arrays)
+                frames = int(len(arrays["state"]))
+                dagger_data.append({"path": str(shard), "sha256": digest, "frames": frames})
                 samples.add(arrays)
                 new_rows = np.arange(len(samples) - len(arrays["state"]), len(samples))
                 train_rows = np.concatenate([train_rows, new_rows])
-                counters["dagger_rounds"] = r
-                counters["dagger_frames"] += int(len(arrays["state"]))
+                counters["dagger_rounds"] = r - prior_rounds
+                counters["dagger_frames"] += frames
                 record = {"phase": "dagger", "round": r, "beta": beta, "sha256": digest, **stats}
                 trainer.log(
                     record,
-                    f"dagger round {r}/{dagger_cfg.rounds}: beta {beta:.2f}, "
+                    f"dagger round {r}/{prior_rounds + dagger_cfg.rounds}: beta {beta:.2f}, "
                     f"{stats['recorded']} new frames ({len(samples)} total) in "
                     f"{time.perf_counter() - start:.1f} s | "
                     f"reward/step {stats['reward_per_step']:.4f} "

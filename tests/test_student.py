@@ -215,7 +215,34 @@ def test_init_from_a_saved_student(distilled, dataset_dir, tmp_path):
     first = json.loads((out / policy.METRICS).read_text().splitlines()[0])
     saved = distilled["records"][-1]
     assert first["val/action_mse"] == pytest.approx(saved["val/action_mse"], rel=1e-4)
-    assert json.loads((out / policy.CONFIG).read_text())["init_from"] == str(distilled["out"])
+    saved_config = json.loads((out / policy.CONFIG).read_text())
+    assert saved_config["init_from"] == str(distilled["out"])
+    # The saved student's DAgger round is aggregated again (its metrics.jsonl names it).
+    round_1 = (distilled["out"] / "dagger" / "round_001.npz").resolve()
+    digest = dataset.sha256_file(round_1)
+    assert saved_config["dagger_data"] == [{"path": str(round_1), "sha256": digest, "frames": 20}]
+    # A chunk from that one: a round whose file is gone is left out with a warning, one
+    # whose file changed is refused.
+    moved, chunk = tmp_path / "moved", policy.load_student(out)
+
+    def resave(dagger_data):  # the config inside student.msgpack is the one read
+        config = {**chunk.config, "dagger_data": dagger_data}
+        policy.save_checkpoint(moved, chunk.params, chunk.normalizer, config)
+
+    resave([{"path": str(tmp_path / "gone.npz"), "sha256": digest}])
+    lines: list[str] = []
+    train_lib.distill(
+        dataset_dir, tmp_path / "third", network_overrides=NET, train_cfg=cfg,
+        log_fn=lines.append, init_from=moved,
+    )  # fmt: skip
+    assert any("gone.npz" in line and "going on without it" in line for line in lines)
+    assert json.loads((tmp_path / "third" / policy.CONFIG).read_text())["dagger_data"] == []
+    resave([{"path": str(dataset_dir / "shard_00000.npz"), "sha256": digest}])
+    with pytest.raises(train_lib.DistillError, match="is not the saved one"):
+        train_lib.distill(
+            dataset_dir, tmp_path / "fourth", network_overrides=NET, train_cfg=cfg,
+            log_fn=None, init_from=moved,
+        )  # fmt: skip
     with pytest.raises(train_lib.DistillError, match="is not this run's"):
         train_lib.distill(
             dataset_dir, tmp_path / "other", network_overrides={**NET, "latent_size": 8},

@@ -669,16 +669,23 @@ def distill(
     normalizer = (
         initial.normalizer if initial else networks.make_normalizer(data["state"][train_rows])
     )
+
+    def aggregate(arrays: dict[str, np.ndarray]) -> None:
+        """DAgger frames join the samples, all for training."""
+        nonlocal train_rows
+        samples.add(arrays)
+        new_rows = np.arange(len(samples) - len(arrays["state"]), len(samples))
+        train_rows = np.concatenate([train_rows, new_rows])
+
     dagger_data, prior_rounds = [], 0  # DAgger rounds trained on: {"path", "sha256", "frames"}
     if initial is not None:
         dagger_data, prior_rounds = prior_dagger_rounds(initial, manifest, log_fn)
-        for entry in dagger_data:
-            arrays = dataset_lib.load_shard(entry["path"])
+        rounds = [dataset_lib.load_shard(entry["path"]) for entry in dagger_data]
+        for entry, arrays in zip(dagger_data, rounds, strict=True):
             entry["frames"] = int(len(arrays["state"]))
-            samples.add(arrays)
-            train_rows = np.concatenate(
-                [train_rows, np.arange(len(samples) - len(arrays["state"]), len(samples))]
-            )
+        if rounds:  # one concatenation, not one per round
+            aggregate({k: np.concatenate([a[k] for a in rounds]) for k in rounds[0]})
+            del rounds
     trainer = Trainer(net_cfg, train_cfg, normalizer, log_fn, metrics_path)
     if initial is not None:
         trainer.params = jax.tree.map(jnp.asarray, initial.params)
@@ -761,9 +768,7 @@ def distill(
                 digest = dataset_lib.write_shard(shard, arrays)
                 frames = int(len(arrays["state"]))
                 dagger_data.append({"path": str(shard), "sha256": digest, "frames": frames})
-                samples.add(arrays)
-                new_rows = np.arange(len(samples) - len(arrays["state"]), len(samples))
-                train_rows = np.concatenate([train_rows, new_rows])
+                aggregate(arrays)
                 counters["dagger_rounds"] = r - prior_rounds
                 counters["dagger_frames"] += frames
                 record = {"phase": "dagger", "round": r, "beta": beta, "sha256": digest, **stats}

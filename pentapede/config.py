@@ -8,12 +8,23 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 
 REWARDS = ("eq2", "eq3")
 ACTION_MODES = ("absolute", "offset")
 
 # Per-reward defaults of (s_dir, s_pos) from the report.
 REWARD_SCALES = {"eq2": (0.005, 2.0), "eq3": (1.0, 5.0)}
+
+
+def requirement(owner: str) -> Callable[[bool, str], None]:
+    """A config's check: ``need(ok, message)`` raises ``ValueError("owner: message")`` unless ok."""
+
+    def need(ok: bool, message: str) -> None:
+        if not ok:
+            raise ValueError(f"{owner}: {message}")
+
+    return need
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,10 +79,7 @@ class EnvConfig:
     """Any |qvel| above this (rad/s or m/s) counts as exploded physics: the env is reset."""
 
     def __post_init__(self):
-        def need(ok: bool, message: str):
-            if not ok:
-                raise ValueError(f"EnvConfig: {message}")
-
+        need = requirement("EnvConfig")
         need(self.reward in REWARDS, f"reward must be one of {REWARDS}, got {self.reward!r}")
         need(
             self.action_mode in ACTION_MODES,

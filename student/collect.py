@@ -27,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pentapede import VecEnv
+from pentapede.config import requirement
 from pentapede.env import BALL_SIZE, config_dict
 from pentapede.render import HandCameraRenderer, default_workers
 from student import dataset
@@ -60,10 +61,7 @@ class CollectConfig:
     """Render processes; 0 takes every core of this machine, 1 renders in-process."""
 
     def __post_init__(self):
-        def need(ok, message):
-            if not ok:
-                raise ValueError(f"CollectConfig: {message}")
-
+        need = requirement("CollectConfig")
         need(self.num_shards >= 1, f"num_shards must be >= 1, got {self.num_shards}")
         need(self.num_envs >= 1, f"num_envs must be >= 1, got {self.num_envs}")
         need(self.render_every >= 1, f"render_every must be >= 1, got {self.render_every}")

@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from pentapede.config import requirement
 from pentapede.env import BALL_SIZE, config_dict
 from student import dataset as dataset_lib
 from student import networks, policy
@@ -68,10 +69,7 @@ class TrainConfig:
     """Seeds the init, minibatches, augmentation and DAgger rollouts."""
 
     def __post_init__(self):
-        def need(ok, message):
-            if not ok:
-                raise ValueError(f"TrainConfig: {message}")
-
+        need = requirement("TrainConfig")
         need(self.bc_steps >= 0, f"bc_steps must be >= 0, got {self.bc_steps}")
         need(self.batch_size >= 1, f"batch_size must be >= 1, got {self.batch_size}")
         need(self.learning_rate > 0, "learning_rate must be > 0")
@@ -102,10 +100,7 @@ class DaggerConfig:
     """Render processes; 0: ``pentapede.render.default_workers()``, 1 renders in-process."""
 
     def __post_init__(self):
-        def need(ok, message):
-            if not ok:
-                raise ValueError(f"DaggerConfig: {message}")
-
+        need = requirement("DaggerConfig")
         need(self.rounds >= 0, f"rounds must be >= 0, got {self.rounds}")
         need(self.num_envs >= 1, f"num_envs must be >= 1, got {self.num_envs}")
         need(self.steps_per_round >= 1, "steps_per_round must be >= 1")

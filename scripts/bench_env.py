@@ -118,11 +118,9 @@ def main():
                 flush=True,
             )
             case.state = None  # free the batch before the next, larger one runs
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(
-                {"device": device.device_kind, "substeps": env.substeps, "rows": rows}, f, indent=1
-            )
+            if args.json:  # after every row: a run cut short keeps what it measured
+                with open(args.json, "w") as f:
+                    json.dump({"device": device.device_kind, "rows": rows}, f, indent=1)
     print("done:", np.round([r["env_steps_per_s"] for r in rows]).tolist())
 
 

@@ -119,8 +119,9 @@ def main():
             )
             case.state = None  # free the batch before the next, larger one runs
             if args.json:  # after every row: a run cut short keeps what it measured
+                out = {"device": device.device_kind, "substeps": env.substeps, "rows": rows}
                 with open(args.json, "w") as f:
-                    json.dump({"device": device.device_kind, "rows": rows}, f, indent=1)
+                    json.dump(out, f, indent=1)
     print("done:", np.round([r["env_steps_per_s"] for r in rows]).tolist())
 
 

@@ -98,6 +98,7 @@ def evaluate(
     jittable: bool = True,
     progress_fn=None,
     observer=None,
+    params=None,
 ) -> dict:
     """Run ``episodes`` seeded episodes batched and return the metrics dict.
 
@@ -116,11 +117,17 @@ def evaluate(
     each step after ``act_fn`` saw ``state`` (``alive`` [B] 1.0 for episodes still
     running), and ``summary() -> dict``, merged into the metrics: how a student reports
     metrics of its own, such as the error of its ball prediction.
+
+    ``params`` (jittable only): a pytree handed to ``act_fn(state, params)`` as an argument
+    of the jitted episode rather than baked into it, so that policies of the same shapes
+    compile to the same program (JAX's persistent cache then compiles it once).
     """
     if episodes < 1:
         raise ValueError(f"evaluate: episodes must be >= 1, got {episodes}")
     if observer is not None and jittable:
         raise ValueError("evaluate: an observer needs the Python loop (jittable=False)")
+    if params is not None and not jittable:
+        raise ValueError("evaluate: params go with the jitted episode (jittable=True)")
     horizon = env.config.episode_steps
     reset = jax.jit(jax.vmap(env.reset))
     state = reset(jax.random.split(jax.random.PRNGKey(seed), episodes))
@@ -133,16 +140,17 @@ def evaluate(
     if jittable:
 
         @jax.jit
-        def run(state, sums):
+        def run(state, sums, params):
             def body(carry, t):
                 state, sums = carry
-                state = step(state, act_fn(state))
+                action = act_fn(state) if params is None else act_fn(state, params)
+                state = step(state, action)
                 return (state, update(sums, state, t)), None
 
             (state, sums), _ = jax.lax.scan(body, (state, sums), jnp.arange(horizon))
             return sums
 
-        sums = run(state, sums)
+        sums = run(state, sums, params)
     else:
 
         @jax.jit

@@ -19,7 +19,9 @@ class TeacherPolicy:
     """A deterministic teacher: `policy_fn(obs_dict) -> action [B, 18]` (jitted).
 
     env_overrides rebuild the env it was trained on (the phase of its checkpoint) with
-    `make_env()`; obs_key is the observation it reads.
+    `make_env()`; obs_key is the observation it reads. `apply_fn(params, obs_stats, obs)`
+    is the same policy with its arrays as arguments (unjitted), for callers that jit it once
+    for many policies of the same shapes.
     """
 
     policy_fn: Callable[[dict[str, jax.Array]], jax.Array]
@@ -29,6 +31,8 @@ class TeacherPolicy:
     meta: dict
     params: Any
     counters: dict
+    obs_stats: Any = None
+    apply_fn: Callable[[Any, Any, dict[str, jax.Array]], jax.Array] | None = None
 
     def make_env(self, **extra: Any) -> Any:
         """pentapede.make_env with this policy's overrides (plus `extra`)."""
@@ -84,11 +88,14 @@ def load_policy(directory: str | Path, env: Any | None = None) -> TeacherPolicy:
     mask = jnp.asarray(spec.active_mask)
     obs_key = cfg.train.obs_key
 
-    @jax.jit
-    def policy_fn(obs: dict[str, jax.Array]) -> jax.Array:
+    def apply_fn(params: Any, stats: Any, obs: dict[str, jax.Array]) -> jax.Array:
         return acting.deterministic_action(
             actor.apply, params, stats, obs[obs_key], mask, cfg.ppo.normalize_obs, cfg.ppo.obs_clip
         )
+
+    @jax.jit
+    def policy_fn(obs: dict[str, jax.Array]) -> jax.Array:
+        return apply_fn(params, stats, obs)
 
     policy = TeacherPolicy(
         policy_fn=policy_fn,
@@ -98,6 +105,8 @@ def load_policy(directory: str | Path, env: Any | None = None) -> TeacherPolicy:
         meta=meta,
         params=params,
         counters=ckpt.counters,
+        obs_stats=stats,
+        apply_fn=apply_fn,
     )
     if env is not None:
         policy.check_env(env)

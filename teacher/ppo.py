@@ -199,15 +199,13 @@ def _rollout_metrics(data: dict[str, Any]) -> dict[str, jax.Array]:
     return out
 
 
-def make_training_epoch(
-    cfg: Config, spec: EnvSpec, vec: Any, mesh: Mesh
+def make_epoch_fn(
+    cfg: Config, spec: EnvSpec, vec: Any, num_dev: int
 ) -> Callable[[TrainingState, Any, jax.Array], tuple[TrainingState, Any, dict]]:
-    """Build the jitted iteration (training_state, env_state, beta) -> same + metrics.
-
-    Both states are donated. `beta` is the advantage-mixing weight of this iteration.
-    """
+    """The iteration of one device, (training_state, env_state [B / D, ...], beta) -> same +
+    metrics, unjitted: it must run inside a shard_map over axis AXIS of `num_dev` devices.
+    Pure, so runs can be vmapped over it (teacher/population.py)."""
     p, t = cfg.ppo, cfg.train
-    num_dev = mesh.devices.size
     actor, critic = make_networks(cfg, spec)
     optimizer = make_optimizer(cfg)
     active = jnp.asarray(spec.active_mask)
@@ -350,6 +348,17 @@ def make_training_epoch(
         )
         return new_ts, env_state, metrics
 
+    return epoch
+
+
+def make_training_epoch(
+    cfg: Config, spec: EnvSpec, vec: Any, mesh: Mesh
+) -> Callable[[TrainingState, Any, jax.Array], tuple[TrainingState, Any, dict]]:
+    """Build the jitted iteration (training_state, env_state, beta) -> same + metrics.
+
+    Both states are donated. `beta` is the advantage-mixing weight of this iteration.
+    """
+    epoch = make_epoch_fn(cfg, spec, vec, mesh.devices.size)
     sharded = jax.shard_map(
         epoch,
         mesh=mesh,

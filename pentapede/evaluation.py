@@ -7,6 +7,8 @@ episodes runs once, to its end, from the key ``split(PRNGKey(seed), N)[i]``.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -138,18 +140,7 @@ def evaluate(
     step = jax.vmap(env.step)
 
     if jittable:
-
-        @jax.jit
-        def run(state, sums, params):
-            def body(carry, t):
-                state, sums = carry
-                action = act_fn(state) if params is None else act_fn(state, params)
-                state = step(state, action)
-                return (state, update(sums, state, t)), None
-
-            (state, sums), _ = jax.lax.scan(body, (state, sums), jnp.arange(horizon))
-            return sums
-
+        run = _episode_fn(env, act_fn) if params is not None else _make_episode_fn(env, act_fn)
         sums = run(state, sums, params)
     else:
 
@@ -171,6 +162,33 @@ def evaluate(
     if observer is not None:
         metrics.update(observer.summary())
     return metrics
+
+
+def _make_episode_fn(env: PentapedeEnv, act_fn):
+    """jitted (state, sums, params) -> sums after a whole episode (``lax.scan``)."""
+    update = _accumulate(env)
+    step = jax.vmap(env.step)
+
+    @jax.jit
+    def run(state, sums, params):
+        def body(carry, t):
+            state, sums = carry
+            action = act_fn(state) if params is None else act_fn(state, params)
+            state = step(state, action)
+            return (state, update(sums, state, t)), None
+
+        steps = jnp.arange(env.config.episode_steps)
+        (state, sums), _ = jax.lax.scan(body, (state, sums), steps)
+        return sums
+
+    return run
+
+
+@functools.lru_cache(maxsize=4)
+def _episode_fn(env: PentapedeEnv, act_fn):
+    """`_make_episode_fn`, kept for callers that pass the same env and act_fn with other
+    params: they skip the trace (seconds for MJX) as well as the compile."""
+    return _make_episode_fn(env, act_fn)
 
 
 def update_keys():

@@ -247,7 +247,7 @@ def markdown(doc: dict, png_name: str = "experiments.png") -> str:
         row += [_pm(c["summary"][m], d) for m, (_, d) in COLUMNS.items()]
         row.append(_reach_text(c["steps_to_in_view"], 1e6, 1, " M"))
         row.append(_reach_text(c["wall_to_in_view"], 1.0, 0, " s"))
-        lines.append("| " + " | ".join(row) + " |")
+        lines.append(_row(row))
     lines += [
         "",
         "`in_view`: share of steps with the ball in the camera's view; `xy_distance`: base to",
@@ -294,7 +294,7 @@ def markdown(doc: dict, png_name: str = "experiments.png") -> str:
             _ci(h["differences"]["in_view"], 3),
             _ci(h["differences"]["xy_distance"], 2),
         ]
-        lines.append("| " + " | ".join(row) + " |")
+        lines.append(_row(row))
     lines += [
         "",
         "## The cells",
@@ -316,7 +316,7 @@ def markdown(doc: dict, png_name: str = "experiments.png") -> str:
             f"{c['num_envs']} x {c['horizon']}",
             over,
         ]
-        lines.append("| " + " | ".join(row) + " |")
+        lines.append(_row(row))
     lines += [
         "",
         "The fixed camera is a real lock: with `env.fixed_camera=true` the arm's six actions",
@@ -337,11 +337,21 @@ def markdown(doc: dict, png_name: str = "experiments.png") -> str:
         "## Reproduce",
         "",
         "```bash",
-        "python scripts/experiments.py --status                 # what is done",
-        "python scripts/experiments.py --max-minutes 8 --pack $OUT   # a share of the work",
-        "python scripts/experiments.py --report   # rewrite these docs from data/experiments",
+        "python scripts/experiments.py --status        # what is done, what is left",
+        "python scripts/experiments.py --max-minutes 8 --pack DIR   # one call's share",
+        "python scripts/experiments.py --unpack DIR/experiments.tgz.*   # its state, here",
+        "python scripts/experiments.py --report        # these docs, from data/experiments",
         "python scripts/evaluate.py data/experiments/<cell>/<seed> --episodes 256 --seed 1000",
         "```",
+        "",
+        "A call trains the missing runs cell by cell, all seeds of a cell in one process",
+        "(`--population K`, the PPO iteration vmapped over them), stops with checkpoints",
+        "before `--max-minutes`, and packs the unfinished runs (their whole checkpoints, and",
+        "their env states while the pack stays under `--pack-mb`), the shipped runs and these",
+        "docs into `DIR/experiments.tgz.NN` (15 MiB parts). The next call, on this machine or",
+        "a fresh one after `--unpack`, goes on from there: a resume is exact when the env state",
+        "came along and the population size is the same (the same program; XLA's float",
+        "rounding depends on the batch's shape), else the envs restart with fresh episodes.",
         "",
         "Each shipped run (`data/experiments/<cell>/<seed>/`) holds the final policy",
         "(actor and observation normaliser, not the optimiser), its config, `eval.json`,",
@@ -351,6 +361,10 @@ def markdown(doc: dict, png_name: str = "experiments.png") -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def _row(cells: list[str]) -> str:
+    return "| " + " | ".join(cells) + " |"
 
 
 def _ci(iv: dict | None, digits: int) -> str:

@@ -12,6 +12,8 @@ can be resumed alone by `trainer.train`, in another population that has reached 
 iteration, or evaluated by scripts/evaluate.py. Its keys derive from its own seed exactly
 as in `trainer.train`, so it computes what it would compute trained alone
 (tests/test_experiments.py checks this). A population of one *is* `trainer.train`.
+A member's records hold its own share: `train/env_steps_per_s` is num_envs x horizon over
+the population's iteration time (the process does K times that).
 
 Limits: one process (several local devices are fine); phases switch on the budget alone
 (`train.phase1_reward` must be None, or the members would switch apart); no periodic
@@ -133,22 +135,13 @@ _PHASES: dict[tuple, _Phase] = {}
 
 def _build_phase(cfg, number, size, mesh, make_env_fn, make_vec_fn) -> _Phase:
     """The phase for a population, cached per process as trainer._build_phase does."""
-    t = cfg.train
-    key = (
-        config_lib.to_json(dataclasses.replace(cfg, train=config_lib.TrainConfig())),
-        (t.num_envs, t.horizon, t.obs_key, t.critic_obs_key),
-        number,
-        size,
-        tuple(d.id for d in mesh.devices.flat),
-        make_env_fn,
-        make_vec_fn,
-    )
+    key = trainer.phase_cache_key(cfg, number, mesh, size, make_env_fn, make_vec_fn)
     if key not in _PHASES:
         if len(_PHASES) >= 4:
             _PHASES.pop(next(iter(_PHASES)))
         env = make_env_fn(**trainer.phase_env_overrides(cfg, number))
         spec = ppo.env_spec(env, cfg)
-        vec = make_vec_fn(env, t.num_envs // mesh.devices.size)
+        vec = make_vec_fn(env, cfg.train.num_envs // mesh.devices.size)
         _PHASES[key] = _Phase(
             number=number,
             spec=spec,

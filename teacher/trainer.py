@@ -130,18 +130,23 @@ def _make_eval_fn(cfg: config_lib.Config, spec: ppo.EnvSpec, vec: Any, mesh) -> 
 _PHASE_CACHE: dict[tuple, _Phase] = {}
 
 
-def _build_phase(cfg, number, mesh, make_env_fn, make_vec_fn) -> _Phase:
-    """The phase's env and compiled functions, shared by train() calls in one process
-    (tests, resume-in-process) when nothing they depend on differs."""
+def phase_cache_key(cfg, number, mesh, *extra) -> tuple:
+    """What a phase's compiled functions depend on: the config but for the train section's
+    budget, seed and the like, the phase, the devices, and `extra`."""
     t = cfg.train
-    key = (
+    return (
         config_lib.to_json(dataclasses.replace(cfg, train=config_lib.TrainConfig())),
         (t.num_envs, t.horizon, t.obs_key, t.critic_obs_key, t.eval_every > 0, t.eval_steps),
         number,
         tuple(d.id for d in mesh.devices.flat),
-        make_env_fn,
-        make_vec_fn,
+        *extra,
     )
+
+
+def _build_phase(cfg, number, mesh, make_env_fn, make_vec_fn) -> _Phase:
+    """The phase's env and compiled functions, shared by train() calls in one process
+    (tests, resume-in-process) when nothing they depend on differs."""
+    key = phase_cache_key(cfg, number, mesh, make_env_fn, make_vec_fn)
     if key not in _PHASE_CACHE:
         if len(_PHASE_CACHE) >= 4:
             _PHASE_CACHE.pop(next(iter(_PHASE_CACHE)))

@@ -148,14 +148,16 @@ def main() -> int:
                 continue
         print(f"N={n} K={k}: compiling, then {args.iterations} iterations ...", file=sys.stderr)
         row = measure(cfgs[n], k, args.iterations)
-        single.setdefault(n, row["env_steps_per_s"] if k == 1 else float("nan"))
-        row["speedup_over_k1"] = round(row["env_steps_per_s"] / single[n], 3)
+        if k == 1:
+            single[n] = row["env_steps_per_s"]
+        base = single.get(n)  # None until K = 1 at this N is measured
+        row["speedup_over_k1"] = None if base is None else round(row["env_steps_per_s"] / base, 3)
         doc["rows"].append(row)
         peak = "-" if row["peak_gib_so_far"] is None else f"{row['peak_gib_so_far']:.1f}"
         print(
             f"| {n} | {k} | {row['envs_total']} | {row['first_iteration_s']:.1f} | "
             f"{row['iteration_s']:.3f} | {row['env_steps_per_s']:,.0f} | "
-            f"{row['speedup_over_k1']:.2f} | {peak} |",
+            f"{'-' if base is None else format(row['speedup_over_k1'], '.2f')} | {peak} |",
             flush=True,
         )
         if out is not None:

@@ -657,7 +657,8 @@ def run_table(
 ) -> list[RunState]:
     """Train, evaluate and ship what the table still lacks, cell by cell, within
     `max_minutes`; `max_iterations` caps each population call (tests). `after_each` runs
-    after each cell's work (a pack, so that a killed call loses little). Returns the states."""
+    after each cell that made progress (a pack, so that a killed call loses little).
+    Returns the states."""
     if population_size < 1:
         raise ExperimentError("the population size must be >= 1")
     cells = [table.cell(n) for n in only] if only else list(table.cells)
@@ -667,12 +668,14 @@ def run_table(
     budget = Budget(max_minutes)
     evaluate = make_evaluator(table)
     for cell in cells:
+        before = [run_state(table, layout, cell, s) for s in table.seeds]
         more = _ship_cell(table, layout, cell, budget, evaluate, log_fn)
         more = more and _train_cell(
             table, layout, cell, population_size, budget, max_iterations, log_fn
         )
         more = more and _ship_cell(table, layout, cell, budget, evaluate, log_fn)
-        if after_each is not None:
+        changed = before != [run_state(table, layout, cell, s) for s in table.seeds]
+        if after_each is not None and changed:
             after_each()
         if not more:
             if log_fn:

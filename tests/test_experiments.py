@@ -113,6 +113,31 @@ def test_interval_maths_on_known_numbers():
     )
 
 
+def test_time_to_in_view_across_resumed_calls():
+    # two calls: time_s restarts at the second (trainer.train's clock); 10 steps an iteration
+    times = [5.0, 6.0, 7.0, 20.0, 1.5, 2.5, 3.5]
+    in_view = [0.1, 0.5, 0.95, 0.7, 0.95, 0.97, 0.99]
+    records = [
+        {
+            "iteration": i + 1,
+            "env_steps": 10 * (i + 1),
+            "phase": 1 + (i > 3),
+            "time_s": t,
+            "train/in_view": v,
+        }
+        for i, (t, v) in enumerate(zip(times, in_view, strict=True))
+    ]
+    assert experiments.cumulative_times(records) == [5.0, 6.0, 7.0, 20.0, 21.5, 22.5, 23.5]
+    # the running mean over 2 records first reaches 0.9 at the 6th (0.95, 0.97)
+    assert experiments.time_to_level(records, "train/in_view", 0.9, 2) == (60, 22.5)
+    assert experiments.time_to_level(records, "train/in_view", 0.9, 1) == (30, 7.0)
+    assert experiments.time_to_level(records, "train/in_view", 0.999, 2) == (None, None)
+    curve = experiments.downsample_curve(records, points=3)
+    assert curve["env_steps"] == [20, 50, 70] and curve["phase"] == [1, 2, 2]
+    assert curve["train/in_view"][0] == pytest.approx(0.3)
+    assert curve["train/reward"] == [None, None, None]
+
+
 def write_tiny_cells(path: Path) -> Path:
     """Two cells x two seeds, 4 iterations of 8 envs x 4 steps (2 on a still ball), 2
     evaluation episodes; b differs from a in its initial learning rate only."""

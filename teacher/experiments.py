@@ -722,14 +722,25 @@ def pack(
 ) -> list[Path]:
     """The unfinished runs (env states included while the whole fits in `limit_mb`),
     the shipped runs and the docs as experiments.tgz.NN parts of at most 15 MiB."""
-    data = _pack_bytes(table, layout, with_env_state=True)
-    if len(data) > limit_mb * 2**20:
+    limit = limit_mb * 2**20
+    env_files = [
+        layout.run_dir(s.cell, s.seed) / checkpoint.ENV_STATE
+        for s in table_states(table, layout)
+        if s.state == "training"
+    ]
+    env_bytes = sum(f.stat().st_size for f in env_files if f.is_file())
+    # an env state gzips to about 1/8 (12 % measured on 64 envs after 20 steps): a try
+    # with them is hopeless beyond 4 x the limit (memory cells: 22 kB an env)
+    hopeful = env_bytes < 4 * limit
+    data = _pack_bytes(table, layout, with_env_state=hopeful)
+    if not hopeful or len(data) > limit:
         if log_fn:
             log_fn(
-                f"pack: {len(data) / 2**20:.1f} MiB with env states > {limit_mb} MiB: "
-                "packing without them (those runs' resumes restart their envs)"
+                f"pack: the env states ({env_bytes / 2**20:.0f} MiB unpacked) do not fit in "
+                f"{limit_mb} MiB: packing without them (those runs' resumes restart their envs)"
             )
-        data = _pack_bytes(table, layout, with_env_state=False)
+        if hopeful:
+            data = _pack_bytes(table, layout, with_env_state=False)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     parts = []

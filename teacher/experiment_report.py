@@ -355,9 +355,13 @@ def markdown(doc: dict, png_name: str = "experiments.png") -> str:
         "",
         "Each shipped run (`data/experiments/<cell>/<seed>/`) holds the final policy",
         "(actor and observation normaliser, not the optimiser), its config, `eval.json`,",
-        "`run.json` (budget, timings, the calls that trained it) and `curve.json`. A",
-        "re-evaluation on another machine agrees up to the chaos of 1000-step rollouts in",
-        "floating point (an episode may fall on one and not on the other).",
+        "`run.json` (budget, timings, the calls that trained it) and `curve.json`.",
+        "`scripts/evaluate.py` on it runs the same policy on the same episodes, but not the",
+        "same bits: it bakes the policy's arrays into its program where the table passes them",
+        "as arguments (one compile for a cell's runs), and a CPU rounds unlike a GPU. The",
+        "rollouts are chaotic: on the CPU an action difference of 7e-9 at the first step grew",
+        "to 0.14 m of base position by step 400 (an untrained policy). So expect a row's",
+        "means again to within the spread over its episodes, not to the digit.",
         "",
     ]
     return "\n".join(lines)

@@ -560,7 +560,9 @@ class Budget:
         return 60 * self.max_minutes - (time.monotonic() - self.start)
 
 
-START_S = 120.0  # never start training a population with less than this left (a compile)
+# Never start a population with less left: its compile (about a minute on a GPU) would buy
+# too little training, and a call that ends early gives the machine back sooner.
+START_S = 180.0
 
 
 def _groups(states: Sequence[RunState], size: int) -> list[list[RunState]]:

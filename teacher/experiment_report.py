@@ -269,27 +269,23 @@ def markdown(doc: dict, png_name: str = "experiments.png") -> str:
         "interval lies wholly on the predicted side, refuted when wholly on the other side,",
         "not resolved when it holds 0. A refuted hypothesis is a result.",
         "",
-        "| hypothesis | cell vs versus | metric | cell | versus | ratio "
-        "| mean(cell) - k mean(versus) | verdict | Δ in_view | Δ xy_distance (m) |",
+        "| hypothesis | cell vs versus | predicted | cell | versus | ratio "
+        "| mean(cell) - k mean(versus), 95 % | verdict | Δ in_view | Δ xy_distance (m) |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
     cells = {c["name"]: c for c in doc["cells"]}
     for h in doc["hypotheses"]:
         digits = COLUMNS[h["metric"]][1]
-        k = f"{h['scale']:g} x " if h["scale"] != 1 else ""
+        k = "" if h["scale"] == 1 else f"{h['scale']:g} x "
+        prediction = f"cell {'>' if h['better'] == 'higher' else '<'} {k}versus"
         row = [
             h["claim"],
             f"`{h['cell']}` vs `{h['versus']}`",
-            h["metric"]
-            + (
-                f" ({'+' if h['better'] == 'higher' else '-'}{h['margin']:.0%})"
-                if h["margin"]
-                else f" ({h['better']})"
-            ),
+            f"{h['metric']}: {prediction}",
             _pm(cells[h["cell"]]["summary"][h["metric"]], digits),
             _pm(cells[h["versus"]]["summary"][h["metric"]], digits),
             _num(h["ratio"], 2),
-            (f"{k}: " if k else "") + _ci(h["interval"], digits),
+            _ci(h["interval"], digits),
             f"**{h['verdict']}**",
             _ci(h["differences"]["in_view"], 3),
             _ci(h["differences"]["xy_distance"], 2),
@@ -430,9 +426,10 @@ def _draw(ax, curves: list[dict], key: str, label: str) -> bool:
         mean, lo, hi = np.nanmean(y, 0), np.nanmin(y, 0), np.nanmax(y, 0)
     (line,) = ax.plot(x, mean, lw=1.2, label=f"{label} (n={len(curves)})")
     ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.2, lw=0)
-    phase2 = [xi for xi, p in zip(x, curves[0]["phase"], strict=True) if p == 2]
-    if phase2 and phase2[0] > x[0]:
-        ax.axvline(phase2[0], color=line.get_color(), ls="--", lw=0.6)
+    phases = curves[0]["phase"]
+    phase1 = [xi for xi, p in zip(x, phases, strict=True) if p == 1]
+    if phase1 and 2 in phases:  # the switch follows the last still-ball point
+        ax.axvline(phase1[-1], color=line.get_color(), ls="--", lw=0.6)
     return True
 
 

@@ -7,6 +7,8 @@ episodes runs once, to its end, from the key ``split(PRNGKey(seed), N)[i]``.
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -99,6 +101,7 @@ def evaluate(
     jittable: bool = True,
     progress_fn=None,
     observer=None,
+    params=None,
 ) -> dict:
     """Run ``episodes`` seeded episodes batched and return the metrics dict.
 
@@ -117,11 +120,17 @@ def evaluate(
     each step after ``act_fn`` saw ``state`` (``alive`` [B] 1.0 for episodes still
     running), and ``summary() -> dict``, merged into the metrics: how a student reports
     metrics of its own, such as the error of its ball prediction.
+
+    ``params`` (jittable only): a pytree handed to ``act_fn(state, params)`` as an argument
+    of the jitted episode rather than baked into it, so that policies of the same shapes
+    compile to the same program (JAX's persistent cache then compiles it once).
     """
     if episodes < 1:
         raise ValueError(f"evaluate: episodes must be >= 1, got {episodes}")
     if observer is not None and jittable:
         raise ValueError("evaluate: an observer needs the Python loop (jittable=False)")
+    if params is not None and not jittable:
+        raise ValueError("evaluate: params go with the jitted episode (jittable=True)")
     horizon = env.config.episode_steps
     reset = jax.jit(jax.vmap(env.reset))
     state = reset(jax.random.split(jax.random.PRNGKey(seed), episodes))
@@ -132,18 +141,8 @@ def evaluate(
     step = jax.vmap(env.step)
 
     if jittable:
-
-        @jax.jit
-        def run(state, sums):
-            def body(carry, t):
-                state, sums = carry
-                state = step(state, act_fn(state))
-                return (state, update(sums, state, t)), None
-
-            (state, sums), _ = jax.lax.scan(body, (state, sums), jnp.arange(horizon))
-            return sums
-
-        sums = run(state, sums)
+        run = _episode_fn(env, act_fn) if params is not None else _make_episode_fn(env, act_fn)
+        sums = run(state, sums, params)
     else:
 
         @jax.jit
@@ -164,6 +163,33 @@ def evaluate(
     if observer is not None:
         metrics.update(observer.summary())
     return metrics
+
+
+def _make_episode_fn(env: PentapedeEnv, act_fn):
+    """jitted (state, sums, params) -> sums after a whole episode (``lax.scan``)."""
+    update = _accumulate(env)
+    step = jax.vmap(env.step)
+
+    @jax.jit
+    def run(state, sums, params):
+        def body(carry, t):
+            state, sums = carry
+            action = act_fn(state) if params is None else act_fn(state, params)
+            state = step(state, action)
+            return (state, update(sums, state, t)), None
+
+        steps = jnp.arange(env.config.episode_steps)
+        (state, sums), _ = jax.lax.scan(body, (state, sums), steps)
+        return sums
+
+    return run
+
+
+@functools.lru_cache(maxsize=4)
+def _episode_fn(env: PentapedeEnv, act_fn):
+    """`_make_episode_fn`, kept for callers that pass the same env and act_fn with other
+    params: they skip the trace (seconds for MJX) as well as the compile."""
+    return _make_episode_fn(env, act_fn)
 
 
 def update_keys():

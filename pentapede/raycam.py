@@ -960,6 +960,41 @@ class RayCamera:
         return self._chunked(data, lambda poses: self._batch_keys(poses)[3], chunk, False)
 
 
+class RayRenderer:
+    """The ray camera behind ``pentapede.render.CameraRenderer``'s interface.
+
+    ``render(state)`` -> numpy uint8 [B, H, W, 3] for a batched ``State`` or ``mjx.Data``
+    ([H, W, 3] for one env's), drawn on the device by a :class:`RayCamera` of the model as
+    the GL renderer sets it up (its clip planes: ``raycheck.reference_model``); ``camera``
+    is that RayCamera, for use inside jitted code. ``close`` has nothing to free.
+    """
+
+    def __init__(self, env, width: int = 64, height: int = 64, camera: str = HAND_CAMERA):
+        from pentapede import raycheck
+
+        model = getattr(env, "mj_model", env)
+        self.width, self.height = width, height
+        self.camera = RayCamera(
+            raycheck.reference_model(model, height, width), height, width, camera
+        )
+        self._batch = jax.jit(self.camera.render_batch)
+        self._single = jax.jit(self.camera.render)
+
+    def render(self, state) -> np.ndarray:
+        data = getattr(state, "data", state)
+        single = np.ndim(data.qpos) == 1
+        return np.asarray((self._single if single else self._batch)(data))
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
 def _normals(present, kind, p, c, m, size) -> jax.Array:
     """Unit outward normals [P, 3] at hit points p [P, 3] of geoms of type ``kind`` [P]
     (centre c [P, 3], rotation m [P, 3, 3], size [P, 3]); only ``present`` types built."""

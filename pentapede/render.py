@@ -546,19 +546,39 @@ def write_video(
 ) -> int:
     """Roll ``policy_fn`` (obs dict -> action [1, 18]) in one env and write an mp4; return frames.
 
-    The third-person ``track`` view with the hand camera as a picture-in-picture
-    (``inset`` px square, a quarter of the height by default) and the step's alpha,
-    distance to the ball and reward written on it. One frame per control step, so
-    the video plays in real time at ``1 / ctrl_dt`` frames/s.
+    ``record_video`` with the hand camera as the picture-in-picture (``inset`` px square,
+    a third of the height by default).
+    """
+    import jax
+
+    inset = inset or max(32, height // 3)
+    act = jax.jit(policy_fn)
+    with HandCameraRenderer(env, inset, inset, tiles=1) as hand:  # one frame per call
+
+        def view(state):
+            return act(state.obs), hand.render(state)[0], []
+
+        return record_video(env, view, path, seconds, seed, width, height)
+
+
+def record_video(
+    env, view, path: str, seconds: float = 10.0, seed: int = 0, width: int = 640, height: int = 480
+) -> int:
+    """Roll one env driven by ``view`` and write an mp4 of it; return the frames written.
+
+    ``view(state) -> (action [1, 18], inset RGB [h, w, 3], lines)`` acts on the batched
+    ``State`` of one env and gives the picture-in-picture and text lines of its frame.
+    Each frame is the third-person ``track`` view with the inset and the step's alpha,
+    distance to the ball and reward written on it (then ``lines``). One frame per control
+    step, so the video plays in real time at ``1 / ctrl_dt`` frames/s.
     """
     import cv2
     import jax
 
     from pentapede.vec_env import VecEnv
 
-    inset = inset or max(32, height // 3)
     vec = VecEnv(env, 1)
-    step_fn = jax.jit(lambda s: vec.step(s, policy_fn(s.obs)))
+    step_fn = jax.jit(vec.step)
     state = jax.jit(vec.reset)(jax.random.PRNGKey(seed))
     fps = 1.0 / env.config.ctrl_dt
     steps = max(1, int(round(seconds * fps)))
@@ -566,13 +586,9 @@ def write_video(
     if not writer.isOpened():
         raise RuntimeError(f"write_video: OpenCV cannot open {path} for writing (mp4v)")
     total = 0.0
-    with (  # one frame per call: no tiled buffer
-        TrackingRenderer(env, width, height, tiles=1) as track,
-        HandCameraRenderer(env, inset, inset, tiles=1) as hand,
-    ):
+    with TrackingRenderer(env, width, height, tiles=1) as track:  # one frame per call
         try:
             for t in range(steps):
-                arrays = state_arrays(state)
                 alpha = float(state.obs["privileged"][0, 0])
                 dist = float(state.metrics["xy_distance"][0])
                 lines = [
@@ -581,11 +597,9 @@ def write_video(
                     f"ball xy {dist:.2f} m",
                     f"reward {float(state.reward[0]):.3f} (sum {total:.2f})",
                 ]
-                frame = compose_frame(
-                    track.render_arrays(**arrays)[0], hand.render_arrays(**arrays)[0], lines
-                )
-                writer.write(frame)
-                state = step_fn(state)
+                action, inset, more = view(state)
+                writer.write(compose_frame(track.render(state)[0], inset, lines + list(more)))
+                state = step_fn(state, action)
                 total += float(state.reward[0])
         finally:
             writer.release()

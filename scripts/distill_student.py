@@ -6,10 +6,14 @@
       --dagger-train-steps 5000 --frame-stack 1
   python scripts/distill_student.py data/images --out runs/student2 --teacher runs/teacher \\
       --init-from runs/student --bc-steps 0 --dagger-rounds 4     # a later chunk
+  python scripts/distill_student.py data/images --out runs/student3 --teacher runs/teacher \\
+      --init-from runs/student --bc-steps 0 --dagger-rounds 4 --dagger-backend device
 
 DATASET is a directory written by scripts/collect_images.py. DAgger needs the teacher
 that labelled it (--teacher; checked against the dataset's teacher sha256) and runs
-the student in the env of the dataset with the hand camera rendered every step.
+the student in the env of the dataset with the hand camera rendered every step
+(--dagger-backend device: by the JAX ray camera, with the aggregate and the gradient
+steps on the device; dagger.buffer_frames caps its ring buffer).
 Further settings as dotted overrides, e.g. network.latent_size=128
 network.conv_channels=16,32,32,32 train.aux_weight=0.5 dagger.beta=0.3.
 Writes config.json + student.msgpack (after BC and after each round), metrics.jsonl and
@@ -40,6 +44,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--dagger-envs", type=int, help="envs the student drives per round")
     p.add_argument("--dagger-steps", type=int, help="control steps per env and round")
     p.add_argument("--dagger-train-steps", type=int, help="gradient steps after each round")
+    p.add_argument(
+        "--dagger-backend",
+        choices=("host", "device"),
+        help="host (default): OpenGL frames, samples in host memory; device: ray-cast frames, "
+        "a ring buffer and the gradient steps on the device (student/device_dagger.py)",
+    )
     p.add_argument("--frame-stack", type=int, help="frames stacked along channels")
     p.add_argument("--batch-size", type=int)
     p.add_argument("--lr", type=float, help="Adam learning rate")
@@ -101,6 +111,7 @@ def build_configs(args):
         ("dagger", "steps_per_round"): args.dagger_steps,
         ("dagger", "train_steps"): args.dagger_train_steps,
         ("dagger", "workers"): args.workers,
+        ("dagger", "backend"): args.dagger_backend,
         ("network", "frame_stack"): args.frame_stack,
     }
     for (section, name), value in flags.items():

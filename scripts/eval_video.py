@@ -1,9 +1,13 @@
-"""Write an offscreen video of a trained teacher: third-person view, hand camera inset, overlays.
+"""An offscreen video of a teacher or a student: third-person view, hand camera inset, overlays.
 
   python scripts/eval_video.py runs/teacher --out teacher.mp4 --seconds 10
+  python scripts/eval_video.py data/student --out student.mp4      # a student directory
 
 Works on the CPU (software OpenGL; see pentapede/gl.py). The env is the one the
 checkpoint was trained on (its phase's overrides), plus any ``--env name=value``.
+A student drives in closed loop from its pixels; the inset is the frame it sees (its
+renderer and size, upscaled) with its predicted ball (yellow cross) and the true one
+(green ring) marked on it (student/video.py).
 """
 
 from __future__ import annotations
@@ -14,7 +18,10 @@ import sys
 
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("policy_dir", help="teacher run directory (holds checkpoint.msgpack)")
+    p.add_argument(
+        "policy_dir",
+        help="teacher run directory (checkpoint.msgpack) or student directory (student.msgpack)",
+    )
     p.add_argument("--out", required=True, help="output video file (.mp4, mp4v codec)")
     p.add_argument("--seconds", type=float, default=10.0, help="video length, s (default 10)")
     p.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
@@ -28,6 +35,11 @@ def parse_args(argv=None) -> argparse.Namespace:
         metavar="NAME=VALUE",
         help="env config override on top of the checkpoint's, e.g. --env occlusion=True",
     )
+    p.add_argument(
+        "--renderer",
+        choices=("gl", "raycam"),
+        help="a student's frames: OpenGL or the JAX ray camera (default: the student's config)",
+    )
     return p.parse_args(argv)
 
 
@@ -36,25 +48,37 @@ def main(argv=None) -> int:
     import teacher
     from pentapede.config import parse_overrides
     from pentapede.render import write_video
+    from student import policy as student_lib
 
+    is_student = student_lib.is_student_dir(args.policy_dir)
     try:
-        policy = teacher.load_policy(args.policy_dir)
+        load = student_lib.load_student if is_student else teacher.load_policy
+        policy = load(args.policy_dir)
         env = policy.make_env(**parse_overrides(args.env))
         policy.check_env(env)
     except (OSError, ValueError, RuntimeError, KeyError) as err:
         message = " ".join(str(err).split())
         print(f"eval_video: cannot use checkpoint {args.policy_dir}: {message}", file=sys.stderr)
         return 2
-    frames = write_video(
-        env,
-        policy.policy_fn,
-        args.out,
-        args.seconds,
-        args.seed,
-        args.width,
-        args.height,
-        args.inset or None,
-    )
+    if is_student:
+        from student.video import write_student_video
+
+        frames = write_student_video(
+            policy, env, args.out, args.seconds, args.seed, args.width, args.height,
+            args.inset or None, args.renderer,
+        )  # fmt: skip
+        print(f"eval_video: the student's frames from {args.renderer or policy.renderer}")
+    else:
+        frames = write_video(
+            env,
+            policy.policy_fn,
+            args.out,
+            args.seconds,
+            args.seed,
+            args.width,
+            args.height,
+            args.inset or None,
+        )
     print(f"eval_video: wrote {frames} frames to {args.out}")
     return 0
 

@@ -26,6 +26,7 @@ from student import dataset as dataset_lib
 from student import networks, policy
 
 DAGGER_EPISODE_OFFSET = 1 << 44  # DAgger episode ids: (round + 1) * offset + env * 2**20 + local
+BACKENDS = ("host", "device")  # DaggerConfig.backend
 
 
 class DistillError(RuntimeError):
@@ -52,6 +53,13 @@ class DaggerConfig:
     """Gradient steps on the aggregated data after each round."""
     workers: int = 0
     """Render processes; 0: ``pentapede.render.default_workers()``, 1 renders in-process."""
+    backend: str = "host"
+    """host: frames from the OpenGL renderer, samples in host memory (the reference data);
+    device: ray-cast frames, a device ring buffer and the gradient steps in jitted loops
+    (``student.device_dagger``)."""
+    buffer_frames: int = 0
+    """device: the ring buffer's capacity, frames; 0: the training samples and every
+    round's frames, nothing overwritten (the host backend's aggregate)."""
 
     def __post_init__(self):
         need = requirement("DaggerConfig")
@@ -62,6 +70,8 @@ class DaggerConfig:
         need(0 <= self.beta <= 1 and 0 <= self.beta_decay <= 1, "beta and beta_decay in [0, 1]")
         need(self.train_steps >= 0, "train_steps must be >= 0")
         need(self.workers >= 0, "workers must be >= 0")
+        need(self.backend in BACKENDS, f"backend must be one of {BACKENDS}, got {self.backend!r}")
+        need(self.buffer_frames >= 0, f"buffer_frames must be >= 0, got {self.buffer_frames}")
 
     def beta_of(self, round_index: int) -> float:
         """beta of round ``round_index`` (1-based)."""

@@ -38,6 +38,9 @@ FORMAT_VERSION = 1
 CHECKPOINT = "student.msgpack"
 CONFIG = "config.json"
 METRICS = "metrics.jsonl"
+# Where a student's frames come from (config.json's "renderer"; "gl" when absent): MuJoCo's
+# OpenGL renderer (pentapede.render: EGL or OSMesa) or the JAX ray camera (pentapede.raycam).
+RENDERERS = ("gl", "raycam")
 
 
 class StudentCheckpointError(CheckpointError):
@@ -109,6 +112,25 @@ class StudentPolicy:
     @property
     def env_overrides(self) -> dict:
         return dict(self.config.get("env_overrides", {}))
+
+    @property
+    def renderer(self) -> str:
+        """Which renderer draws its frames (``RENDERERS``): the one of its last DAgger rounds."""
+        return self.config.get("renderer", "gl")
+
+    def make_renderer(self, env, workers: int = 1, renderer: str | None = None):
+        """Its hand camera at its image size, drawn by ``renderer`` (default: its own)."""
+        renderer = renderer or self.renderer
+        net = self.network
+        if renderer == "raycam":
+            from pentapede.raycam import RayRenderer
+
+            return RayRenderer(env, net.image_width, net.image_height)
+        if renderer != "gl":
+            raise StudentMismatchError(f"student renderer {renderer!r} is not one of {RENDERERS}")
+        from pentapede.render import HandCameraRenderer
+
+        return HandCameraRenderer(env, net.image_width, net.image_height, workers=workers)
 
     def infer(self, images, state) -> tuple[jax.Array, jax.Array]:
         """(action [B, 18], ball [B, 7]) in one call."""
@@ -262,7 +284,8 @@ class ClosedLoopStudent:
     """The student as an ``evaluate`` policy: renders each step, acts, scores its ball head.
 
     ``__call__(state) -> action [B, 18]`` renders the hand camera of a batched
-    ``State``, stacks frames and runs the student; ``observe(state, alive)`` (called by
+    ``State`` (the student's renderer, ``StudentPolicy.make_renderer``; ``frames`` keeps
+    them), stacks frames and runs the student; ``observe(state, alive)`` (called by
     ``pentapede.evaluation.evaluate`` after each act) compares the ball prediction of
     that state with ``obs["privileged"][:, :7]``; ``summary()`` gives
     ball_position_rmse (m, |predicted - true ball - base| over the steps where the
@@ -270,16 +293,12 @@ class ClosedLoopStudent:
     """
 
     def __init__(self, student: StudentPolicy, env, workers: int = 1, renderer=None):
-        from pentapede.render import HandCameraRenderer
-
-        net = student.network
         self.student = student
         self._own = renderer is None
-        self.renderer = renderer or HandCameraRenderer(
-            env, net.image_width, net.image_height, workers=workers
-        )
+        self.renderer = renderer or student.make_renderer(env, workers)
         self._stacker: FrameStacker | None = None
         self._ball: np.ndarray | None = None
+        self.frames: np.ndarray | None = None  # the last frames drawn, [B, H, W, 3]
         self._sums = {
             "sq_base": 0.0,
             "sq_camera": 0.0,
@@ -289,7 +308,7 @@ class ClosedLoopStudent:
         }
 
     def __call__(self, state) -> jax.Array:
-        frames = self.renderer.render(state)
+        self.frames = frames = self.renderer.render(state)
         if self._stacker is None:
             self._stacker = self.student.make_stacker(frames.shape[0])
         new = np.asarray(state.info["step"]) == 0
@@ -297,6 +316,11 @@ class ClosedLoopStudent:
         action, ball = self.student.infer(images, state.obs["state"])
         self._ball = np.asarray(ball)
         return action
+
+    @property
+    def ball(self) -> np.ndarray | None:
+        """The ball values [B, 7] its last call predicted (alpha, ball - camera, ball - base)."""
+        return self._ball
 
     def observe(self, state, alive) -> None:
         truth = np.asarray(state.obs["privileged"][:, :BALL_SIZE], np.float64)

@@ -175,7 +175,16 @@ def _checkpoint_config(inputs: _Inputs, train_cfg, dagger_cfg, dataset_dir, init
             "shards": [s["sha256"] for s in inputs.manifest.get("shards", [])],
         },
         "init_from": str(init_from) if init_from is not None else None,
+        "renderer": _renderer(dagger_cfg, inputs.initial),
     }
+
+
+def _renderer(dagger_cfg, initial) -> str:
+    """What draws the student's frames (``policy.RENDERERS``), the frames of its last DAgger
+    rounds: what it is run and filmed with."""
+    if dagger_cfg.rounds:
+        return "raycam" if dagger_cfg.backend == "device" else "gl"
+    return initial.renderer if initial is not None else "gl"
 
 
 @dataclasses.dataclass
@@ -282,7 +291,14 @@ def distill(
     run.counters["bc_steps"] = train_cfg.bc_steps
     run.save(last)
 
-    if dagger_cfg.rounds > 0:
+    if dagger_cfg.rounds > 0 and dagger_cfg.backend == "device":
+        from student import device_dagger
+
+        last = device_dagger.run_rounds(
+            run, dagger_cfg, inputs.env, inputs.teacher_policy.policy_fn, prior_rounds + 1,
+            train_cfg.seed,
+        )  # fmt: skip
+    elif dagger_cfg.rounds > 0:
         from pentapede.render import HandCameraRenderer, default_workers
 
         record_every_of(dagger_cfg, net_cfg)  # fails before the envs and renderer are built

@@ -64,8 +64,8 @@ def main(argv=None) -> int:
         from student.video import write_student_video
 
         frames = write_student_video(
-            policy, env, args.out, args.seconds, args.seed, args.width, args.height,
-            args.inset or None, args.renderer,
+            policy, env, args.out, args.inset or None, args.renderer,
+            seconds=args.seconds, seed=args.seed, width=args.width, height=args.height,
         )  # fmt: skip
         print(f"eval_video: the student's frames from {args.renderer or policy.renderer}")
     else:

@@ -97,8 +97,7 @@ class DaggerCollector:
         def step(params, normalizer, state, images, key, beta):
             student_action, ball = apply(params, normalizer, images, state.obs["state"])
             teacher_action = teacher_fn(state.obs)
-            use_teacher = jax.random.uniform(key, (num_envs,)) < beta
-            action = jnp.where(use_teacher[:, None], teacher_action, student_action)
+            action, use_teacher = mix_actions(key, beta, teacher_action, student_action)
             record = {
                 "state": state.obs["state"],
                 "ball": state.obs["privileged"][:, :BALL_SIZE],
@@ -106,19 +105,7 @@ class DaggerCollector:
                 "step": state.info["step"],
             }
             nxt = vec.step(state, action)
-            stats = {
-                "reward": nxt.reward,
-                "in_view": nxt.metrics["in_view"],
-                "done": nxt.done,
-                "fell": nxt.metrics["fell"],
-                "action_mse": jnp.mean(
-                    jnp.square(jnp.clip(student_action, -1, 1) - teacher_action), -1
-                ),
-                "ball_sq": record["ball"][:, 0]
-                * jnp.sum(jnp.square(ball[:, 4:7] - record["ball"][:, 4:7]), -1),
-                "teacher_driven": use_teacher.astype(jnp.float32),
-                "visible": record["ball"][:, 0],
-            }
+            stats = step_stats(nxt, student_action, ball, record, use_teacher)
             return nxt, record, stats
 
         self._step = jax.jit(step)
@@ -161,19 +148,48 @@ class DaggerCollector:
                 totals[k] = totals.get(k, 0.0) + float(np.sum(v))
             local += np.asarray(stats["done"]).astype(np.int64)
         out = {k: np.concatenate([p[k] for p in parts]) for k in dataset_lib.SHARD_FIELDS}
-        n = steps * self.num_envs
-        summary = {
-            "reward_per_step": totals["reward"] / n,
-            "in_view": totals["in_view"] / n,
-            "episodes_ended": totals["done"],
-            "falls": totals["fell"],
-            "student_teacher_action_mse": totals["action_mse"] / n,
-            "teacher_driven": totals["teacher_driven"] / n,
-            "recorded": len(out["state"]),
-        }
-        if totals["visible"] > 0:
-            summary["ball_position_rmse"] = math.sqrt(totals["ball_sq"] / totals["visible"])
-        return out, summary
+        return out, summarize(totals, steps * self.num_envs, len(out["state"]))
+
+
+def mix_actions(key: jax.Array, beta, teacher_action: jax.Array, student_action: jax.Array):
+    """The executed actions [B, 18]: the teacher's with probability ``beta`` per env, else the
+    student's; and where the teacher's was taken (bool [B])."""
+    use_teacher = jax.random.uniform(key, teacher_action.shape[:1]) < beta
+    return jnp.where(use_teacher[:, None], teacher_action, student_action), use_teacher
+
+
+def step_stats(nxt, student_action, ball, record: dict, use_teacher) -> dict[str, jax.Array]:
+    """Per-env figures [B] of one DAgger step (``summarize`` adds them up): the step's reward,
+    in_view, done, fell; the student's action MSE to the label ``record["action"]``; its
+    squared ball - base error where the ball is visible (``record["ball"]``: the truth)."""
+    truth, teacher_action = record["ball"], record["action"]
+    return {
+        "reward": nxt.reward,
+        "in_view": nxt.metrics["in_view"],
+        "done": nxt.done,
+        "fell": nxt.metrics["fell"],
+        "action_mse": jnp.mean(jnp.square(jnp.clip(student_action, -1, 1) - teacher_action), -1),
+        "ball_sq": truth[:, 0] * jnp.sum(jnp.square(ball[:, 4:7] - truth[:, 4:7]), -1),
+        "teacher_driven": use_teacher.astype(jnp.float32),
+        "visible": truth[:, 0],
+    }
+
+
+def summarize(totals: dict, n: int, recorded: int) -> dict:
+    """A round's summary from ``step_stats`` summed over its ``n`` env steps."""
+    t = {k: float(v) for k, v in totals.items()}
+    summary = {
+        "reward_per_step": t["reward"] / n,
+        "in_view": t["in_view"] / n,
+        "episodes_ended": t["done"],
+        "falls": t["fell"],
+        "student_teacher_action_mse": t["action_mse"] / n,
+        "teacher_driven": t["teacher_driven"] / n,
+        "recorded": recorded,
+    }
+    if t["visible"] > 0:
+        summary["ball_position_rmse"] = math.sqrt(t["ball_sq"] / t["visible"])
+    return summary
 
 
 def prior_dagger_rounds(
@@ -272,24 +288,31 @@ def run_rounds(run, cfg: DaggerConfig, collector: DaggerCollector, renderer, fir
             record_every,
             r * DAGGER_EPISODE_OFFSET,
         )
-        shard = (run.out / "dagger" / f"round_{r:03d}.npz").resolve()
-        digest = dataset_lib.write_shard(shard, arrays)
-        frames = int(len(arrays["state"]))
-        run.dagger_data.append({"path": str(shard), "sha256": digest, "frames": frames})
         run.aggregate(arrays)
-        run.counters["dagger_rounds"] = r - first + 1
-        run.counters["dagger_frames"] += frames
-        record = {"phase": "dagger", "round": r, "beta": beta, "sha256": digest, **stats}
-        trainer.log(
-            record,
-            f"dagger round {r}/{first - 1 + cfg.rounds}: beta {beta:.2f}, "
-            f"{stats['recorded']} new frames ({len(run.samples)} total) in "
-            f"{time.perf_counter() - start:.1f} s | "
-            f"reward/step {stats['reward_per_step']:.4f} "
-            f"in view {stats['in_view']:.2f} falls {stats['falls']:.0f} | "
-            f"student-teacher action mse {stats['student_teacher_action_mse']:.4f}",
-        )
+        seconds = time.perf_counter() - start
+        title = f"{r}/{first - 1 + cfg.rounds}"
+        detail = f"{stats['recorded']} new frames ({len(run.samples)} total) in {seconds:.1f} s"
+        save_round(run, r, title, beta, arrays, stats, detail)
         if cfg.train_steps:
             last = run.fit(cfg.train_steps, f"dagger{r}")
         run.save(last)
     return last
+
+
+def save_round(run, r: int, title: str, beta: float, arrays: dict, stats: dict, detail: str):
+    """Round ``r``'s samples written to ``run.out/dagger/round_NNN.npz`` (a shard), listed
+    in ``run.dagger_data`` and counted; its record and line (``title``, ``detail``) logged."""
+    shard = (run.out / "dagger" / f"round_{r:03d}.npz").resolve()
+    digest = dataset_lib.write_shard(shard, arrays)
+    frames = int(len(arrays["state"]))
+    run.dagger_data.append({"path": str(shard), "sha256": digest, "frames": frames})
+    run.counters["dagger_rounds"] += 1
+    run.counters["dagger_frames"] += frames
+    record = {"phase": "dagger", "round": r, "beta": beta, "sha256": digest, **stats}
+    run.trainer.log(
+        record,
+        f"dagger round {title}: beta {beta:.2f}, {detail} | "
+        f"reward/step {stats['reward_per_step']:.4f} "
+        f"in view {stats['in_view']:.2f} falls {stats['falls']:.0f} | "
+        f"student-teacher action mse {stats['student_teacher_action_mse']:.4f}",
+    )

@@ -29,12 +29,21 @@ import numpy as np
 from flax import struct
 
 from pentapede.env import BALL_SIZE
-from student import dataset as dataset_lib
 from student import networks, training
-from student.dagger import DAGGER_EPISODE_OFFSET, DistillError, record_every_of
+from student.dagger import (
+    DAGGER_EPISODE_OFFSET,
+    DistillError,
+    mix_actions,
+    record_every_of,
+    save_round,
+    step_stats,
+    summarize,
+)
 
 FIELDS = ("images", "state", "ball", "action")  # a training batch's arrays (training.losses)
 FILL_CHUNK = 4096  # host samples copied into the buffer at once
+# dagger.step_stats's figures, summed over a round in the scan carry
+STATS = ("reward", "in_view", "done", "fell", "action_mse", "ball_sq", "teacher_driven", "visible")
 
 
 @struct.dataclass
@@ -188,36 +197,23 @@ def make_collect_fn(
             history, images = push_frames(history, frames, state.info["step"] == 0, k, stride)
             student_action, ball = act(params, normalizer, images, state.obs)
             teacher_action = teacher_fn(state.obs)
-            use_teacher = jax.random.uniform(jax.random.fold_in(key_mix, t), (num_envs,)) < beta
-            action = jnp.where(use_teacher[:, None], teacher_action, student_action)
-            truth = state.obs["privileged"][:, :BALL_SIZE]
+            key_t = jax.random.fold_in(key_mix, t)
+            action, use_teacher = mix_actions(key_t, beta, teacher_action, student_action)
             rows = {
                 "images": images,
                 "state": state.obs["state"],
-                "ball": truth,
+                "ball": state.obs["privileged"][:, :BALL_SIZE],
                 "action": teacher_action,
             }
             buffer = buffer.add(rows, t % record_every == 0)
             meta = {"step": state.info["step"], "local": local}
             nxt = vec.step(state, action)
-            stats = {
-                "reward": nxt.reward,
-                "in_view": nxt.metrics["in_view"],
-                "done": nxt.done,
-                "fell": nxt.metrics["fell"],
-                "action_mse": jnp.mean(
-                    jnp.square(jnp.clip(student_action, -1, 1) - teacher_action), -1
-                ),
-                "ball_sq": truth[:, 0] * jnp.sum(jnp.square(ball[:, 4:7] - truth[:, 4:7]), -1),
-                "teacher_driven": use_teacher.astype(jnp.float32),
-                "visible": truth[:, 0],
-            }
+            stats = step_stats(nxt, student_action, ball, rows, use_teacher)
             totals = {name: totals[name] + jnp.sum(v) for name, v in stats.items()}
             local = local + nxt.done.astype(jnp.int32)
             return (nxt, history, buffer, local, totals), meta
 
-        names = ("reward", "in_view", "done", "fell", "action_mse", "ball_sq")
-        totals = {name: jnp.zeros(()) for name in (*names, "teacher_driven", "visible")}
+        totals = {name: jnp.zeros(()) for name in STATS}
         init = (
             state,
             jnp.zeros(history_shape, jnp.uint8),
@@ -289,23 +285,6 @@ def round_arrays(
     }
 
 
-def summarize(totals: dict, n: int, recorded: int) -> dict:
-    """A round's stats, as ``DaggerCollector.rollout`` reports them."""
-    t = {k: float(v) for k, v in jax.device_get(totals).items()}
-    out = {
-        "reward_per_step": t["reward"] / n,
-        "in_view": t["in_view"] / n,
-        "episodes_ended": t["done"],
-        "falls": t["fell"],
-        "student_teacher_action_mse": t["action_mse"] / n,
-        "teacher_driven": t["teacher_driven"] / n,
-        "recorded": recorded,
-    }
-    if t["visible"] > 0:
-        out["ball_position_rmse"] = math.sqrt(t["ball_sq"] / t["visible"])
-    return out
-
-
 def run_rounds(run, cfg, env, teacher_fn: Callable, first: int, seed: int) -> dict:
     """DAgger rounds ``first`` .. ``first + cfg.rounds - 1`` of a distillation ``run``
     (``student.train.Run``) on the device: ``student.dagger.run_rounds`` with ray-cast
@@ -345,25 +324,16 @@ def run_rounds(run, cfg, env, teacher_fn: Callable, first: int, seed: int) -> di
         buffer, totals, meta = collect(
             trainer.params, trainer.normalizer, buffer, jax.random.fold_in(key, r), beta
         )
-        stats = summarize(totals, cfg.steps_per_round * cfg.num_envs, per_round)
+        stats = summarize(jax.device_get(totals), cfg.steps_per_round * cfg.num_envs, per_round)
         collect_s = time.perf_counter() - t0
         stats["collect_frames_per_s"] = cfg.steps_per_round * cfg.num_envs / collect_s
         arrays = round_arrays(buffer, start_row, meta, record_every, r * DAGGER_EPISODE_OFFSET)
-        shard = (run.out / "dagger" / f"round_{r:03d}.npz").resolve()
-        digest = dataset_lib.write_shard(shard, arrays)
-        run.dagger_data.append({"path": str(shard), "sha256": digest, "frames": per_round})
-        run.counters["dagger_rounds"] = r - first + 1
-        run.counters["dagger_frames"] += per_round
-        record = {"phase": "dagger", "round": r, "beta": beta, "sha256": digest, **stats}
-        trainer.log(
-            record,
-            f"dagger round {r}/{first - 1 + cfg.rounds} (device): beta {beta:.2f}, "
+        title = f"{r}/{first - 1 + cfg.rounds} (device)"
+        detail = (
             f"{per_round} new frames ({int(buffer.count)} in the buffer) in {collect_s:.1f} s "
-            f"({stats['collect_frames_per_s']:.0f} frames/s) | "
-            f"reward/step {stats['reward_per_step']:.4f} "
-            f"in view {stats['in_view']:.2f} falls {stats['falls']:.0f} | "
-            f"student-teacher action mse {stats['student_teacher_action_mse']:.4f}",
+            f"({stats['collect_frames_per_s']:.0f} frames/s)"
         )
+        save_round(run, r, title, beta, arrays, stats, detail)
         if train is not None:
             last = _train(run, train, eval_fn, buffer, f"dagger{r}")
         run.save(last)

@@ -96,9 +96,9 @@ class StudentView:
             return round(uv[0] * sx - 0.5), round(uv[1] * sy - 0.5)
 
         if (p := at(truth)) is not None:
-            cv2.circle(inset, p, marker // 2, TRUE_RGB, 1, cv2.LINE_AA)
+            cv2.circle(inset, p, marker // 2, TRUE_RGB, 1, cv2.LINE_8)
         if (p := at(predicted)) is not None:
-            cv2.drawMarker(inset, p, PREDICTED_RGB, cv2.MARKER_CROSS, marker, 1, cv2.LINE_AA)
+            cv2.drawMarker(inset, p, PREDICTED_RGB, cv2.MARKER_CROSS, marker, 1, cv2.LINE_8)
         scale = max(0.3, self.size / 400)
         for i, (text, colour) in enumerate((("o true", TRUE_RGB), ("+ student", PREDICTED_RGB))):
             org = (4, self.size - 6 - i * int(28 * scale + 4))
@@ -116,22 +116,20 @@ def write_student_video(
     student: policy_lib.StudentPolicy,
     env,
     path: str,
-    seconds: float = 10.0,
-    seed: int = 0,
-    width: int = 640,
-    height: int = 480,
     inset: int | None = None,
     renderer: str | None = None,
+    **video,
 ) -> int:
-    """An mp4 of ``student`` driving one env (``record_video``); returns the frames written.
+    """An mp4 of ``student`` driving one env; returns the frames written.
 
-    ``renderer`` (``policy.RENDERERS``): what draws the student's frames, by default the
-    one in its config. ``inset``: px square, a third of the height by default.
+    ``video``: ``record_video``'s seconds, seed, width and height. ``inset``: px square, a
+    third of the height by default. ``renderer`` (``policy.RENDERERS``): what draws the
+    student's frames, by default the one in its config.
     """
     from pentapede.render import record_video
 
-    view = StudentView(student, env, inset or max(32, height // 3), renderer)
+    view = StudentView(student, env, inset or max(32, video.get("height", 480) // 3), renderer)
     try:
-        return record_video(env, view, path, seconds, seed, width, height)
+        return record_video(env, view, path, **video)
     finally:
         view.close()

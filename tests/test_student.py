@@ -16,6 +16,7 @@ import json
 import sys
 from pathlib import Path
 
+import cv2
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -24,8 +25,9 @@ import pytest
 import pentapede
 import teacher as teacher_lib
 from pentapede import evaluation
+from pentapede.raycam import RayRenderer
 from pentapede.render import HandCameraRenderer, red_mask
-from student import collect, dataset, networks, policy
+from student import collect, dagger, dataset, device_dagger, networks, policy, video
 from student import train as train_lib
 from teacher import checkpoint, ppo
 
@@ -41,6 +43,7 @@ NET = {
 }
 STRIDE = 2  # the dataset keeps every 2nd control step
 NUM_ENVS = 4
+DEVICE_STEPS = 8  # control steps of a device DAgger round (the collect compiled once)
 
 
 def write_teacher(directory: Path, seed: int) -> Path:
@@ -122,26 +125,31 @@ def dataset_dir(teacher, teacher_dirs, env, renderer, net_cfg, tmp_path_factory)
     return out
 
 
-@pytest.fixture(scope="session")
-def distilled(dataset_dir, teacher_dirs, renderer, tmp_path_factory):
-    out = tmp_path_factory.mktemp("student")
+def run_distill(dataset_dir, out, teacher_dir, train: dict, dagger: dict, **kwargs) -> dict:
+    """``distill`` of the test network with the teacher, one DAgger round: its results."""
     lines: list[str] = []
     result = train_lib.distill(
         dataset_dir,
         out,
         network_overrides=NET,
         train_cfg=train_lib.TrainConfig(
-            bc_steps=150, batch_size=32, learning_rate=1e-3, log_every=50, val_fraction=0.25
+            batch_size=32, learning_rate=1e-3, val_fraction=0.25, **train
         ),
-        dagger_cfg=train_lib.DaggerConfig(
-            rounds=1, num_envs=NUM_ENVS, steps_per_round=10, train_steps=20, beta=0.5
-        ),
-        teacher_dir=teacher_dirs[0],
+        dagger_cfg=train_lib.DaggerConfig(rounds=1, num_envs=NUM_ENVS, beta=0.5, **dagger),
+        teacher_dir=teacher_dir,
         log_fn=lines.append,
-        renderer=renderer,
+        **kwargs,
     )
     records = [json.loads(x) for x in (out / policy.METRICS).read_text().splitlines()]
     return {"out": out, "result": result, "lines": lines, "records": records}
+
+
+@pytest.fixture(scope="session")
+def distilled(dataset_dir, teacher_dirs, renderer, tmp_path_factory):
+    train = {"bc_steps": 150, "log_every": 50}
+    dagger = {"steps_per_round": 10, "train_steps": 20}
+    out = tmp_path_factory.mktemp("student")
+    return run_distill(dataset_dir, out, teacher_dirs[0], train, dagger, renderer=renderer)
 
 
 def teacher_label(teacher, ball, state):
@@ -353,3 +361,121 @@ def test_export_and_evaluate_scripts(distilled, tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(sys, "argv", argv)
     with pytest.raises(SystemExit, match="student does not fit the env: env.fixed_camera"):
         _script("evaluate").main()
+
+
+@pytest.fixture(scope="session")
+def device_distilled(distilled, dataset_dir, teacher_dirs, tmp_path_factory):
+    """One device DAgger round (round 2) on from the distilled student (round 1 aggregated)."""
+    train = {"bc_steps": 0, "log_every": 10}
+    dagger = {"steps_per_round": DEVICE_STEPS, "train_steps": 20, "backend": "device"}
+    out = tmp_path_factory.mktemp("device_student")
+    return run_distill(dataset_dir, out, teacher_dirs[0], train, dagger, init_from=distilled["out"])
+
+
+def test_device_collect_is_the_host_rollout(dataset_dir, teacher, env, net_cfg):
+    """With beta = 1 (the teacher drives) and the dataset's key, the device round visits
+    the dataset's states (DaggerCollector's): the same labels, steps and episodes; its
+    ray-cast frames are the GL frames but for edges and shading."""
+    camera = device_dagger.make_camera(env, net_cfg)
+    collect = device_dagger.make_collect_fn(
+        env, teacher.policy_fn, camera, net_cfg, NUM_ENVS, DEVICE_STEPS, STRIDE
+    )
+    buffer = device_dagger.make_buffer(20, net_cfg)
+    buffer = buffer.replace(write=jnp.int32(8))  # 16 rows from row 8: the ring wraps
+    params = networks.init_params(net_cfg, jax.random.PRNGKey(0))
+    norm = {k: jnp.asarray(v) for k, v in networks.identity_normalizer().items()}
+    buffer, totals, meta = collect(params, norm, buffer, jax.random.PRNGKey(3), 1.0)
+    assert (int(buffer.write), int(buffer.count)) == (4, 16)
+    got = device_dagger.round_arrays(buffer, 8, meta, STRIDE, episode_base=0)
+    want = {k: v[:16] for k, v in dataset.load_dataset(dataset_dir).items()}
+    for k in ("state", "ball", "action"):
+        np.testing.assert_allclose(got[k], want[k], atol=1e-5, err_msg=k)
+    for k in ("step", "episode"):
+        np.testing.assert_array_equal(got[k], want[k], err_msg=k)
+    diff = np.abs(got["images"].astype(int) - want["images"].astype(int))
+    assert diff.mean() < 2.0 and np.mean(diff.max(-1) > 32) < 0.02
+    stats = dagger.summarize(jax.device_get(totals), DEVICE_STEPS * NUM_ENVS, 16)
+    assert stats["teacher_driven"] == 1.0 and stats["recorded"] == 16
+
+
+def test_device_dagger_round(device_distilled, distilled, teacher):
+    out = device_distilled["out"]
+    shard = dataset.load_shard(out / "dagger" / "round_002.npz")
+    assert shard["images"].shape == (16, SIZE, SIZE, 3)  # 4 envs x 8 steps, every 2nd kept
+    np.testing.assert_allclose(
+        teacher_label(teacher, shard["ball"], shard["state"]), shard["action"], atol=1e-5
+    )
+    assert np.all(shard["episode"] >= 2 * train_lib.DAGGER_EPISODE_OFFSET)
+    records = device_distilled["records"]
+    (buffer,) = [r for r in records if r["phase"] == "dagger_buffer"]
+    # the training rows: the dataset's and round 1's (aggregated again), then round 2's
+    assert buffer["filled"] == buffer["capacity"] - 16 and buffer["filled"] > 20
+    (collected,) = [r for r in records if r["phase"] == "dagger"]
+    assert collected["round"] == 2 and collected["recorded"] == 16
+    assert 0.0 < collected["teacher_driven"] < 1.0 and collected["collect_frames_per_s"] > 0
+    trained = [r for r in records if r["phase"] == "dagger2"]
+    assert [r["step"] for r in trained] == [10, 20]  # log_every = 10
+    assert trained[-1]["train_steps_per_s"] > 0 and np.isfinite(trained[-1]["loss/total"])
+    assert "val/action_mse" in trained[-1]
+    student = policy.load_student(out)
+    assert student.renderer == "raycam"
+    c = student.config["counters"]
+    assert c == {"bc_steps": 0, "dagger_rounds": 1, "dagger_frames": 16, "gradient_steps": 20}
+    assert [Path(e["path"]).name for e in student.config["dagger_data"]] == [
+        "round_001.npz",
+        "round_002.npz",
+    ]
+
+
+def test_student_action_ignores_the_ball_values(distilled, teacher, env, renderer):
+    """obs["privileged"][:7] (alpha, ball - camera, ball - base) perturbed: the student's
+    action, in the device round and in closed loop, does not move; the teacher's does."""
+    student = policy.load_student(distilled["out"])
+    state = jax.jit(pentapede.VecEnv(env, 2).reset)(jax.random.PRNGKey(4))
+    bump = jnp.array([1.0, 0.5, -2.0, 3.0, -1.0, 2.0, -3.0])
+    privileged = state.obs["privileged"].at[:, :7].add(bump)
+    perturbed = state.replace(obs={**state.obs, "privileged": privileged})
+    act = device_dagger.make_student_act(student.network)
+    images = jnp.asarray(renderer.render(state))
+    norm = {k: jnp.asarray(v) for k, v in student.normalizer.items()}
+    for a, b in zip(
+        act(student.params, norm, images, state.obs),
+        act(student.params, norm, images, perturbed.obs),
+        strict=True,
+    ):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    closed = [
+        policy.ClosedLoopStudent(student, env, renderer=renderer)(s) for s in (state, perturbed)
+    ]
+    np.testing.assert_array_equal(np.asarray(closed[0]), np.asarray(closed[1]))
+    assert np.abs(teacher.policy_fn(state.obs) - teacher.policy_fn(perturbed.obs)).max() > 1e-3
+
+
+def test_student_video(device_distilled, env, tmp_path, capsys):
+    """The inset is the frame the student acted on, upscaled, marked; the script writes it."""
+    student = policy.load_student(device_distilled["out"])
+    state = jax.jit(pentapede.VecEnv(env, 1).reset)(jax.random.PRNGKey(2))
+    view = video.StudentView(student, env, 3 * SIZE)
+    action, inset, lines = view(state)
+    frame = view.frame  # the student's renderer (its config: the ray camera) at its size
+    np.testing.assert_array_equal(frame, RayRenderer(env, SIZE, SIZE).render(state)[0])
+    np.testing.assert_allclose(action, student.act(frame[None], state.obs["state"]), atol=1e-6)
+    plain = np.kron(frame, np.ones((3, 3, 1), np.uint8))
+    unmarked = view.draw(frame, None)[: 2 * SIZE]  # above the legend
+    np.testing.assert_array_equal(unmarked, plain[: 2 * SIZE])
+    ahead = view.draw(frame, np.array([0.0, 0.0, -1.0]))  # straight ahead: the centre
+    centre = ahead[SIZE : 2 * SIZE, SIZE : 2 * SIZE]
+    assert np.any(np.all(centre == video.TRUE_RGB, -1))
+    assert lines[0].startswith("student alpha")
+    view.close()
+    path = tmp_path / "student.mp4"
+    argv = [str(device_distilled["out"]), "--out", str(path), "--seconds", "0.1"]
+    assert _script("eval_video").main([*argv, "--width", "160", "--height", "120"]) == 0
+    assert "the student's frames from raycam" in capsys.readouterr().out
+    cap = cv2.VideoCapture(str(path))
+    count = 0
+    while (frame := cap.read())[0]:
+        count += 1
+        assert frame[1].shape == (120, 160, 3)
+    cap.release()
+    assert count == 5  # 0.1 s at 50 Hz

@@ -17,7 +17,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_video_reads_back(tmp_path):
-    env = pentapede.make_env(obstacles=False)
+    # tests/test_student.py's env (its student video compiled this one-env step already)
+    env = pentapede.make_env(obstacles=False, moving_ball=False)
     path = tmp_path / "clip.mp4"
     frames = render.write_video(
         env, lambda obs: jnp.zeros((1, 18)), str(path), seconds=0.2, width=160, height=120

@@ -1,0 +1,68 @@
+"""Device DAgger's pieces without an env: the ring buffer, the frame stack in jnp, the
+projection of the student video's markers. (The round on the real env: test_student.py.)"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from student import device_dagger, networks, policy, video
+
+NET = networks.NetworkConfig(
+    image_height=8, image_width=8, conv_channels=(4,), latent_size=4, policy_hidden=(4,)
+)
+
+
+def _rows(start: int, n: int) -> dict:
+    """n rows whose every value is its row number (start, start + 1, ...)."""
+    v = np.arange(start, start + n, dtype=np.float32)
+    return {
+        "images": jnp.asarray(
+            np.broadcast_to(v[:, None, None, None] % 256, (n, 8, 8, 3)), jnp.uint8
+        ),
+        "state": jnp.asarray(np.repeat(v[:, None], 93, 1)),
+        "ball": jnp.asarray(np.repeat(v[:, None], 7, 1)),
+        "action": jnp.asarray(np.repeat(v[:, None], 18, 1)),
+    }
+
+
+def test_ring_buffer_wraps_and_masks():
+    buffer = device_dagger.make_buffer(5, NET)
+    buffer = buffer.add(_rows(0, 3))
+    assert (int(buffer.write), int(buffer.count)) == (3, 3)
+    # rows 10..13 with 11 left out: 10, 12, 13 go to slots 3, 4, 0 (the oldest, row 0)
+    buffer = buffer.add(_rows(10, 4), jnp.array([True, False, True, True]))
+    assert (int(buffer.write), int(buffer.count)) == (1, 5)
+    np.testing.assert_array_equal(np.asarray(buffer.state[:, 0]), [13, 1, 2, 10, 12])
+    np.testing.assert_array_equal(np.asarray(buffer.images[:, 0, 0, 0]), [13, 1, 2, 10, 12])
+    buffer = buffer.add(_rows(20, 2), False)  # a step that records nothing
+    assert (int(buffer.write), int(buffer.count)) == (1, 5)
+    # minibatches come from the filled rows only
+    partial = device_dagger.make_buffer(50, NET).add(_rows(7, 4))
+    drawn = np.asarray(partial.sample(jax.random.PRNGKey(0), 256)["action"][:, 0])
+    assert set(drawn) == {7.0, 8.0, 9.0, 10.0}
+
+
+def test_push_frames_is_the_frame_stacker():
+    """k = 3 frames 2 steps apart, envs restarting episodes at different steps."""
+    k, stride, envs = 3, 2, 3
+    host = policy.FrameStacker(envs, k, stride)
+    history = jnp.zeros(((k - 1) * stride + 1, envs, 2, 2, 3), jnp.uint8)
+    rng = np.random.default_rng(0)
+    for t in range(9):
+        frames = rng.integers(0, 256, (envs, 2, 2, 3), dtype=np.uint8)
+        new = np.array([t == 0, t in (0, 4), t in (0, 5, 6)])
+        expected = host.push(frames, new)
+        history, images = device_dagger.push_frames(history, frames, jnp.asarray(new), k, stride)
+        np.testing.assert_array_equal(np.asarray(images), expected)
+
+
+def test_projection_by_hand():
+    """Camera looks along -z: straight ahead is the image centre; the ray through the
+    top-right corner (tan(fovy/2) * W/H, tan(fovy/2), -1) is (W, 0); behind is None."""
+    h, w, fovy = 48, 64, 90.0  # tan(45 deg) = 1
+    np.testing.assert_allclose(video.project([0, 0, -3], h, w, fovy), (32, 24))
+    np.testing.assert_allclose(video.project([4 / 3, 1, -1], h, w, fovy), (64, 0), atol=1e-9)
+    np.testing.assert_allclose(video.project([-0.5, -0.5, -1], h, w, fovy), (20, 36))
+    assert video.project([0, 0, 1], h, w, fovy) is None

@@ -15,7 +15,8 @@ compile and once timed:
                   gradient steps/s
   device collect  ``student.device_dagger.make_collect_fn``: one jitted scan, ray-cast
                   frames, labels into the device ring buffer: frames/s
-  device train    ``make_train_fn``: one jitted scan, minibatches drawn and gathered on
+  device train    ``make_train_fn``: one jitted scan (on a CPU: a jitted step per
+                  gradient step, ``--train-loop``), minibatches drawn and gathered on
                   the device: gradient steps/s
   device round    collect then train dispatched back to back, one wait: s per round
 The host round's samples fill the device buffer first, so both train on the same data.
@@ -43,6 +44,12 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--record-every", type=int, default=1, help="keep every k-th state")
     p.add_argument("--beta", type=float, default=0.5, help="teacher's share of the actions")
     p.add_argument("--workers", type=int, default=0, help="host render processes (0: default)")
+    p.add_argument(
+        "--train-loop",
+        choices=("scan", "dispatch"),
+        help="device train: one lax.scan, or a jitted step per gradient step "
+        "(default: scan on a GPU, dispatch on a CPU; see device_dagger.make_train_fn)",
+    )
     p.add_argument("--skip-host", action="store_true", help="time the device round only")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", default=None, help="output JSON (default $OUT/bench_dagger.json)")
@@ -59,7 +66,7 @@ def _twice(fn):
 
 
 def _line(name: str, rate: float, unit: str, timed: float, first: float) -> str:
-    return f"{name:<15}{rate:>10,.1f} {unit} ({timed:.2f} s; first call {first:.1f} s)"
+    return f"{name:<23}{rate:>10,.1f} {unit} ({timed:.2f} s; first call {first:.1f} s)"
 
 
 def main(argv=None) -> int:
@@ -170,7 +177,8 @@ def main(argv=None) -> int:
     fill_s = time.perf_counter() - t0
     camera = device_dagger.make_camera(env, net)
     collect = device_dagger.make_collect_fn(env, teacher.policy_fn, camera, net, n, steps, every)
-    train = device_dagger.make_train_fn(net, train_cfg, args.train_steps)
+    loop = args.train_loop or ("dispatch" if jax.default_backend() == "cpu" else "scan")
+    train = device_dagger.make_train_fn(net, train_cfg, args.train_steps, loop)
     box = dict(zip(("params", "opt"), fresh(), strict=True), buffer=buffer)
 
     def device_collect():
@@ -198,7 +206,8 @@ def main(argv=None) -> int:
     rate = args.train_steps / timed
     loss = float(np.mean(np.asarray(metrics["loss/total"])))
     report["device_train"] = {"steps_per_s": rate, "s": timed, "first_s": first, "loss": loss}
-    save(_line("device train", rate, "steps/s", timed, first))
+    report["device_train"]["loop"] = loop
+    save(_line(f"device train ({loop})", rate, "steps/s", timed, first))
 
     t0 = time.perf_counter()
     box["buffer"], _, _ = collect(params, norm, box["buffer"], key, args.beta)
@@ -206,7 +215,7 @@ def main(argv=None) -> int:
     jax.block_until_ready(metrics)
     round_s = time.perf_counter() - t0
     report["device_round"] = {"s": round_s}
-    line = f"device round   {round_s:.2f} s (collect + train, one wait)"
+    line = f"{'device round':<23}{round_s:.2f} s (collect + train, one wait)"
     if "host_collect" in report:
         host_s = report["host_collect"]["s"] + report["host_train"]["s"]
         report["speedup"] = {

@@ -9,7 +9,8 @@ A round is two jitted calls and no host work per step:
            for the aux head) into a device ``RingBuffer``;
   train    ``lax.scan`` over gradient steps: minibatch rows drawn on the device
            (``jax.random``), gathered from the buffer, and ``training.make_train_step``'s
-           loss and Adam step.
+           loss and Adam step (on a CPU one jitted step dispatched per gradient step:
+           see ``make_train_fn``).
 ``run_rounds`` is the Python loop around them (a ``student.dagger.run_rounds`` twin for
 ``DaggerConfig.backend == "device"``): it fills the buffer once with the training samples,
 then per round collects, writes the round's shard (one device-to-host copy per round),
@@ -228,19 +229,42 @@ def make_collect_fn(
 
 
 def make_train_fn(
-    net_cfg: networks.NetworkConfig, cfg: training.TrainConfig, steps: int
+    net_cfg: networks.NetworkConfig, cfg: training.TrainConfig, steps: int, loop: str | None = None
 ) -> Callable:
-    """Jitted ``train(params, opt_state, normalizer, buffer, key) -> (params, opt_state,
-    metrics)``: ``steps`` gradient steps of ``training.make_train_step`` on minibatches of
-    ``cfg.batch_size`` drawn from ``buffer``'s filled rows; metrics [steps] per step."""
-    step = training.make_train_step(net_cfg, cfg)
+    """``train(params, opt_state, normalizer, buffer, key) -> (params, opt_state, metrics)``:
+    ``steps`` gradient steps of ``training.make_train_step`` on minibatches of
+    ``cfg.batch_size`` drawn from ``buffer``'s filled rows on the device; metrics [steps].
+
+    ``loop``: "scan", one jitted ``lax.scan`` over the steps (the default on a GPU), or
+    "dispatch", a jitted step (draw, gather, update) dispatched per step from Python, with
+    no host copy or wait (the default on a CPU, where XLA leaves a conv's weight gradient
+    inside a loop on a slow path: 30x slower measured). The same keys give the same steps.
+    """
+    loop = loop or ("dispatch" if jax.default_backend() == "cpu" else "scan")
+    if loop not in ("scan", "dispatch"):
+        raise ValueError(f"make_train_fn: loop must be scan or dispatch, got {loop!r}")
+    update = training.make_train_step(net_cfg, cfg)
+
+    def step(params, opt_state, normalizer, buffer, key):
+        key_rows, key_step = jax.random.split(key)
+        batch = buffer.sample(key_rows, cfg.batch_size)
+        return update(params, opt_state, normalizer, batch, key_step)
+
+    if loop == "dispatch":
+        step_fn = jax.jit(step, donate_argnums=(0, 1))
+
+        def train_dispatch(params, opt_state, normalizer, buffer, key):
+            history = []
+            for key_i in jax.random.split(key, steps):
+                params, opt_state, metrics = step_fn(params, opt_state, normalizer, buffer, key_i)
+                history.append(metrics)
+            return params, opt_state, jax.tree.map(lambda *m: jnp.stack(m), *history)
+
+        return train_dispatch
 
     def train(params, opt_state, normalizer, buffer, key):
         def body(carry, key_i):
-            params, opt_state = carry
-            key_rows, key_step = jax.random.split(key_i)
-            batch = buffer.sample(key_rows, cfg.batch_size)
-            params, opt_state, metrics = step(params, opt_state, normalizer, batch, key_step)
+            params, opt_state, metrics = step(*carry, normalizer, buffer, key_i)
             return (params, opt_state), metrics
 
         keys = jax.random.split(key, steps)

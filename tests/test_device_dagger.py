@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from student import device_dagger, networks, policy, video
+from student import device_dagger, networks, policy, training, video
 
 NET = networks.NetworkConfig(
     image_height=8, image_width=8, conv_channels=(4,), latent_size=4, policy_hidden=(4,)
@@ -66,3 +66,21 @@ def test_projection_by_hand():
     np.testing.assert_allclose(video.project([4 / 3, 1, -1], h, w, fovy), (64, 0), atol=1e-9)
     np.testing.assert_allclose(video.project([-0.5, -0.5, -1], h, w, fovy), (20, 36))
     assert video.project([0, 0, 1], h, w, fovy) is None
+
+
+def test_train_loops_agree():
+    """The scanned and the dispatched gradient steps: the same keys, the same params."""
+    cfg = training.TrainConfig(batch_size=4, augment=False)
+    buffer = device_dagger.make_buffer(6, NET).add(_rows(0, 6))
+    norm = {k: jnp.asarray(v) for k, v in networks.identity_normalizer().items()}
+    out = []
+    for loop in ("scan", "dispatch"):
+        params = networks.init_params(NET, jax.random.PRNGKey(0))
+        opt_state = training.make_optimizer(cfg).init(params)
+        train = device_dagger.make_train_fn(NET, cfg, 3, loop)
+        out.append(train(params, opt_state, norm, buffer, jax.random.PRNGKey(1)))
+    (p_scan, _, m_scan), (p_loop, _, m_loop) = out
+    assert m_scan["loss/total"].shape == (3,)
+    np.testing.assert_allclose(m_scan["loss/total"], m_loop["loss/total"], rtol=1e-5)
+    for a, b in zip(jax.tree.leaves(p_scan), jax.tree.leaves(p_loop), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)

@@ -1,9 +1,13 @@
-"""Write an offscreen video of a trained teacher: third-person view, hand camera inset, overlays.
+"""An offscreen video of a teacher or a student: third-person view, hand camera inset, overlays.
 
   python scripts/eval_video.py runs/teacher --out teacher.mp4 --seconds 10
+  python scripts/eval_video.py data/student --out student.mp4      # a student directory
 
 Works on the CPU (software OpenGL; see pentapede/gl.py). The env is the one the
 checkpoint was trained on (its phase's overrides), plus any ``--env name=value``.
+A student drives in closed loop from its pixels; the inset is the frame it sees (its
+renderer and size, upscaled) with its predicted ball (yellow cross) and the true one
+(green ring) marked on it (student/video.py).
 """
 
 from __future__ import annotations
@@ -18,7 +22,10 @@ PROG = "eval_video.py"
 
 def parse_args(argv=None) -> argparse.Namespace:
     p = cli.Parser(__doc__, prog=PROG)
-    p.add_argument("policy_dir", help="teacher run directory (holds checkpoint.msgpack)")
+    p.add_argument(
+        "policy_dir",
+        help="teacher run directory (checkpoint.msgpack) or student directory (student.msgpack)",
+    )
     p.add_argument("--out", required=True, help="output video file (.mp4, mp4v codec)")
     p.add_argument("--seconds", type=float, default=10.0, help="video length, s (default 10)")
     p.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
@@ -31,6 +38,11 @@ def parse_args(argv=None) -> argparse.Namespace:
         default=[],
         metavar="NAME=VALUE",
         help="env config override on top of the checkpoint's, e.g. --env occlusion=True",
+    )
+    p.add_argument(
+        "--renderer",
+        choices=("gl", "raycam"),
+        help="a student's frames: OpenGL or the JAX ray camera (default: the student's config)",
     )
     args = p.parse_args(argv)
     p.need(args.seconds > 0, f"--seconds must be > 0, got {args.seconds}")
@@ -51,29 +63,40 @@ def main(argv=None) -> int:
     import teacher
     from pentapede.config import parse_overrides
     from pentapede.render import write_video
-    from student.policy import check_env_overrides
+    from student import policy as student_lib
 
+    is_student = student_lib.is_student_dir(args.policy_dir)
     try:
         overrides = parse_overrides(args.env)
-        check_env_overrides(args.policy_dir, overrides)
+        student_lib.check_env_overrides(args.policy_dir, overrides)
         cli.check_output_file(args.out)
-        policy = teacher.load_policy(args.policy_dir)
+        load = student_lib.load_student if is_student else teacher.load_policy
+        policy = load(args.policy_dir)
         env = policy.make_env(**overrides)
         policy.check_env(env)
     except (ValueError, KeyError) as err:  # a bad value (cli.OutputError is one)
         return cli.refuse(PROG, err)
     except (OSError, RuntimeError) as err:  # a missing, corrupt or mismatched checkpoint
         return cli.refuse(PROG, err, cli.FAILED)
-    frames = write_video(
-        env,
-        policy.policy_fn,
-        args.out,
-        args.seconds,
-        args.seed,
-        args.width,
-        args.height,
-        args.inset or None,
-    )
+    if is_student:
+        from student.video import write_student_video
+
+        frames = write_student_video(
+            policy, env, args.out, args.inset or None, args.renderer,
+            seconds=args.seconds, seed=args.seed, width=args.width, height=args.height,
+        )  # fmt: skip
+        print(f"eval_video: the student's frames from {args.renderer or policy.renderer}")
+    else:
+        frames = write_video(
+            env,
+            policy.policy_fn,
+            args.out,
+            args.seconds,
+            args.seed,
+            args.width,
+            args.height,
+            args.inset or None,
+        )
     print(f"eval_video: wrote {frames} frames to {args.out}")
     return 0
 

@@ -32,9 +32,13 @@ import platform
 import sys
 import time
 
+from pentapede import cli
+
+PROG = "bench_dagger.py"
+
 
 def parse_args(argv=None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p = cli.Parser(__doc__, prog=PROG)
     p.add_argument("--teacher", default="data/teacher", help="teacher run directory")
     p.add_argument("--num-envs", type=int, default=1024, help="envs per round (default 1024)")
     p.add_argument("--steps", type=int, default=50, help="control steps per round (default 50)")
@@ -53,7 +57,15 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--skip-host", action="store_true", help="time the device round only")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", default=None, help="output JSON (default $OUT/bench_dagger.json)")
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    for flag in ("num_envs", "steps", "train_steps", "batch_size", "record_every"):
+        value = getattr(args, flag)
+        p.need(value >= 1, f"--{flag.replace('_', '-')} must be >= 1, got {value}")
+    p.need(args.size >= 16, f"--size must be >= 16 px, got {args.size}")
+    p.need(0 <= args.beta <= 1, f"--beta must be in [0, 1], got {args.beta}")
+    p.need(args.workers >= 0, f"--workers must be >= 0, got {args.workers}")
+    p.need_output(args.json, "--json")
+    return args
 
 
 def _twice(fn):
@@ -85,7 +97,10 @@ def main(argv=None) -> int:
     )
     t_start = time.perf_counter()
     n, steps, every = args.num_envs, args.steps, args.record_every
-    teacher = teacher_lib.load_policy(args.teacher)
+    try:
+        teacher = teacher_lib.load_policy(args.teacher)
+    except (OSError, RuntimeError, ValueError) as err:  # a missing, corrupt or wrong checkpoint
+        return cli.refuse(PROG, err, cli.FAILED)
     env = teacher.make_env()
     net = networks.NetworkConfig(image_height=args.size, image_width=args.size)
     train_cfg = training.TrainConfig(batch_size=args.batch_size, seed=args.seed)

@@ -17,7 +17,6 @@ The JSON (--json, default $OUT/bench_population.json when OUT is set) is rewritt
 every row, so a stopped call still returns the rows done.
 """
 
-import argparse
 import json
 import os
 import sys
@@ -27,7 +26,10 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from pentapede import cli
 from teacher import config, experiments, population
+
+PROG = "bench_population.py"
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -84,8 +86,8 @@ def measure(cfg: config.Config, k: int, iterations: int) -> dict:
     }
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+def main(argv=None) -> int:
+    ap = cli.Parser(__doc__, prog=PROG)
     ap.add_argument("overrides", nargs="*", help="dotted config overrides")
     ap.add_argument("--cells", type=Path, default=REPO / "experiments" / "cells.toml")
     ap.add_argument("--cell", default="occl-eih", help="the cell whose config is measured")
@@ -95,19 +97,27 @@ def main() -> int:
     ap.add_argument("--iterations", type=int, default=3, help="timed iterations per row")
     ap.add_argument("--max-seconds", type=float, help="skip rows that would end after this")
     ap.add_argument("--json", type=Path, help="default: $OUT/bench_population.json if OUT is set")
-    args = ap.parse_args()
-    if args.iterations < 1:
-        ap.error("--iterations must be >= 1")
+    args = ap.parse_args(argv)
+    ap.need(args.iterations >= 1, f"--iterations must be >= 1, got {args.iterations}")
+    try:
+        grid = [(int(n), int(k)) for n in args.envs.split(",") for k in args.k.split(",")]
+    except ValueError:
+        ap.error(f"--envs and --k must be comma-separated integers, got {args.envs!r}, {args.k!r}")
+    ap.need(all(n >= 1 and k >= 1 for n, k in grid), f"--envs and --k must be >= 1, got {grid}")
+    ap.need(
+        args.max_seconds is None or args.max_seconds > 0,
+        f"--max-seconds must be > 0, got {args.max_seconds}",
+    )
+    ap.need_output(args.json, "--json")
     out = args.json or (
         Path(os.environ["OUT"]) / "bench_population.json" if os.environ.get("OUT") else None
     )
     t_start = time.monotonic()
     try:
         base = base_config(args)
-        grid = [(int(n), int(k)) for n in args.envs.split(",") for k in args.k.split(",")]
         cfgs = {n: row_config(base, n, args.iterations) for n, _ in grid}
     except (config.ConfigError, experiments.ExperimentError, ValueError) as e:
-        sys.exit(f"bench_population: {' '.join(str(e).split())}")
+        return cli.refuse(PROG, e)
     devices = jax.devices()
     doc = {
         "jax": jax.__version__,

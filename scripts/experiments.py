@@ -17,17 +17,19 @@ the table's held-out episodes, ships it to data/experiments/<cell>/<seed>/ and w
 docs/EXPERIMENTS.md, docs/experiments.json and docs/experiments.png.
 """
 
-import argparse
 import dataclasses
 import os
 import sys
 from pathlib import Path
 
+from pentapede import cli
+
 REPO = Path(__file__).resolve().parents[1]
+PROG = "experiments.py"
 
 
 def parse(argv):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap = cli.Parser(__doc__, prog=PROG)
     what = ap.add_mutually_exclusive_group()
     what.add_argument("--status", action="store_true", help="print what is done and exit")
     what.add_argument("--report", action="store_true", help="only rewrite the docs")
@@ -84,8 +86,14 @@ def parse(argv):
     tiny = [args.steps, args.seeds, args.episodes, args.override or None]
     if any(x is not None for x in tiny) and args.root.resolve() == REPO:
         ap.error("--steps, --seeds, --episodes, --override make another table: give it a --root")
-    if args.population < 1:
-        ap.error("--population must be >= 1")
+    ap.need(args.population >= 1, f"--population must be >= 1, got {args.population}")
+    for flag in ("max_minutes", "pack_mb"):
+        value, name = getattr(args, flag), "--" + flag.replace("_", "-")
+        ap.need(value is None or value > 0, f"{name} must be > 0, got {value}")
+    for flag in ("max_iterations", "steps", "episodes"):
+        value, name = getattr(args, flag), "--" + flag.replace("_", "-")
+        ap.need(value is None or value >= 1, f"{name} must be >= 1, got {value}")
+    ap.need_output(args.pack, "--pack", directory=True)
     return args
 
 
@@ -136,8 +144,7 @@ def main(argv=None) -> int:
             experiments.pack(table, layout, args.pack, args.pack_mb)
         print(experiments.status_text(table, layout))
     except experiments.ExperimentError as e:
-        print(f"experiments.py: {e}", file=sys.stderr)
-        return 1
+        return cli.refuse(PROG, e, cli.FAILED)
     return 0
 
 

@@ -114,6 +114,10 @@ BAD_VALUES = [
     ("bench_env_costs", ["--repeats", "0", "--json", "{file}"], "--repeats must be >= 1"),
     ("bench_raycam", ["--variants", "fast", "--json", "{file}"], "--variants must be of"),
     ("check_raycam", ["--states", "0", "--json", "{file}"], "--states must be >= 1"),
+    ("bench_dagger", ["--size", "8", "--json", "{file}"], "--size must be >= 16"),
+    ("bench_population", ["--iterations", "0", "--json", "{file}"], "--iterations must be"),
+    ("experiments", ["--population", "0", "--pack", "{out}"], "--population must be >= 1"),
+    ("experiments", ["--root", "{out}", "--steps", "0"], "--steps must be >= 1"),
 ]
 
 

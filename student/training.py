@@ -22,11 +22,17 @@ import numpy as np
 import optax
 
 from pentapede.config import requirement
+from pentapede.env import BALL_SIZE, privileged_slices
 from student import networks
 from student.samples import Samples
 from teacher.checkpoint import restore_into
 
 PROBE_ROWS = 1024  # training rows scored at every log (train/ metrics)
+# prev_action's columns in the student's state (obs["state"]: the privileged obs after the ball)
+PREV_ACTION = slice(
+    privileged_slices()["prev_action"].start - BALL_SIZE,
+    privileged_slices()["prev_action"].stop - BALL_SIZE,
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,6 +57,10 @@ class TrainConfig:
     """Per-channel gain drawn from [1 - c, 1 + c] per sample."""
     max_shift: int = 4
     """Random translation of up to this many pixels (edge-padded crop)."""
+    prev_action_dropout: float = 0.0
+    """Share of training samples whose ``prev_action`` input is blanked (set to its running
+    mean, 0 after normalisation), so that the student cannot copy the teacher's last
+    action instead of reading the image; 0 off. Inference always sees it."""
     val_fraction: float = 0.05
     """Share of the dataset's episodes held out for validation."""
     log_every: int = 500
@@ -69,6 +79,10 @@ class TrainConfig:
         need(0 <= self.color < 1, f"color must be in [0, 1), got {self.color}")
         need(0 <= self.val_fraction < 1, f"val_fraction must be in [0, 1), got {self.val_fraction}")
         need(self.max_shift >= 0, f"max_shift must be >= 0, got {self.max_shift}")
+        need(
+            0 <= self.prev_action_dropout <= 1,
+            f"prev_action_dropout must be in [0, 1], got {self.prev_action_dropout}",
+        )
         need(self.log_every >= 1, f"log_every must be >= 1, got {self.log_every}")
         need(self.seed >= 0, f"seed must be >= 0, got {self.seed}")
 
@@ -94,6 +108,14 @@ def augment_images(key: jax.Array, x: jax.Array, cfg: TrainConfig) -> jax.Array:
 
         x = jax.vmap(crop)(padded, offsets)
     return x - 0.5
+
+
+def drop_prev_action(key: jax.Array, s: jax.Array, rate: float) -> jax.Array:
+    """Normalised student states [B, state_size] with ``prev_action`` set to 0 (its mean)
+    in a ``rate`` share of the rows, drawn per row."""
+    block = PREV_ACTION
+    drop = jax.random.bernoulli(key, rate, (s.shape[0], 1))
+    return s.at[:, block].set(jnp.where(drop, 0.0, s[:, block]))
 
 
 def losses(action, aux, batch) -> dict[str, jax.Array]:
@@ -133,6 +155,8 @@ def make_train_step(net_cfg: networks.NetworkConfig, cfg: TrainConfig):
         if cfg.augment:
             x = augment_images(key, x, cfg)
         s = networks.normalize_state(normalizer, batch["state"], net_cfg.state_clip)
+        if cfg.prev_action_dropout > 0:
+            s = drop_prev_action(jax.random.fold_in(key, 1), s, cfg.prev_action_dropout)
         action, aux = net.apply(params, x, s)
         terms = losses(action, aux, batch)
         total = terms["action_mse"] + cfg.aux_weight * (terms["alpha_bce"] + terms["ball_mse"])

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import pentapede
-from student import export, networks, policy
+from student import export, networks, policy, training
 from student import train as train_lib
 
 SMALL = networks.NetworkConfig(image_height=32, image_width=32, conv_channels=(8, 16, 16))
@@ -127,6 +127,44 @@ def test_augmentation():
     np.testing.assert_allclose(
         train_lib.augment_images(jax.random.PRNGKey(1), x, off), x, atol=1e-6
     )
+
+
+def test_prev_action_dropout_blanks_only_that_input():
+    """rate 1: the loss does not see prev_action (perturbing it changes nothing) but does
+    see the rest of the state; rate 0.5 blanks about half the rows, whole."""
+    s = jax.random.normal(jax.random.PRNGKey(0), (400, SMALL.state_size))
+    dropped = training.drop_prev_action(jax.random.PRNGKey(1), s, 0.5)
+    blank = np.all(np.asarray(dropped[:, training.PREV_ACTION]) == 0, axis=1)
+    assert 150 < blank.sum() < 250
+    outside = np.ones(SMALL.state_size, bool)
+    outside[training.PREV_ACTION] = False
+    np.testing.assert_array_equal(dropped[:, outside], s[:, outside])
+    np.testing.assert_array_equal(dropped[~blank], s[~blank])
+
+    keys = jax.random.split(jax.random.PRNGKey(2), 3)
+    batch = {
+        "images": jax.random.randint(keys[0], (8, 32, 32, 3), 0, 256).astype(jnp.uint8),
+        "state": jax.random.normal(keys[1], (8, SMALL.state_size)),
+        "ball": jnp.zeros((8, 7)),
+        "action": jax.random.normal(keys[2], (8, SMALL.action_size)),
+    }
+    norm = {k: jnp.asarray(v) for k, v in networks.identity_normalizer().items()}
+
+    def loss(rate, column):
+        cfg = train_lib.TrainConfig(prev_action_dropout=rate, augment=False)
+        step = training.make_train_step(SMALL, cfg)
+        params = networks.init_params(SMALL, jax.random.PRNGKey(0))
+        opt_state = training.make_optimizer(cfg).init(params)
+        state = batch["state"].at[:, column].add(3.0)
+        _, _, metrics = step(params, opt_state, norm, {**batch, "state": state}, keys[0])
+        return float(metrics["loss/total"])
+
+    prev, other = training.PREV_ACTION.start, training.PREV_ACTION.stop
+    base = loss(1.0, slice(0, 0))
+    assert loss(1.0, prev) == base and loss(1.0, other) != base
+    assert loss(0.0, prev) != loss(0.0, slice(0, 0))
+    with pytest.raises(ValueError, match="prev_action_dropout must be in"):
+        train_lib.TrainConfig(prev_action_dropout=1.5)
 
 
 def save_small(tmp_path, cfg=SMALL, env_config=None):

@@ -391,7 +391,8 @@ def resume_distill(
         config["dataset"]["path"],
         out_dir,
         network_overrides=config["network"],
-        train_cfg=TrainConfig(**config["train"]),
+        # a run saved before shift_labels existed trained on its labels as drawn
+        train_cfg=TrainConfig(**{"shift_labels": False, **config["train"]}),
         dagger_cfg=DaggerConfig(**dagger),
         teacher_dir=config["teacher"].get("path") if dagger["rounds"] else None,
         log_fn=log_fn,

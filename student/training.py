@@ -24,6 +24,7 @@ import optax
 from pentapede.config import requirement
 from pentapede.env import BALL_SIZE, privileged_slices
 from student import networks
+from student.ball_labels import ShiftedLabels
 from student.samples import Samples
 from teacher.checkpoint import restore_into
 
@@ -57,6 +58,10 @@ class TrainConfig:
     """Per-channel gain drawn from [1 - c, 1 + c] per sample."""
     max_shift: int = 4
     """Random translation of up to this many pixels (edge-padded crop)."""
+    shift_labels: bool = True
+    """Re-aim the ball labels with each frame's shift (``student.ball_labels``), so that they
+    say where the shifted image shows the ball; False keeps them as drawn (each shift is
+    then label noise: 0.2 m at 2 m for 4 px of a 64 px frame)."""
     prev_action_dropout: float = 0.0
     """Share of training samples whose ``prev_action`` input is blanked (set to its running
     mean, 0 after normalisation), so that the student cannot copy the teacher's last
@@ -87,10 +92,12 @@ class TrainConfig:
         need(self.seed >= 0, f"seed must be >= 0, got {self.seed}")
 
 
-def augment_images(key: jax.Array, x: jax.Array, cfg: TrainConfig) -> jax.Array:
+def augment_images(key: jax.Array, x: jax.Array, cfg: TrainConfig) -> tuple[jax.Array, jax.Array]:
     """Jitter float images in [-0.5, 0.5] [B, H, W, 3k]: brightness, colour gains, shift.
 
-    One draw per sample, shared by its stacked frames.
+    One draw per sample, shared by its stacked frames. Returns the images and each one's
+    shift [B, 2] (rows, columns; int): a feature at pixel (r, c) is at (r - shift[0],
+    c - shift[1]) after it.
     """
     b, h, w, c = x.shape
     key_bright, key_color, key_shift = jax.random.split(key, 3)
@@ -99,6 +106,7 @@ def augment_images(key: jax.Array, x: jax.Array, cfg: TrainConfig) -> jax.Array:
     rgb = 1.0 + jax.random.uniform(key_color, (b, 1, 1, 3), minval=-1, maxval=1) * cfg.color
     x = jnp.clip(x * gain * jnp.tile(rgb, (1, 1, 1, c // 3)), 0.0, 1.0)
     s = cfg.max_shift
+    offsets = jnp.full((b, 2), s, jnp.int32)
     if s > 0:
         padded = jnp.pad(x, ((0, 0), (s, s), (s, s), (0, 0)), mode="edge")
         offsets = jax.random.randint(key_shift, (b, 2), 0, 2 * s + 1)
@@ -107,7 +115,7 @@ def augment_images(key: jax.Array, x: jax.Array, cfg: TrainConfig) -> jax.Array:
             return jax.lax.dynamic_slice(img, (off[0], off[1], 0), (h, w, c))
 
         x = jax.vmap(crop)(padded, offsets)
-    return x - 0.5
+    return x - 0.5, offsets - s
 
 
 def drop_prev_action(key: jax.Array, s: jax.Array, rate: float) -> jax.Array:
@@ -149,11 +157,16 @@ def make_train_step(net_cfg: networks.NetworkConfig, cfg: TrainConfig):
     """Jitted ``step(params, opt_state, normalizer, batch, key)``: (params, opt_state, metrics)."""
     net = networks.StudentNetwork(net_cfg)
     optimizer = make_optimizer(cfg)
+    labels = None
+    if cfg.augment and cfg.max_shift > 0 and cfg.shift_labels:
+        labels = ShiftedLabels(net_cfg.image_width, net_cfg.image_height)
 
     def loss_fn(params, normalizer, batch, key):
         x = networks.image_to_float(batch["images"])
         if cfg.augment:
-            x = augment_images(key, x, cfg)
+            x, shift = augment_images(key, x, cfg)
+            if labels is not None:
+                batch = {**batch, "ball": labels(batch["ball"], batch["state"], shift)}
         s = networks.normalize_state(normalizer, batch["state"], net_cfg.state_clip)
         if cfg.prev_action_dropout > 0:
             s = drop_prev_action(jax.random.fold_in(key, 1), s, cfg.prev_action_dropout)

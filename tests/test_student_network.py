@@ -119,13 +119,14 @@ def test_augmentation():
     x = networks.image_to_float(
         jax.random.randint(jax.random.PRNGKey(0), (4, 16, 16, 6), 0, 256).astype(jnp.uint8)
     )
-    y = train_lib.augment_images(jax.random.PRNGKey(1), x, cfg)
+    y, shift = train_lib.augment_images(jax.random.PRNGKey(1), x, cfg)
+    assert shift.shape == (4, 2) and int(jnp.abs(shift).max()) <= 3
     assert y.shape == x.shape and float(y.min()) >= -0.5 and float(y.max()) <= 0.5
     assert not np.allclose(y, x)
-    np.testing.assert_array_equal(y, train_lib.augment_images(jax.random.PRNGKey(1), x, cfg))
+    np.testing.assert_array_equal(y, train_lib.augment_images(jax.random.PRNGKey(1), x, cfg)[0])
     off = train_lib.TrainConfig(brightness=0.0, color=0.0, max_shift=0)
     np.testing.assert_allclose(
-        train_lib.augment_images(jax.random.PRNGKey(1), x, off), x, atol=1e-6
+        train_lib.augment_images(jax.random.PRNGKey(1), x, off)[0], x, atol=1e-6
     )
 
 

@@ -29,28 +29,24 @@ JOINT_POS = slice(
 
 
 class ShiftedLabels:
-    """``labels(ball [B, 7], state [B, S], shift [B, 2]) -> ball [B, 7]`` for frames of
-    ``width`` x ``height`` px whose content moved by ``shift`` = (rows, columns) px: a
+    """``labels(ball [B, 7], state [B, S], shift [B, 2]) -> ball [B, 7]`` for frames
+    ``height`` px high (square pixels) whose content moved by ``shift`` = (rows, columns) px: a
     feature at pixel (r, c) of the frame is at (r - shift[0], c - shift[1]) after it."""
 
-    def __init__(self, width: int, height: int):
+    def __init__(self, height: int):
         m = model.load_model(obstacles=False)
         self._mjx = mjx.put_model(m)
         self._cam = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, model.CAMERA)
-        self._qpos0 = (
-            jnp.asarray(m.keyframe(model.HOME_KEY).qpos)
-            .at[:7]
-            .set(jnp.array([0.0, 0, 0, 1, 0, 0, 0]))
-        )
+        self._data0 = mjx.make_data(self._mjx)
+        self._qpos0 = jnp.zeros(m.nq).at[3].set(1.0)  # the base at the origin, unrotated
         fovy = math.radians(float(m.cam_fovy[self._cam]))
         self.focal = (height / 2) / math.tan(fovy / 2)  # px, square pixels
-        self.width, self.height = width, height
 
     def camera_rotation(self, joint_pos: jax.Array) -> jax.Array:
         """Camera -> base rotations [B, 3, 3] (columns: the camera's axes) of arm poses."""
 
         def one(q):
-            data = mjx.make_data(self._mjx).replace(qpos=self._qpos0.at[7:25].set(q))
+            data = self._data0.replace(qpos=self._qpos0.at[7:25].set(q))
             data = mjx.camlight(self._mjx, mjx.kinematics(self._mjx, data))
             return data.cam_xmat[self._cam].reshape(3, 3)
 

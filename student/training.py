@@ -159,7 +159,7 @@ def make_train_step(net_cfg: networks.NetworkConfig, cfg: TrainConfig):
     optimizer = make_optimizer(cfg)
     labels = None
     if cfg.augment and cfg.max_shift > 0 and cfg.shift_labels:
-        labels = ShiftedLabels(net_cfg.image_width, net_cfg.image_height)
+        labels = ShiftedLabels(net_cfg.image_height)
 
     def loss_fn(params, normalizer, batch, key):
         x = networks.image_to_float(batch["images"])

@@ -84,7 +84,7 @@ def _centroid(frame):
 
 def test_shifted_labels_land_on_the_shifted_ball(scenes):
     frames, labels, states, poses = scenes
-    labeller = ball_labels.ShiftedLabels(SIZE, SIZE)
+    labeller = ball_labels.ShiftedLabels(SIZE)
     cfg = training.TrainConfig(brightness=0.0, color=0.0, max_shift=4)
     x = jnp.asarray(frames.astype(np.float32) / 255.0 - 0.5)
     shifted, shift = training.augment_images(jax.random.PRNGKey(7), x, cfg)
@@ -111,7 +111,7 @@ def test_shifted_labels_land_on_the_shifted_ball(scenes):
 
 def test_unseen_balls_and_zero_shifts_keep_their_labels(scenes):
     _, labels, states, _ = scenes
-    labeller = ball_labels.ShiftedLabels(SIZE, SIZE)
+    labeller = ball_labels.ShiftedLabels(SIZE)
     zero = jnp.zeros((len(labels), 2), jnp.int32)
     np.testing.assert_allclose(labeller(labels, states, zero), labels, atol=1e-5)
     unseen = np.zeros_like(labels)

@@ -131,19 +131,19 @@ def evaluate(
         raise ValueError("evaluate: an observer needs the Python loop (jittable=False)")
     if params is not None and not jittable:
         raise ValueError("evaluate: params go with the jitted episode (jittable=True)")
-    horizon = env.config.episode_steps
     reset = jax.jit(jax.vmap(env.reset))
     state = reset(jax.random.split(jax.random.PRNGKey(seed), episodes))
-    update = _accumulate(env)
     sums = {k: jnp.zeros(episodes) for k in update_keys()}
     sums["speed_hist"] = jnp.zeros((episodes, SPEED_BINS))
     sums["alive"] = jnp.ones(episodes)
-    step = jax.vmap(env.step)
 
     if jittable:
         run = _episode_fn(env, act_fn) if params is not None else _make_episode_fn(env, act_fn)
         sums = run(state, sums, params)
     else:
+        horizon = env.config.episode_steps
+        update = _accumulate(env)
+        step = jax.vmap(env.step)
 
         @jax.jit
         def advance(state, sums, action, t):

@@ -113,7 +113,7 @@ def main(argv=None) -> int:
     report = {
         "script": "scripts/bench_dagger.py",
         "argv": sys.argv[1:] if argv is None else list(argv),
-        "machine": f"{platform.node()}, {platform.processor() or platform.machine()}",
+        "machine": f"{platform.node()}, {cli.cpu_name()}",
         "jax": f"{jax.__version__} {jax.default_backend()} ({device.device_kind})",
         "gl": gl.describe(),
         "num_envs": n,

@@ -118,12 +118,9 @@ def main(argv=None) -> int:
         cfgs = {n: row_config(base, n, args.iterations) for n, _ in grid}
     except (config.ConfigError, experiments.ExperimentError, ValueError) as e:
         return cli.refuse(PROG, e)
-    devices = jax.devices()
     doc = {
         "jax": jax.__version__,
-        "backend": jax.default_backend(),
-        "device": devices[0].device_kind,
-        "devices": len(devices),
+        **experiments.device_line(),
         "config": args.preset or f"{args.cells.name}:{args.cell}",
         "overrides": args.overrides,
         "horizon": base.train.horizon,
@@ -131,9 +128,7 @@ def main(argv=None) -> int:
         "rows": [],
         "skipped": [],
     }
-    print(
-        f"jax {jax.__version__} {jax.default_backend()}: {len(devices)} x {devices[0].device_kind}"
-    )
+    print(f"jax {jax.__version__} {doc['backend']}: {doc['devices']} x {doc['device']}")
     print(
         f"config {doc['config']}; horizon {base.train.horizon}; {args.iterations} timed iterations"
     )

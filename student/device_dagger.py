@@ -337,7 +337,6 @@ def run_rounds(run, cfg, env, teacher_fn: Callable, first: int, last: int, seed:
         env, teacher_fn, camera, net_cfg, cfg.num_envs, cfg.steps_per_round, record_every
     )
     train = make_train_fn(net_cfg, train_cfg, cfg.train_steps) if cfg.train_steps else None
-    eval_fn = training.make_eval_fn(net_cfg)
     (run.out / "dagger").mkdir(exist_ok=True)
     key = jax.random.fold_in(jax.random.PRNGKey(seed), 1)
     metrics = run.last
@@ -359,12 +358,12 @@ def run_rounds(run, cfg, env, teacher_fn: Callable, first: int, last: int, seed:
         )
         save_round(run, r, title, beta, arrays, stats, detail)
         if train is not None:
-            metrics = _train(run, train, eval_fn, buffer, f"dagger{r}")
+            metrics = _train(run, train, buffer, f"dagger{r}")
         run.save(metrics, next_round=r + 1)
     return metrics
 
 
-def _train(run, train: Callable, eval_fn: Callable, buffer: RingBuffer, phase: str) -> dict:
+def _train(run, train: Callable, buffer: RingBuffer, phase: str) -> dict:
     """One call of ``train`` on the buffer; logs its per-step metrics in ``log_every``
     means (after the fact) and the held-out episodes' scores at the end."""
     trainer = run.trainer
@@ -385,7 +384,7 @@ def _train(run, train: Callable, eval_fn: Callable, buffer: RingBuffer, phase: s
             record["train_steps_per_s"] = rate
             record.update(
                 training.validate(
-                    eval_fn,
+                    trainer.eval_fn,
                     trainer.params,
                     trainer.normalizer,
                     run.samples,

@@ -262,7 +262,7 @@ class Trainer:
         self.params = networks.init_params(net_cfg, key_init)
         self.opt_state = make_optimizer(cfg).init(self.params)
         self._step = make_train_step(net_cfg, cfg)
-        self._eval = make_eval_fn(net_cfg)
+        self.eval_fn = make_eval_fn(net_cfg)
         self._rng = np.random.default_rng(cfg.seed)
         self.steps_done = 0
         self.records = 0  # lines in metrics.jsonl
@@ -309,7 +309,7 @@ class Trainer:
         probe = np.sort(np.random.default_rng(cfg.seed).permutation(train_rows)[:PROBE_ROWS])
 
         def scores():
-            args = (self._eval, self.params, self.normalizer, samples)
+            args = (self.eval_fn, self.params, self.normalizer, samples)
             return {
                 **validate(*args, probe, batch_size, "train"),
                 **validate(*args, val_rows, batch_size, "val"),

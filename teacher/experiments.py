@@ -445,7 +445,7 @@ def downsample_curve(records: Sequence[dict], points: int = CURVE_POINTS) -> dic
 
 
 # ------------------------------------------------------------------ evaluate and ship
-def _device_line() -> dict:
+def device_line() -> dict:
     import jax
 
     devices = jax.devices()
@@ -463,7 +463,7 @@ def record_call(run_dir: Path, size: int, start_iteration: int, result: Any, wal
         "from_iteration": start_iteration,
         "to_iteration": int(result.counters["iteration"]),
         "wall_s": round(wall_s, 3),
-        **_device_line(),
+        **device_line(),
     }
     report.append_metrics(run_dir / CALLS, line)
 
@@ -526,7 +526,7 @@ def ship_run(table: Table, layout: Layout, cell: Cell, seed: int, metrics: dict)
         "steps_to_in_view": steps,
         "wall_to_in_view": wall,
         "calls": report.read_metrics(run / CALLS),
-        "evaluated_on": _device_line(),
+        "evaluated_on": device_line(),
     }
     tmp = ship.with_name(f".{ship.name}.tmp")
     shutil.rmtree(tmp, ignore_errors=True)

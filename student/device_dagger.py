@@ -296,11 +296,12 @@ def round_arrays(
     meta = {k: np.asarray(v)[::record_every] for k, v in jax.device_get(meta).items()}
     steps, num_envs = meta["step"].shape
     idx = (start + np.arange(steps * num_envs)) % buffer.capacity
-    rows = jax.device_get(buffer.take(jnp.asarray(idx)))
+    rows = buffer.take(jnp.asarray(idx))
+    rows = jax.device_get({**rows, "images": rows["images"][..., -3:]})  # newest frames only
     env_ids = np.arange(num_envs, dtype=np.int64)[None]
     episode = episode_base + env_ids * EPISODE_STRIDE + meta["local"].astype(np.int64)
     return {
-        "images": np.ascontiguousarray(rows["images"][..., -3:]),
+        "images": rows["images"],
         "state": rows["state"],
         "ball": rows["ball"],
         "action": rows["action"],

@@ -393,15 +393,9 @@ def _train(run, train: Callable, buffer: RingBuffer, phase: str) -> dict:
                     cfg.batch_size,
                 )
             )
-        line = (
-            f"{phase} step {hi:>6d}/{steps} (device) | loss {means['loss/total']:.4f} "
-            f"(action {means['loss/action_mse']:.4f}, alpha {means['loss/alpha_bce']:.3f}, "
-            f"ball {means['loss/ball_mse']:.4f})"
-        )
+        line = f"{phase} step {hi:>6d}/{steps} (device) | {training.loss_text(means)}"
         if hi == steps:
-            line += f" | {rate:.0f} steps/s"
-            if "val/action_mse" in record:
-                line += f" | val action {record['val/action_mse']:.4f}"
+            line += f" | {rate:.0f} steps/s | " + training.score_line(record)
         trainer.log(record, line)
     trainer.steps_done += steps
     return record

@@ -316,7 +316,7 @@ class Trainer:
             }
 
         first = {"phase": phase, "step": self.steps_done, **scores()}
-        self.log(first, f"{phase} step {0:>6d}/{steps} | " + _score_line(first))
+        self.log(first, f"{phase} step {0:>6d}/{steps} | " + score_line(first))
         history: dict[str, list] = {}
         last: dict = first
         start = time.perf_counter()
@@ -335,15 +335,23 @@ class Trainer:
                 rate = i / max(time.perf_counter() - start, 1e-9)
                 last = {"phase": phase, "step": self.steps_done, **means, **scores()}
                 line = (
-                    f"{phase} step {i:>6d}/{steps} | loss {means['loss/total']:.4f} "
-                    f"(action {means['loss/action_mse']:.4f}, alpha {means['loss/alpha_bce']:.3f}, "
-                    f"ball {means['loss/ball_mse']:.4f}) | {rate:.0f} steps/s | "
-                ) + _score_line(last)
+                    f"{phase} step {i:>6d}/{steps} | {loss_text(means)} | {rate:.0f} steps/s | "
+                    + score_line(last)
+                )
                 self.log(last, line)
         return last
 
 
-def _score_line(record: dict) -> str:
+def loss_text(means: dict) -> str:
+    """A progress line's losses: ``means`` of the training step's ``loss/`` metrics."""
+    return (
+        f"loss {means['loss/total']:.4f} (action {means['loss/action_mse']:.4f}, "
+        f"alpha {means['loss/alpha_bce']:.3f}, ball {means['loss/ball_mse']:.4f})"
+    )
+
+
+def score_line(record: dict) -> str:
+    """A progress line's scores: the ``train/`` and ``val/`` metrics in ``record``."""
     parts = []
     for prefix in ("train", "val"):
         if f"{prefix}/action_mse" not in record:

@@ -23,7 +23,6 @@ evaluation (`train.eval_every` = 0: scripts/experiments.py evaluates the final p
 from __future__ import annotations
 
 import dataclasses
-import math
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -339,12 +338,8 @@ class _Population:
     # ------------------------------------------------------------------- loop
     def _out_of_time(self, max_minutes, iter_times, extra_s=0.0) -> bool:
         """trainer.train's rule, plus `extra_s` (a compile ahead) in the projection."""
-        if max_minutes is None or not iter_times:
-            return False
-        step_s = min(iter_times[-3:])
         elapsed = time.monotonic() - self.t_start
-        projected = elapsed + 1.5 * step_s + 2 * self.save_time + 5 + extra_s
-        return projected > 60 * max_minutes
+        return trainer.out_of_time(max_minutes, iter_times, elapsed, self.save_time, extra_s)
 
     def _switch_to_phase2(self) -> None:
         old_meta = self.phase.meta
@@ -362,12 +357,10 @@ class _Population:
         window = self.cfgs[0].train.phase_window
         for k in range(self.size):
             m = {name: float(v[k]) for name, v in metrics.items()}
-            losses = [n for n, v in m.items() if n.startswith("loss/") and not math.isfinite(v)]
-            if losses or m["train/params_finite"] < 1.0:
-                what = ", ".join(losses) if losses else "params"
+            what = trainer.non_finite(m)
+            if what is not None:
                 bad[k] = f"seed {self.cfgs[k].train.seed}: non-finite {what} at iteration {it}"
-            if m["train/episodes"] == 0:
-                m = {n: v for n, v in m.items() if not n.startswith("train/episode/")}
+            m = trainer.without_empty_episodes(m)
             self.recent[k] = (self.recent[k] + [m["train/reward"]])[-window:]
             m["train/env_steps_per_s"] = self.batch / dt
             m["train/iteration_s"] = dt
@@ -386,10 +379,9 @@ class _Population:
         mean = {n: float(np.mean([r[n] for r in records])) for n in shared}
         mean.update(phase=self.phase.number, env_steps=self.counters["env_steps"])
         mean["train/env_steps_per_s"] = self.size * self.batch / dt
-        recent = iter_times[-10:]
-        step_s = float(np.mean(recent[1:] if len(recent) > 1 else recent))
-        eta = (self.total_it - self.counters["iteration"]) * step_s
-        line = trainer.progress_line(self.counters["iteration"], self.total_it, mean, eta)
+        it = self.counters["iteration"]
+        eta = trainer.eta_s(iter_times, self.total_it - it)
+        line = trainer.progress_line(it, self.total_it, mean, eta)
         return f"K={self.size} " + line
 
     def train(self, resume, max_minutes, max_iterations) -> list[trainer.TrainResult]:

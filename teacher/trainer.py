@@ -187,6 +187,38 @@ def _fmt_eta(seconds: float) -> str:
     return f"{h}:{m:02d}:{s:02d}" if h else f"{m}:{s:02d}"
 
 
+def out_of_time(
+    max_minutes: float | None, iter_times: list, elapsed_s: float, save_s: float, extra_s=0.0
+) -> bool:
+    """Whether one more iteration (and ``extra_s``, e.g. a compile ahead) and two saves would
+    end past ``max_minutes``; the min over recent iterations, since a compile is no guide."""
+    if max_minutes is None or not iter_times:
+        return False
+    projected = elapsed_s + 1.5 * min(iter_times[-3:]) + 2 * save_s + 5 + extra_s
+    return projected > 60 * max_minutes
+
+
+def eta_s(iter_times: list, iterations_left: int) -> float:
+    """Seconds left at the mean of the last 10 iterations, the first (a compile) left out."""
+    recent = iter_times[-10:]
+    return iterations_left * float(np.mean(recent[1:] if len(recent) > 1 else recent))
+
+
+def non_finite(metrics: dict) -> str | None:
+    """What of an iteration's metrics is not finite (loss names, or "params"), or None."""
+    bad = [k for k, v in metrics.items() if k.startswith("loss/") and not math.isfinite(v)]
+    if bad or metrics["train/params_finite"] < 1.0:
+        return ", ".join(bad) if bad else "params"
+    return None
+
+
+def without_empty_episodes(metrics: dict, prefix: str = "train") -> dict:
+    """``metrics`` less its ``{prefix}/episode/`` means when no episode ended (they are 0/0)."""
+    if metrics[f"{prefix}/episodes"] != 0:
+        return metrics
+    return {k: v for k, v in metrics.items() if not k.startswith(f"{prefix}/episode/")}
+
+
 def progress_line(it: int, total_it: int, record: dict, eta_s: float) -> str:
     """One console line per iteration."""
     ret = record.get("train/episode/return")
@@ -314,11 +346,9 @@ def train(
         if max_iterations is not None and calls >= max_iterations:
             stopped_early = True
             break
-        if max_minutes is not None and iter_times:
-            # min over recent iterations: a compile (first call, phase switch) is no guide
-            step_s = min(iter_times[-3:])
-            projected = time.monotonic() - t_start + 1.5 * step_s + 2 * save_time + 5
-            if distributed.from_main(projected > 60 * max_minutes):
+        if max_minutes is not None and iter_times:  # every process asks process 0 alike
+            late = out_of_time(max_minutes, iter_times, time.monotonic() - t_start, save_time)
+            if distributed.from_main(late):
                 stopped_early = True
                 break
         if phase.number == 1 and _phase1_done(cfg, counters):
@@ -342,23 +372,19 @@ def train(
         counters["env_steps"] += batch
         it = counters["iteration"]
 
-        bad = [k for k, v in metrics.items() if k.startswith("loss/") and not math.isfinite(v)]
-        if bad or metrics["train/params_finite"] < 1.0:
-            what = ", ".join(bad) if bad else "params"
+        what = non_finite(metrics)
+        if what is not None:
             where = f"; last good checkpoint: {out} (iteration {last_ckpt_it})" if out else ""
             raise TrainingDiverged(f"non-finite {what} at iteration {it}{where}")
 
-        if metrics["train/episodes"] == 0:
-            metrics = {k: v for k, v in metrics.items() if not k.startswith("train/episode/")}
+        metrics = without_empty_episodes(metrics)
         counters["recent_rewards"] = (counters["recent_rewards"] + [metrics["train/reward"]])[
             -cfg.train.phase_window :
         ]
         if phase.eval_fn is not None and it % cfg.train.eval_every == 0:
             ev = jax.device_get(phase.eval_fn(ts, _eval_key(cfg, it)))
             ev = {k: float(v) for k, v in ev.items()}
-            if ev["eval/episodes"] == 0:
-                ev = {k: v for k, v in ev.items() if not k.startswith("eval/episode/")}
-            metrics.update(ev)
+            metrics.update(without_empty_episodes(ev, "eval"))
         metrics["train/env_steps_per_s"] = batch / dt
         metrics["train/iteration_s"] = dt
         record = {
@@ -374,9 +400,7 @@ def train(
         if progress_fn is not None:
             progress_fn(counters["env_steps"], metrics)
         if log_fn:
-            recent = iter_times[-10:] if len(iter_times) > 1 else iter_times
-            eta = (total_it - it) * float(np.mean(recent[1:] if len(recent) > 1 else recent))
-            log_fn(progress_line(it, total_it, record, eta))
+            log_fn(progress_line(it, total_it, record, eta_s(iter_times, total_it - it)))
         if it % cfg.train.checkpoint_every == 0:
             last = counters["env_steps"] >= cfg.train.total_steps
             save(

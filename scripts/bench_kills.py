@@ -163,9 +163,14 @@ def teacher_trials(source: Path, out: Path, args, rng) -> dict:
         if (out / checkpoint.CHECKPOINT).exists() and not verdict.startswith("FAILED"):
             committed = checkpoint.load_checkpoint(out).counters["iteration"]
     counts["temporaries_left_by_the_last_kill"] = len(temporaries(out))
-    for name in (checkpoint.CONFIG, checkpoint.ENV_STATE, checkpoint.CHECKPOINT):
-        if (out / name).exists():  # one more write of each file removes what kills left
-            checkpoint.atomic_write(out / name, (out / name).read_bytes())
+    # One more save, as a resume's next one, removes what the kills left. (A kill between
+    # setting the env state aside and writing the new one leaves no env_state.msgpack, so
+    # rewriting only the files that exist would keep that file's temporary.)
+    if (out / checkpoint.CHECKPOINT).exists():
+        last = checkpoint.load_checkpoint(out)
+        checkpoint.save_checkpoint(
+            out, last.config, last.training_state, last.counters, last.meta, env_leaves
+        )
     counts["temporaries_after_one_more_write"] = len(temporaries(out))
     counts["last_iteration"] = committed
     return dict(counts)

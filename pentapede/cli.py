@@ -18,6 +18,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from pentapede import xla_cpu
+
 BAD_INPUT = 2  # a bad argument or config value: nothing was written
 FAILED = 1  # a fault on the way (missing or corrupt input, a disk that refuses writes)
 
@@ -41,10 +43,12 @@ class Parser(argparse.ArgumentParser):
     """``argparse`` whose errors are one line, ``prog: message (see --help)``, status 2.
 
     ``need(ok, message)`` refuses a parsed value the same way, ``need_output`` an output
-    path that cannot be written.
+    path that cannot be written. Made before JAX starts, it sets XLA's fast CPU option
+    (``pentapede.xla_cpu``).
     """
 
     def __init__(self, description: str | None = None, **kwargs):
+        xla_cpu.use_fast_cpu_flags()
         kwargs.setdefault("formatter_class", argparse.RawTextHelpFormatter)
         super().__init__(description=description, **kwargs)
 

@@ -261,6 +261,7 @@ def write_reference(policy_dir, metrics: dict, spread: dict, episodes: int, argv
         "commit": _commit(),
         "machine": f"{cli.cpu_name()} ({os.cpu_count()} cores), {jax.devices()[0].device_kind}, "
         f"jax {jax.__version__}",
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
         "date": time.strftime("%Y-%m-%d"),
         "wall_seconds": round(metrics["wall_seconds"], 1),
     }

@@ -77,8 +77,14 @@ def test_python_loop_matches_jitted_scan(still_env):
     policy = hold_home(env)
     jitted = evaluation.evaluate(env, policy, EPISODES, seed=3)
     looped = evaluation.evaluate(env, policy, EPISODES, seed=3, jittable=False)
-    for key in ("return", "in_view", "xy_distance", "fall_rate"):
-        assert looped[key] == pytest.approx(jitted[key], rel=1e-4, abs=1e-5)
+    # Two XLA programs of one computation: they round differently (most without XLA's
+    # CPU fusion emitters, pentapede.xla_cpu), and 300 steps of contact physics carry it
+    # to 0.17 % of the return and 0.02 % of the distance (measured). A step more or less,
+    # or another reset, changes the counts below and 0.33 % of the return.
+    for key in ("in_view", "fall_rate", "episode_length"):
+        assert looped[key] == jitted[key], key
+    for key in ("return", "xy_distance"):
+        assert looped[key] == pytest.approx(jitted[key], rel=3e-3), key
 
 
 def test_zero_episodes_is_an_error(still_env):

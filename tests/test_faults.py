@@ -56,8 +56,6 @@ def real_process(argv: list[str], **kwargs) -> subprocess.CompletedProcess:
         **os.environ,
         "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]),
     }
-    env["JAX_COMPILATION_CACHE_DIR"] = str(ROOT / ".pytest_cache" / "jax")
-    env["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "1"
     return subprocess.run(
         [sys.executable, *argv], capture_output=True, text=True, timeout=600, env=env, **kwargs
     )
@@ -114,6 +112,7 @@ BAD_VALUES = [
     ("bench_env_costs", ["--repeats", "0", "--json", "{file}"], "--repeats must be >= 1"),
     ("bench_raycam", ["--variants", "fast", "--json", "{file}"], "--variants must be of"),
     ("check_raycam", ["--states", "0", "--json", "{file}"], "--states must be >= 1"),
+    ("bench_xla_cpu", ["--num-envs", "0", "--json", "{file}"], "--num-envs must be >= 1"),
     ("bench_dagger", ["--size", "8", "--json", "{file}"], "--size must be >= 16"),
     ("bench_population", ["--iterations", "0", "--json", "{file}"], "--iterations must be"),
     ("experiments", ["--population", "0", "--pack", "{out}"], "--population must be >= 1"),

@@ -153,7 +153,8 @@ TWO_DEVICES = textwrap.dedent(
 
 def test_two_device_data_parallel(tmp_path):
     code = TWO_DEVICES.format(tests=str(REPO / "tests"), out=str(tmp_path / "run"))
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2"
+    env = dict(os.environ, XLA_FLAGS=flags.strip())
     proc = subprocess.run(
         [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=900
     )

@@ -1,0 +1,48 @@
+"""XLA's option for MJX programs on a CPU: its older fusion emitters.
+
+On a CPU, XLA's newer fusion emitters make MJX programs slow to compile and slower to run:
+without them (``--xla_cpu_use_fusion_emitters=false``) the env step compiles about 1.5x and
+runs about 2.5x faster (``scripts/bench_xla_cpu.py``, figures in docs/BENCHMARKS.md).
+``use_fast_cpu_flags`` puts the option in ``XLA_FLAGS`` before JAX starts its backend: every
+script does it through ``pentapede.cli.Parser``, the test suite in its conftest. The results
+are the same computation rounded differently in the last bits.
+
+XLA_FLAGS is left as it is where it names the option already (the user's choice), on a host
+with a CUDA plugin (the option is for CPU code), and where this jaxlib does not know the
+option: XLA ends a process whose XLA_FLAGS holds an unknown flag, so that is asked of a short
+child process first (about 2 s, once: children inherit XLA_FLAGS).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import subprocess
+import sys
+
+OPTION = "xla_cpu_use_fusion_emitters"
+FLAG = f"--{OPTION}=false"
+CUDA_PLUGINS = ("jax_cuda12_plugin", "jax_cuda13_plugin")
+PROBE = "import jax; jax.jit(lambda x: x + 1)(1.0).block_until_ready()"
+
+
+def use_fast_cpu_flags(environ=os.environ) -> bool:
+    """Add FLAG to ``environ["XLA_FLAGS"]`` where it applies; whether XLA_FLAGS holds it now."""
+    flags = environ.get("XLA_FLAGS", "")
+    if OPTION in flags:
+        return FLAG in flags.split()
+    if environ.get("JAX_PLATFORMS", "") != "cpu" and any(
+        importlib.util.find_spec(name) for name in CUDA_PLUGINS
+    ):
+        return False
+    wanted = f"{flags} {FLAG}".strip()
+    probe = subprocess.run(
+        [sys.executable, "-c", PROBE],
+        env={**environ, "XLA_FLAGS": wanted, "JAX_PLATFORMS": "cpu"},
+        capture_output=True,
+        timeout=120,
+    )
+    if probe.returncode != 0:
+        return False
+    environ["XLA_FLAGS"] = wanted
+    return True

@@ -72,6 +72,7 @@ def timed(calls: dict, repeats: int) -> dict:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    jax.config.update("jax_enable_compilation_cache", False)  # compile times, not cache reads
     batch = args.num_envs * args.steps  # the smoke preset's minibatch where it divides
     minibatch = config.make_config("smoke").ppo.minibatch_size
     cfg = config.make_config("smoke", [
@@ -90,9 +91,9 @@ def main(argv=None) -> int:
 
         return jax.lax.scan(body, state, keys)
 
+    print(f"{PROG}: compiling the rollout twice ...", flush=True)
     rollouts = compiled_twice(jax.jit(rollout).lower(state0, keys))
-    first = {n: np.asarray(c(state0, keys[:1].repeat(args.steps, 0))[1][0]) for n, (c, _) in
-             rollouts.items()}  # fmt: skip
+    first = {n: np.asarray(c(state0, keys)[1][0]) for n, (c, _) in rollouts.items()}
     qpos_diff = float(np.max(np.abs(first["fusion_emitters_on"] - first["fusion_emitters_off"])))
 
     mesh = ppo.make_mesh(1)
@@ -100,6 +101,7 @@ def main(argv=None) -> int:
     ts0 = ppo.init_training_state(cfg, spec, jax.random.PRNGKey(2))
     env0 = ppo.make_reset_fn(vec, mesh)(jax.random.PRNGKey(3))
     epoch = ppo.make_training_epoch(cfg, spec, vec, mesh)
+    print(f"{PROG}: compiling the PPO iteration twice ...", flush=True)
     iterations = compiled_twice(epoch.lower(ts0, env0, jnp.float32(0.0)))
     held = {n: [jax.tree.map(jnp.copy, ts0), jax.tree.map(jnp.copy, env0)] for n in OPTIONS}
 
@@ -111,6 +113,7 @@ def main(argv=None) -> int:
 
         return call
 
+    print(f"{PROG}: timing {args.repeats} calls of each ...", flush=True)
     rollout_s = timed(
         {
             n: (lambda c=c: jax.block_until_ready(c(state0, keys)))
@@ -119,7 +122,6 @@ def main(argv=None) -> int:
         args.repeats,
     )
     iteration_s = timed({n: iterate(n) for n in OPTIONS}, args.repeats)
-    steps = batch
     result = {
         "machine": cli.cpu_name(),
         "jax": jax.__version__,
@@ -133,9 +135,9 @@ def main(argv=None) -> int:
     for name in OPTIONS:
         result[name] = {
             "rollout_compile_s": rollouts[name][1],
-            "rollout_env_steps_per_s": steps / rollout_s[name],
+            "rollout_env_steps_per_s": batch / rollout_s[name],
             "iteration_compile_s": iterations[name][1],
-            "iteration_env_steps_per_s": steps / iteration_s[name],
+            "iteration_env_steps_per_s": batch / iteration_s[name],
         }
         r = result[name]
         print(f"  {name:19s} rollout: compile {r['rollout_compile_s']:5.1f} s, "

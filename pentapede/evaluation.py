@@ -16,6 +16,7 @@ import numpy as np
 from pentapede.env import PentapedeEnv
 
 SETTLE_SECONDS = 5.0  # xy_distance counts only after this much of an episode
+PER_STEPS = 1000.0  # the safety rates' unit: events per this many alive steps
 MOTOR_SPEED_LIMIT = 7.5  # rad/s, ANYdrive's no-load speed: the leg joints' speed goal
 SPEED_BIN = 0.05  # rad/s, width of the leg joint-speed histogram's bins (for its p99)
 SPEED_BINS = 2000  # up to 100 rad/s (EnvConfig.max_joint_speed's default), the last open
@@ -40,6 +41,7 @@ def _accumulate(env: PentapedeEnv):
             "direction_error": sums["direction_error"] + alive * m["direction_error"],
             "xy_distance": sums["xy_distance"] + late * m["xy_distance"],
             "late_steps": sums["late_steps"] + late,
+            "settled": jnp.maximum(sums["settled"], late),
             "fell": jnp.maximum(sums["fell"], alive * m["fell"]),
             "nan_reset": jnp.maximum(sums["nan_reset"], alive * m["nan_reset"]),
             "tree_hit": jnp.maximum(sums["tree_hit"], alive * m["tree_contact"]),
@@ -68,6 +70,8 @@ def summarize(sums: dict) -> dict:
     """Per-episode sums -> the metrics (means over episodes or over alive steps)."""
     s = {k: np.asarray(v, np.float64) for k, v in sums.items()}
     steps = s["steps"].sum()
+    late = s["late_steps"].sum()
+    per = PER_STEPS / steps
     return {
         "episodes": int(s["steps"].size),
         "return": float(s["return"].mean()),
@@ -75,13 +79,18 @@ def summarize(sums: dict) -> dict:
         "episode_length": float(s["steps"].mean()),
         "in_view": float(s["in_view"].sum() / steps),
         "in_view_std": float((s["in_view"] / np.maximum(s["steps"], 1.0)).std()),  # over episodes
-        "xy_distance": float(s["xy_distance"].sum() / max(s["late_steps"].sum(), 1.0)),
+        # None when no episode lived past SETTLE_SECONDS: an early end must not score 0 m.
+        "xy_distance": float(s["xy_distance"].sum() / late) if late > 0 else None,
+        "settled_share": float(s["settled"].mean()),
         "direction_error": float(s["direction_error"].sum() / steps),
         "fall_rate": float(s["fell"].mean()),
         "tree_collision_rate": float(s["tree_hit"].mean()),
         "tree_contacts_per_episode": float(s["tree_contacts"].mean()),
         "arm_hit_rate": float(s["arm_hit"].mean()),
         "arm_hits_per_episode": float(s["arm_hit_steps"].mean()),
+        "falls_per_1000_steps": float(s["fell"].sum() * per),
+        "tree_contacts_per_1000_steps": float(s["tree_contacts"].sum() * per),
+        "arm_hits_per_1000_steps": float(s["arm_hit_steps"].sum() * per),
         "nan_reset_rate": float(s["nan_reset"].mean()),
         "joint_speed_mean": float(s["speed_sum"].sum() / steps),
         "joint_speed_p99": percentile_of_histogram(s["speed_hist"].sum(0), 0.99, SPEED_BIN),
@@ -107,10 +116,14 @@ def evaluate(
 
     With ``jittable`` the whole episode is one ``lax.scan``; otherwise ``act_fn`` is
     called from Python each step (a student that renders) around a jitted env step.
-    The keys: return, in_view (share of steps with alpha = 1), xy_distance (m, after
-    the first 5 s), direction_error (rad), fall_rate, tree_collision_rate (share of
-    episodes in which any robot part touched a tree in any substep), arm_hit_rate and
-    arm_hits_per_episode (the arm or camera in a tree, the floor, the trunk or a leg),
+    The keys: return, in_view (share of steps with alpha = 1), xy_distance (m, over the
+    steps after the first 5 s; None when no episode lasted 5 s), settled_share (share of
+    episodes that lasted 5 s: read xy_distance beside it), direction_error (rad),
+    fall_rate, tree_collision_rate (share of episodes in which any robot part touched a
+    tree in any substep), arm_hit_rate and arm_hits_per_episode (the arm or camera in a
+    tree, the floor, the trunk or a leg); the same safety events per 1,000 alive steps
+    (falls_per_1000_steps, tree_contacts_per_1000_steps: steps with a tree contact,
+    arm_hits_per_1000_steps), which do not depend on how long episodes last;
     and the gait: joint_speed_mean / _p99 / _max (rad/s over the leg joints and steps),
     joint_speed_within_limit (share of steps with every leg joint within 7.5 rad/s),
     torque_limit_share (share of leg joint-substeps at the motor's torque bound),
@@ -201,6 +214,7 @@ def update_keys():
         "direction_error",
         "xy_distance",
         "late_steps",
+        "settled",
         "fell",
         "nan_reset",
         "tree_hit",

@@ -78,6 +78,10 @@ class EnvConfig:
     """Penalty per W of the legs' mechanical power sum |torque * speed| (substep mean)."""
     joint_speed_scale: float = 0.0
     """Penalty per rad/s by which each leg joint exceeds ``soft_joint_speed`` (summed)."""
+    joint_speed_cap: float = 1.0
+    """Most a leg joint's excess speed counts in ``joint_speed``, rad/s (legged_gym's
+    ``dof_vel_limits`` clips at 1): one joint swung fast, by noise or a fall, cannot
+    outweigh the task."""
     soft_joint_speed: float = 6.75
     """Leg joint speed above which ``joint_speed_scale`` charges, rad/s (0.9 x ANYdrive's
     7.5 rad/s no-load speed)."""
@@ -87,6 +91,10 @@ class EnvConfig:
     """Penalty per m^2 of (base height - ``base_height_target``)^2."""
     base_height_target: float = 0.52
     """Base height the ``base_height`` term pulls towards, m (the stand settles at 0.54)."""
+    alive_scale: float = 0.0
+    """Reward per step of an episode that goes on (no failure on that step): with the
+    ball out of view the task pays nothing, so without it the penalties there are all
+    clipped away and a failure costs nothing."""
     only_positive_rewards: bool = True
     """Clip the step's reward (and each advantage-mixing stream) at 0, as legged_gym does, so
     that penalties never make ending an episode pay. A no-op without penalties."""
@@ -159,6 +167,11 @@ class EnvConfig:
             value = getattr(self, name)
             need(value >= 0, f"{name} must be >= 0 (it is a penalty), got {value}")
         need(self.soft_joint_speed > 0, "soft_joint_speed must be > 0 rad/s")
+        need(
+            self.joint_speed_cap > 0,
+            f"joint_speed_cap must be > 0 rad/s, got {self.joint_speed_cap}",
+        )
+        need(self.alive_scale >= 0, f"alive_scale must be >= 0, got {self.alive_scale}")
         need(self.base_height_target > 0, "base_height_target must be > 0 m")
 
     @property

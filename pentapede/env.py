@@ -198,6 +198,7 @@ class PentapedeEnv:
             "reward_leg": jnp.zeros(()),
             "reward_arm": jnp.zeros(()),
             "final_obs": obs,
+            "penalty_weight": jnp.ones(()),  # the trainer's penalty ramp sets it (rewards.py)
         }
         if cfg.history_length > 1:
             info["history"] = jnp.tile(obs["privileged"], (cfg.history_length, 1))
@@ -207,6 +208,7 @@ class PentapedeEnv:
         terms = {k: zero for k in rewards.term_names(cfg)}
         sim = {k: zero for k in SIMULATION_SIGNALS}
         metrics = self._metrics(aux, terms, sim, prev_action, prev_action, zero, zero, zero)
+        metrics["reward_clipped"] = zero
         metrics["episode/return"] = zero
         metrics["episode/length"] = zero
         return State(data, obs, zero, zero, metrics, info)
@@ -256,10 +258,11 @@ class PentapedeEnv:
             "prev_action": state.info["prev_action"],
             "leg_power": sim["leg_power"],
             "leg_speed": jnp.abs(data.qvel[6:18]),
+            "failed": failed.astype(jnp.float32),
         }
-        terms = rewards.reward_terms(cfg, signals)
+        terms = rewards.reward_terms(cfg, signals, state.info["penalty_weight"])
         terms = {k: jnp.where(exploded, 0.0, v) for k, v in terms.items()}
-        reward, reward_leg, reward_arm = rewards.combine(cfg, terms)
+        reward, reward_leg, reward_arm, clipped = rewards.combine(cfg, terms)
 
         step = state.info["step"] + 1
         truncated = (step >= cfg.episode_steps) & ~failed
@@ -292,6 +295,7 @@ class PentapedeEnv:
             exploded.astype(jnp.float32),
             jnp.max(jnp.abs(data.qvel[6:18])),
         )
+        metrics["reward_clipped"] = clipped
         metrics["episode/return"] = info["episode_return"]
         metrics["episode/length"] = step.astype(jnp.float32)
         return State(data, obs, reward, done, metrics, info)
@@ -300,16 +304,34 @@ class PentapedeEnv:
         """Run the substeps of one control period towards joint ``targets`` [18] (rad).
 
         Before each substep the motors' clamped PD torque (``pentapede.actuators``) is set
-        from that substep's joint state; after it, the contacts and the geometric tests of
-        that substep's poses are read. Returns the data with fresh kinematics (the poses
-        after the last substep: ``mjx.step`` leaves those of its start) and the period's
-        ``SIMULATION_SIGNALS``: tree_contacts (most touching robot-tree contact pairs in
-        a substep), tree_touch and arm_hit (1.0 if any substep had one), leg_power (W) and
-        leg_saturation (share of leg joints at the torque bound), means over the substeps.
+        from that substep's joint state. Every pose the period reaches is tested for
+        contacts once: ``mjx.step`` finds the contacts of the pose it starts from, so the
+        readings of substeps 1.. test the poses after substeps 0..n-2, and the final pose
+        gets its own kinematics and collision pass. (Substep 0's starting pose was the
+        last period's final pose, tested then; an episode's first is the home stand, clear
+        of every tree.) Returns the data with fresh kinematics (the final pose) and the
+        period's ``SIMULATION_SIGNALS``: tree_contacts (most touching robot-tree contact
+        pairs in a pose), tree_touch and arm_hit (1.0 if any pose had one), leg_power (W)
+        and leg_saturation (share of leg joints at the torque bound), means over the
+        substeps.
         """
         m, motors, n = self.mjx_model, self.motors, self.substeps
 
-        def substep(_, carry):
+        def hits(d, acc, tested):
+            """``acc`` updated with the contacts and pass-throughs of ``d``'s pose."""
+            contact = d._impl.contact
+            touching = (contact.dist < 0) & jnp.isin(contact.geom, self._tree_geoms).any(-1)
+            tree_contacts = tested * jnp.sum(touching).astype(jnp.float32)
+            arm_hit, tree_touch = self.collisions(d)
+            tree_touch = tested * (tree_touch | (tree_contacts > 0))
+            return {
+                **acc,
+                "tree_contacts": jnp.maximum(acc["tree_contacts"], tree_contacts),
+                "tree_touch": jnp.maximum(acc["tree_touch"], tree_touch),
+                "arm_hit": jnp.maximum(acc["arm_hit"], tested * arm_hit),
+            }
+
+        def substep(i, carry):
             d, acc = carry
             qd = d.qvel[6:24]
             torque, saturated = actuators.pd_torque(motors, targets, d.qpos[7:25], qd)
@@ -319,22 +341,16 @@ class PentapedeEnv:
                     qpos=d.qpos.at[19:25].set(self.home_targets[12:]),
                     qvel=d.qvel.at[18:24].set(0.0),
                 )
-            contact = d._impl.contact
-            touching = (contact.dist < 0) & jnp.isin(contact.geom, self._tree_geoms).any(-1)
-            tree_contacts = jnp.sum(touching).astype(jnp.float32)
-            arm_hit, tree_touch = self.collisions(d)
-            acc = {
-                "tree_contacts": jnp.maximum(acc["tree_contacts"], tree_contacts),
-                "tree_touch": jnp.maximum(acc["tree_touch"], tree_touch | (tree_contacts > 0)),
-                "arm_hit": jnp.maximum(acc["arm_hit"], arm_hit),
-                "leg_power": acc["leg_power"] + jnp.sum(jnp.abs(torque[:12] * qd[:12])) / n,
-                "leg_saturation": acc["leg_saturation"] + jnp.mean(saturated[:12]) / n,
-            }
+            acc = hits(d, acc, (i > 0).astype(jnp.float32))
+            acc["leg_power"] = acc["leg_power"] + jnp.sum(jnp.abs(torque[:12] * qd[:12])) / n
+            acc["leg_saturation"] = acc["leg_saturation"] + jnp.mean(saturated[:12]) / n
             return d, acc
 
         acc = {k: jnp.zeros(()) for k in SIMULATION_SIGNALS}
         data, acc = jax.lax.fori_loop(0, n, substep, (data, acc))
-        data = mjx.camlight(m, mjx.kinematics(m, data))
+        data = mjx.collision(m, mjx.kinematics(m, data))
+        acc = hits(data, acc, jnp.ones(()))
+        data = mjx.camlight(m, data)
         return data, acc
 
     # ---------------------------------------------------------------- helpers

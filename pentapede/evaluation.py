@@ -144,16 +144,14 @@ def evaluate(
         raise ValueError("evaluate: an observer needs the Python loop (jittable=False)")
     if params is not None and not jittable:
         raise ValueError("evaluate: params go with the jitted episode (jittable=True)")
-    reset = jax.jit(jax.vmap(env.reset))
-    state = reset(jax.random.split(jax.random.PRNGKey(seed), episodes))
-    sums = {k: jnp.zeros(episodes) for k in update_keys()}
-    sums["speed_hist"] = jnp.zeros((episodes, SPEED_BINS))
-    sums["alive"] = jnp.ones(episodes)
 
+    keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
     if jittable:
         run = _episode_fn(env, act_fn) if params is not None else _make_episode_fn(env, act_fn)
-        sums = run(state, sums, params)
+        sums = run(keys, params)
     else:
+        state = jax.jit(jax.vmap(env.reset))(keys)
+        sums = initial_sums(episodes)
         horizon = env.config.episode_steps
         update = _accumulate(env)
         step = jax.vmap(env.step)
@@ -178,24 +176,36 @@ def evaluate(
     return metrics
 
 
-def _make_episode_fn(env: PentapedeEnv, act_fn):
-    """jitted (state, sums, params) -> sums after a whole episode (``lax.scan``)."""
+def initial_sums(episodes: int) -> dict:
+    """The running sums of ``episodes`` episodes before their first step."""
+    sums = {k: jnp.zeros(episodes) for k in update_keys()}
+    sums["speed_hist"] = jnp.zeros((episodes, SPEED_BINS))
+    sums["alive"] = jnp.ones(episodes)
+    return sums
+
+
+def episode_sums(env: PentapedeEnv, act_fn, keys: jax.Array, params=None) -> dict:
+    """The running sums [B] of one whole episode from each reset key of ``keys`` [B]:
+    pure and traceable (a ``lax.scan``), for ``summarize``. ``act_fn(state)``, or
+    ``act_fn(state, params)`` when ``params`` is given."""
     update = _accumulate(env)
     step = jax.vmap(env.step)
+    state = jax.vmap(env.reset)(keys)
 
-    @jax.jit
-    def run(state, sums, params):
-        def body(carry, t):
-            state, sums = carry
-            action = act_fn(state) if params is None else act_fn(state, params)
-            state = step(state, action)
-            return (state, update(sums, state, t)), None
+    def body(carry, t):
+        state, sums = carry
+        action = act_fn(state) if params is None else act_fn(state, params)
+        state = step(state, action)
+        return (state, update(sums, state, t)), None
 
-        steps = jnp.arange(env.config.episode_steps)
-        (state, sums), _ = jax.lax.scan(body, (state, sums), steps)
-        return sums
+    steps = jnp.arange(env.config.episode_steps)
+    (_, sums), _ = jax.lax.scan(body, (state, initial_sums(keys.shape[0])), steps)
+    return sums
 
-    return run
+
+def _make_episode_fn(env: PentapedeEnv, act_fn):
+    """jitted (keys [B], params) -> the sums of a whole episode per key."""
+    return jax.jit(lambda keys, params: episode_sums(env, act_fn, keys, params))
 
 
 @functools.lru_cache(maxsize=4)

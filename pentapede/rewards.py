@@ -9,7 +9,11 @@ the arm gets the direction term and its own hits, the legs the rest.
 The signals (a dict of arrays for one env): ``alpha``; ``b_d``, ``c_d`` [3] (unit vectors
 camera->ball and camera axis); ``ball_xy``, ``base_xy`` [2] (m); ``tree_touch``,
 ``arm_hit`` (0/1, any substep); ``action``, ``prev_action`` [18]; ``leg_power`` (W);
-``leg_speed`` [12] (|rad/s|); ``gravity`` [3] (base frame); ``base_height`` (m).
+``leg_speed`` [12] (|rad/s|); ``gravity`` [3] (base frame); ``base_height`` (m);
+``failed`` (0/1: the step ends the episode as a failure).
+
+``penalty_weight`` (a traced scalar in [0, 1], the env state's ``info``) scales every
+penalty: the trainer ramps the penalties in after phase 1 with it; evaluation uses 1.
 """
 
 from __future__ import annotations
@@ -61,8 +65,15 @@ def power(s, cfg: EnvConfig) -> jax.Array:
 
 
 def joint_speed(s, cfg: EnvConfig) -> jax.Array:
-    """Sum over the leg joints of the speed above ``soft_joint_speed``, rad/s."""
-    return jnp.sum(jnp.maximum(s["leg_speed"] - cfg.soft_joint_speed, 0.0))
+    """Sum over the leg joints of the speed above ``soft_joint_speed``, each capped at
+    ``joint_speed_cap``, rad/s."""
+    excess = jnp.clip(s["leg_speed"] - cfg.soft_joint_speed, 0.0, cfg.joint_speed_cap)
+    return jnp.sum(excess)
+
+
+def alive(s, cfg: EnvConfig) -> jax.Array:
+    """1 on a step that does not end the episode as a failure."""
+    return 1.0 - s["failed"]
 
 
 def orientation(s, cfg: EnvConfig) -> jax.Array:
@@ -90,39 +101,51 @@ PENALTIES = {
     "orientation": (orientation, "orientation_scale", "leg"),
     "base_height": (base_height, "base_height_scale", "leg"),
 }
-STREAMS = {"direction": "arm", "position": "leg", **{k: v[2] for k, v in PENALTIES.items()}}
+STREAMS = {
+    "direction": "arm",
+    "position": "leg",
+    "alive": "leg",
+    **{k: v[2] for k, v in PENALTIES.items()},
+}
 
 
 def term_names(cfg: EnvConfig) -> list[str]:
     """The terms this config's reward has, in order."""
-    return ["direction", "position"] + [
+    bonus = ["alive"] if cfg.alive_scale > 0 else []
+    return ["direction", "position", *bonus] + [
         name for name, (_, scale, _) in PENALTIES.items() if getattr(cfg, scale) > 0
     ]
 
 
-def reward_terms(cfg: EnvConfig, signals: dict) -> dict[str, jax.Array]:
-    """Scaled reward terms: dict name -> scalar. Their sum is the reward before clipping."""
+def reward_terms(cfg: EnvConfig, signals: dict, penalty_weight=1.0) -> dict[str, jax.Array]:
+    """Scaled reward terms: dict name -> scalar. Their sum is the reward before clipping;
+    each penalty is also scaled by ``penalty_weight``."""
     direction_fn, position_fn = TASK_TERMS[cfg.reward]
     s_dir, s_pos = cfg.scales
     terms = {
         "direction": s_dir * direction_fn(signals, cfg),
         "position": s_pos * position_fn(signals, cfg),
     }
+    if cfg.alive_scale > 0:
+        terms["alive"] = cfg.alive_scale * alive(signals, cfg)
     for name, (fn, scale, _) in PENALTIES.items():
         if getattr(cfg, scale) > 0:
-            terms[name] = -getattr(cfg, scale) * fn(signals, cfg)
+            terms[name] = -getattr(cfg, scale) * penalty_weight * fn(signals, cfg)
     return terms
 
 
 def combine(cfg: EnvConfig, terms: dict[str, jax.Array]):
-    """(reward, leg stream, arm stream) from the scaled terms.
+    """(reward, leg stream, arm stream, clipped) from the scaled terms.
 
     With ``only_positive_rewards`` each is clipped at 0 (the reward from the sum of all
     terms, each stream from its own), so the reward is not simply leg + arm there.
+    ``clipped`` is 1.0 where the clip zeroed a negative sum: a step whose penalties then
+    pass no gradient (the share the trainer logs as ``reward/clip_share``).
     """
     leg = sum(v for k, v in terms.items() if STREAMS[k] == "leg")
     arm = sum(v for k, v in terms.items() if STREAMS[k] == "arm")
     reward = leg + arm
     if cfg.only_positive_rewards:
-        return jnp.maximum(reward, 0.0), jnp.maximum(leg, 0.0), jnp.maximum(arm, 0.0)
-    return reward, leg, arm
+        clipped = (reward < 0).astype(jnp.float32)
+        return jnp.maximum(reward, 0.0), jnp.maximum(leg, 0.0), jnp.maximum(arm, 0.0), clipped
+    return reward, leg, arm, jnp.zeros_like(reward)

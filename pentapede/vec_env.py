@@ -56,7 +56,11 @@ class VecEnv:
         def pick(new, old):
             return jnp.where(done.reshape(done.shape + (1,) * (old.ndim - 1)), new, old)
 
-        keep = {"final_obs", "truncation", "reward_leg", "reward_arm", "episode_return"}
+        # penalty_weight is the trainer's, not the episode's: a new episode keeps it.
+        keep = {
+            "final_obs", "truncation", "reward_leg", "reward_arm", "episode_return",
+            "penalty_weight",
+        }  # fmt: skip
         info = {
             k: (v if k in keep else jax.tree.map(pick, fresh.info[k], v))
             for k, v in nxt.info.items()

@@ -102,12 +102,12 @@ def main(argv=None) -> int:
     env0 = ppo.make_reset_fn(vec, mesh)(jax.random.PRNGKey(3))
     epoch = ppo.make_training_epoch(cfg, spec, vec, mesh)
     print(f"{PROG}: compiling the PPO iteration twice ...", flush=True)
-    iterations = compiled_twice(epoch.lower(ts0, env0, jnp.float32(0.0)))
+    iterations = compiled_twice(epoch.lower(ts0, env0, jnp.float32(0.0), jnp.float32(1.0)))
     held = {n: [jax.tree.map(jnp.copy, ts0), jax.tree.map(jnp.copy, env0)] for n in OPTIONS}
 
     def iterate(name):
         def call():  # both states are donated: carry them from call to call
-            ts, es, _ = iterations[name][0](*held[name], jnp.float32(0.0))
+            ts, es, _ = iterations[name][0](*held[name], jnp.float32(0.0), jnp.float32(1.0))
             jax.block_until_ready(ts)
             held[name] = [ts, es]
 

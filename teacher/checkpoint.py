@@ -194,6 +194,11 @@ def save_checkpoint(
             "env_steps": int(counters["env_steps"]),
             "phase": int(counters["phase"]),
             "recent_rewards": np.asarray(counters.get("recent_rewards", []), np.float64),
+            **(
+                {"phase2_start": int(counters["phase2_start"])}
+                if "phase2_start" in counters
+                else {}
+            ),
         },
         "meta": meta,
     }
@@ -251,6 +256,8 @@ def load_checkpoint(directory: str | os.PathLike) -> Checkpoint:
         "env_steps": int(counters["env_steps"]),
         "phase": int(counters["phase"]),
         "recent_rewards": [float(x) for x in np.asarray(counters["recent_rewards"]).ravel()],
+        # the env step phase 2 began at (the penalty ramp's start); older checkpoints lack it
+        **({"phase2_start": int(counters["phase2_start"])} if "phase2_start" in counters else {}),
     }
     meta = dict(meta)
     meta["action_mask"] = [float(x) for x in np.asarray(meta["action_mask"]).ravel()]

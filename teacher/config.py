@@ -79,6 +79,9 @@ class PPOConfig:
     """Fu et al. (DWBC) advantage mixing: leg and arm reward streams, two value heads."""
     mix_ramp_fraction: float = 0.5
     """Share of train.total_steps over which the mixing beta ramps linearly 0 -> 1."""
+    min_log_std: float | None = None
+    """Floor of the actor's log std, kept after every update (None = none): the penalties
+    charge exploration noise, and without a floor they can collapse it."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,6 +108,15 @@ class TrainConfig:
     this (None = budget only)."""
     phase_window: int = 20
     """Iterations averaged for the phase1_reward test."""
+    penalty_ramp_steps: int = 0
+    """Env steps over which the penalties ramp in linearly from 0 to their full scales,
+    from the switch to phase 2 when phase 1 has none (train.phase1_penalties false), else
+    from the start; 0 = at full weight at once. Evaluation always charges them in full."""
+    init_from_lr: float | None = 1e-5
+    """Starting learning rate of an --init-from run (None = ppo.learning_rate): its Adam
+    moments start at zero, so its first steps are as large as the lr, which for a trained
+    policy is far too much (the adaptive rule raises a low start by up to lr_factor per
+    minibatch while the KL allows)."""
     checkpoint_every: int = 50
     """Iterations between checkpoints (also written at the end and on --max-minutes)."""
     save_env_state: str = "final"
@@ -114,8 +126,9 @@ class TrainConfig:
     envs."""
     eval_every: int = 0
     """Iterations between deterministic evaluations (eval/ metrics); 0 = none."""
-    eval_steps: int = 500
-    """Policy steps per evaluation, from fresh resets of train.num_envs envs."""
+    eval_envs: int = 1024
+    """Episodes per evaluation, over all devices: each run whole, once, from a fresh reset,
+    with pentapede.evaluation's metrics (so they average every episode, not the failures)."""
     num_devices: int = 0
     """Data-parallel devices (0 = all of jax.devices(); a subset only in a single process)."""
 
@@ -179,35 +192,39 @@ def fast_config() -> Config:
 # Teacher v2's reward and safety terms (EnvConfig fields; docs/BENCHMARKS.md says why each).
 TEACHER_ENV = {
     "action_mode": "offset",
+    "alive_scale": 0.5,
     "tree_contact_scale": 1.0,
     "tree_contact_ends_episode": True,
     "arm_hit_scale": 1.0,
     "arm_hit_ends_episode": True,
     "action_rate_scale": 0.01,
-    "power_scale": 1e-4,
-    "joint_speed_scale": 0.2,
-    "orientation_scale": 2.0,
-    "base_height_scale": 10.0,
+    "power_scale": 5e-5,
+    "joint_speed_scale": 0.1,
+    "orientation_scale": 1.0,
+    "base_height_scale": 5.0,
 }
 
 
 def teacher_config() -> Config:
     """Teacher v2, the shipped teacher's whole recipe: `fast`'s PPO on one H100, offset
     actions, a small initial action noise (std e^-1.5: under the DC motors' clamp e^-1 made
-    the stand fall about once per 100 steps), eq. 2 with legged_gym-style penalties (contacts,
-    action rate, power, joint speed, base orientation and height) and tree contacts and
-    arm hits ending the episode."""
+    the stand fall about once per 100 steps) with a floor (e^-2.5), eq. 2 with an alive
+    term and legged_gym-style penalties (contacts, action rate, power, capped joint speed,
+    base orientation and height), tree contacts and arm hits ending the episode. Phase 1
+    (a still ball) learns on the task and alive terms alone; the penalties then ramp in
+    over 40 M steps, and the return statistics are re-based at the switch."""
     fast = fast_config()
     return Config(
         preset="teacher",
         env=dict(TEACHER_ENV),
         network=NetworkConfig(init_log_std=-1.5),
-        ppo=fast.ppo,
+        ppo=dataclasses.replace(fast.ppo, min_log_std=-2.5),
         train=dataclasses.replace(
             fast.train,
             total_steps=300_000_000,
             phase1_steps=60_000_000,
             phase1_penalties=False,
+            penalty_ramp_steps=40_000_000,
             eval_every=250,
         ),
     )
@@ -436,7 +453,17 @@ def validate(cfg: Config, num_devices: int = 1) -> None:
         "be 'final', 'always' or 'never'",
     )
     need(t.eval_every >= 0, "train.eval_every", "be >= 0 (0: no evaluation)")
-    need(t.eval_steps >= 1, "train.eval_steps", "be >= 1")
+    need(t.eval_envs >= 1, "train.eval_envs", "be >= 1")
+    need(
+        t.eval_envs % num_devices == 0, "train.eval_envs", f"be a multiple of {num_devices} devices"
+    )
+    need(t.penalty_ramp_steps >= 0, "train.penalty_ramp_steps", "be >= 0 (0: no ramp)")
+    need(t.init_from_lr is None or t.init_from_lr > 0, "train.init_from_lr", "be > 0 or none")
+    need(
+        p.min_log_std is None or math.isfinite(p.min_log_std),
+        "ppo.min_log_std",
+        "be finite or none",
+    )
     need(t.num_devices >= 0, "train.num_devices", "be >= 0 (0: all)")
     for name in ("obs_key", "critic_obs_key"):
         need(bool(getattr(t, name)), f"train.{name}", "be an observation key, e.g. privileged")
@@ -466,7 +493,12 @@ def to_json(cfg: Config) -> str:
     return json.dumps(to_dict(cfg), indent=2, sort_keys=True)
 
 
+# Fields that older saved configs hold and this version no longer has: dropped on load.
+RETIRED = {"TrainConfig": {"eval_steps"}}
+
+
 def _build(cls: type, data: Mapping[str, Any]) -> Any:
+    data = {k: v for k, v in data.items() if k not in RETIRED.get(cls.__name__, ())}
     hints = typing.get_type_hints(cls)
     kwargs = {}
     for f in dataclasses.fields(cls):

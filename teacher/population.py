@@ -105,11 +105,15 @@ def make_population_reset(vec: Any, mesh: Mesh) -> Callable[[jax.Array], Any]:
 
 
 def make_population_epoch(cfg: config_lib.Config, spec: ppo.EnvSpec, vec: Any, mesh: Mesh):
-    """jitted (training_state [K], env_state [K, B], beta) -> same + metrics [K]: the
-    trainer's iteration vmapped over the members (both states donated)."""
-    epoch = jax.vmap(ppo.make_epoch_fn(cfg, spec, vec, mesh.devices.size), in_axes=(0, 0, None))
+    """jitted (training_state [K], env_state [K, B], beta, penalty_weight) -> same + metrics
+    [K]: the trainer's iteration vmapped over the members (both states donated)."""
+    epoch = jax.vmap(
+        ppo.make_epoch_fn(cfg, spec, vec, mesh.devices.size), in_axes=(0, 0, None, None)
+    )
     specs = (P(), P(None, ppo.AXIS), P())
-    sharded = jax.shard_map(epoch, mesh=mesh, in_specs=specs, out_specs=specs, check_vma=False)
+    sharded = jax.shard_map(
+        epoch, mesh=mesh, in_specs=(*specs, P()), out_specs=specs, check_vma=False
+    )
     replicated = NamedSharding(mesh, P())
     return jax.jit(
         sharded,
@@ -346,8 +350,12 @@ class _Population:
         self.phase = self._phase(2)
         checkpoint.check_compatible(old_meta, self.phase.meta, "of phase 1 (for phase 2)")
         self.counters["phase"] = 2
+        self.counters["phase2_start"] = self.counters["env_steps"]
         self.recent = [[] for _ in self.cfgs]
         self.env_state = self._reset_all(2)
+        self.ts = ppo.replicate(
+            trainer.rebase_value_stats(jax.device_get(self.ts), self.batch), self.mesh
+        )
         self._log(f"phase 2 (moving ball) from env step {self.counters['env_steps']:,}")
 
     def _records(self, metrics: dict, dt: float) -> tuple[list[dict], dict[int, str]]:
@@ -406,8 +414,9 @@ class _Population:
                 self._switch_to_phase2()
             beta = mixing_beta(self.counters["env_steps"], total, cfg.ppo.mix_ramp_fraction)
             t0 = time.monotonic()
+            weight = trainer.penalty_weight(cfg, self.counters)
             self.ts, self.env_state, metrics = self.phase.epoch_fn(
-                self.ts, self.env_state, jnp.float32(beta)
+                self.ts, self.env_state, jnp.float32(beta), jnp.float32(weight)
             )
             metrics = {n: np.asarray(v) for n, v in jax.device_get(metrics).items()}
             dt = time.monotonic() - t0

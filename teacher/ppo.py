@@ -181,6 +181,13 @@ def _explained_variance(values: jax.Array, targets: jax.Array) -> jax.Array:
     return 1.0 - gvar(targets - values) / (gvar(targets) + 1e-8)
 
 
+def _floor_log_std(params: Any, floor: float) -> Any:
+    """``params`` with the actor's log std raised to at least ``floor``."""
+    actor = params["actor"]["params"]
+    actor = {**actor, "log_std": jnp.maximum(actor["log_std"], floor)}
+    return {**params, "actor": {**params["actor"], "params": actor}}
+
+
 def _rollout_metrics(data: dict[str, Any]) -> dict[str, jax.Array]:
     """Per-step means of the env metrics; episode/* averaged over done steps."""
     done = data["done"]
@@ -198,6 +205,8 @@ def _rollout_metrics(data: dict[str, Any]) -> dict[str, jax.Array]:
             out[f"train/{name}"] = total / jnp.maximum(n_done, 1.0)
         elif name.startswith("reward/"):
             out[name] = _global_mean(value)
+        elif name == "reward_clipped":  # 0/1 per step: its mean is the share
+            out["reward/clip_share"] = _global_mean(value)
         else:
             out[f"train/{name}"] = _global_mean(value)
     return out
@@ -205,10 +214,12 @@ def _rollout_metrics(data: dict[str, Any]) -> dict[str, jax.Array]:
 
 def make_epoch_fn(
     cfg: Config, spec: EnvSpec, vec: Any, num_dev: int
-) -> Callable[[TrainingState, Any, jax.Array], tuple[TrainingState, Any, dict]]:
-    """The iteration of one device, (training_state, env_state [B / D, ...], beta) -> same +
-    metrics, unjitted: it must run inside a shard_map over axis AXIS of `num_dev` devices.
-    Pure, so runs can be vmapped over it (teacher/population.py)."""
+) -> Callable[[TrainingState, Any, jax.Array, jax.Array], tuple[TrainingState, Any, dict]]:
+    """The iteration of one device, (training_state, env_state [B / D, ...], beta,
+    penalty_weight) -> same + metrics, unjitted: it must run inside a shard_map over axis
+    AXIS of `num_dev` devices. Pure, so runs can be vmapped over it (teacher/population.py).
+    beta: the advantage-mixing weight; penalty_weight: the env's penalty scale in [0, 1]
+    (the ramp of train.penalty_ramp_steps), set on every env before the rollout."""
     p, t = cfg.ppo, cfg.train
     actor, critic = make_networks(cfg, spec)
     optimizer = make_optimizer(cfg)
@@ -236,7 +247,9 @@ def make_epoch_fn(
         v = critic.apply(params["critic"], norm_obs(stats, critic_obs))
         return v * jnp.sqrt(value_stats.var + 1e-8) + value_stats.mean if p.normalize_value else v
 
-    def epoch(ts: TrainingState, env_state, beta):
+    def epoch(ts: TrainingState, env_state, beta, penalty_weight):
+        weight = jnp.broadcast_to(penalty_weight, env_state.info["penalty_weight"].shape)
+        env_state = env_state.replace(info={**env_state.info, "penalty_weight": weight})
         key, key_rollout, key_sgd = jax.random.split(ts.key, 3)
         dev = jax.lax.axis_index(AXIS)
         key_rollout = jax.random.fold_in(key_rollout, dev)
@@ -317,6 +330,8 @@ def make_epoch_fn(
             updates, opt_state = optimizer.update(grads, opt_state, params)
             m["loss/grad_norm"] = optax.tree.norm(grads)
             params = optax.apply_updates(params, jax.tree.map(lambda u: -lr * u, updates))
+            if p.min_log_std is not None:
+                params = _floor_log_std(params, p.min_log_std)
             return (params, opt_state, lr), m
 
         def sgd_epoch(carry, epoch_key):
@@ -357,16 +372,18 @@ def make_epoch_fn(
 
 def make_training_epoch(
     cfg: Config, spec: EnvSpec, vec: Any, mesh: Mesh
-) -> Callable[[TrainingState, Any, jax.Array], tuple[TrainingState, Any, dict]]:
-    """Build the jitted iteration (training_state, env_state, beta) -> same + metrics.
+) -> Callable[[TrainingState, Any, jax.Array, jax.Array], tuple[TrainingState, Any, dict]]:
+    """Build the jitted iteration (training_state, env_state, beta, penalty_weight) -> same
+    + metrics.
 
-    Both states are donated. `beta` is the advantage-mixing weight of this iteration.
+    Both states are donated. `beta` is the advantage-mixing weight of this iteration,
+    `penalty_weight` the penalties' (make_epoch_fn).
     """
     epoch = make_epoch_fn(cfg, spec, vec, mesh.devices.size)
     sharded = jax.shard_map(
         epoch,
         mesh=mesh,
-        in_specs=(P(), P(AXIS), P()),
+        in_specs=(P(), P(AXIS), P(), P()),
         out_specs=(P(), P(AXIS), P()),
         check_vma=False,  # env outputs mix device-varying and constant leaves
     )

@@ -28,7 +28,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import PartitionSpec as P
 
+from pentapede import evaluation
 from pentapede.config import PENALTY_SCALES
+from pentapede.config import make_config as make_env_config
 from pentapede.vec_env import from_integration_state, integration_state
 from teacher import acting, checkpoint, distributed, ppo, report
 from teacher import config as config_lib
@@ -83,48 +85,41 @@ class _Phase:
     meta: dict
 
 
-def _make_eval_fn(cfg: config_lib.Config, spec: ppo.EnvSpec, vec: Any, mesh) -> Callable:
-    """jitted (training_state, key) -> eval/ metrics of `train.eval_steps` deterministic steps."""
+def _make_eval_fn(cfg: config_lib.Config, spec: ppo.EnvSpec, env: Any, mesh) -> Callable:
+    """jitted (training_state, key) -> the episode sums (pentapede.evaluation) of
+    `train.eval_envs` deterministic episodes, each run whole from a fresh reset."""
     actor, _ = ppo.make_networks(cfg, spec)
     p, t = cfg.ppo, cfg.train
     active = jnp.asarray(spec.active_mask)
+    local = t.eval_envs // mesh.devices.size
 
-    def evaluate(ts, key):
+    def act(state, ts):
+        return acting.deterministic_action(
+            actor.apply,
+            ts.params["actor"],
+            ts.obs_stats["actor"],
+            state.obs[t.obs_key],
+            active,
+            p.normalize_obs,
+            p.obs_clip,
+        )
+
+    def run(ts, key):
         key = jax.random.fold_in(key, jax.lax.axis_index(ppo.AXIS))
-        state = vec.reset(key)
-
-        def one(s, _):
-            a = acting.deterministic_action(
-                actor.apply,
-                ts.params["actor"],
-                ts.obs_stats["actor"],
-                s.obs[t.obs_key],
-                active,
-                p.normalize_obs,
-                p.obs_clip,
-            )
-            s = vec.step(s, a)
-            return s, {"done": s.done, "reward": s.reward, "metrics": s.metrics}
-
-        _, data = jax.lax.scan(one, state, None, length=t.eval_steps)
-        done = data["done"]
-        n_done = jax.lax.psum(jnp.sum(done), ppo.AXIS)
-        out = {
-            "eval/episodes": n_done,
-            "eval/reward": jax.lax.pmean(jnp.mean(data["reward"]), ppo.AXIS),
-        }
-        for name, v in data["metrics"].items():
-            if name.startswith("episode/"):
-                out[f"eval/{name}"] = jax.lax.psum(jnp.sum(v * done), ppo.AXIS) / jnp.maximum(
-                    n_done, 1.0
-                )
-            else:
-                out[f"eval/{name}"] = jax.lax.pmean(jnp.mean(v), ppo.AXIS)
-        return out
+        sums = evaluation.episode_sums(env, act, jax.random.split(key, local), ts)
+        # the joint-speed histogram summed per device: [1, bins], not [envs, bins]
+        return {**sums, "speed_hist": jnp.sum(sums["speed_hist"], 0, keepdims=True)}
 
     return jax.jit(
-        jax.shard_map(evaluate, mesh=mesh, in_specs=(P(), P()), out_specs=P(), check_vma=False)
+        jax.shard_map(run, mesh=mesh, in_specs=(P(), P()), out_specs=P(ppo.AXIS), check_vma=False)
     )
+
+
+def eval_metrics(sums: dict) -> dict[str, float]:
+    """eval/<name> of pentapede.evaluation.summarize; a None figure (xy_distance when no
+    episode lasted 5 s) is left out."""
+    summary = evaluation.summarize(jax.device_get(sums))
+    return {f"eval/{k}": float(v) for k, v in summary.items() if v is not None}
 
 
 _PHASE_CACHE: dict[tuple, _Phase] = {}
@@ -136,7 +131,7 @@ def phase_cache_key(cfg, number, mesh, *extra) -> tuple:
     t = cfg.train
     return (
         config_lib.to_json(dataclasses.replace(cfg, train=config_lib.TrainConfig())),
-        (t.num_envs, t.horizon, t.obs_key, t.critic_obs_key, t.eval_every > 0, t.eval_steps),
+        (t.num_envs, t.horizon, t.obs_key, t.critic_obs_key, t.eval_every > 0, t.eval_envs),
         number,
         tuple(d.id for d in mesh.devices.flat),
         *extra,
@@ -158,7 +153,7 @@ def _new_phase(cfg, number, mesh, make_env_fn, make_vec_fn) -> _Phase:
     env = make_env_fn(**phase_env_overrides(cfg, number))
     spec = ppo.env_spec(env, cfg)
     vec = make_vec_fn(env, cfg.train.num_envs // mesh.devices.size)
-    eval_fn = _make_eval_fn(cfg, spec, vec, mesh) if cfg.train.eval_every > 0 else None
+    eval_fn = _make_eval_fn(cfg, spec, env, mesh) if cfg.train.eval_every > 0 else None
     return _Phase(
         number=number,
         env=env,
@@ -196,6 +191,39 @@ def out_of_time(
         return False
     projected = elapsed_s + 1.5 * min(iter_times[-3:]) + 2 * save_s + 5 + extra_s
     return projected > 60 * max_minutes
+
+
+def eval_seconds_guess(cfg: config_lib.Config, iter_times: list, last_eval_s: float | None):
+    """Seconds the next evaluation may take: the last one's, or, before the first (which
+    compiles), the first iteration's time (a compile) plus a bound on the episode: its
+    steps run one after another, each no slower than one of an iteration's horizon."""
+    if last_eval_s is not None:
+        return last_eval_s
+    episode_steps = make_env_config(**cfg.env).episode_steps
+    return iter_times[0] + episode_steps * min(iter_times) / cfg.train.horizon
+
+
+def penalty_weight(cfg: config_lib.Config, counters: dict) -> float:
+    """The penalties' weight in [0, 1] for the next iteration (train.penalty_ramp_steps):
+    linear from the switch to phase 2 if phase 1 has no penalties, else from step 0."""
+    ramp = cfg.train.penalty_ramp_steps
+    if ramp <= 0:
+        return 1.0
+    if cfg.train.phase1_steps > 0 and not cfg.train.phase1_penalties:
+        if counters["phase"] == 1:
+            return 1.0  # phase 1's env has no penalties: the weight scales nothing
+        start = counters.get("phase2_start", cfg.train.phase1_steps)
+    else:
+        start = 0
+    return float(min(max((counters["env_steps"] - start) / ramp, 0.0), 1.0))
+
+
+def rebase_value_stats(ts: ppo.TrainingState, batch: int) -> ppo.TrainingState:
+    """The return statistics made to weigh as one rollout (``batch`` samples), so that a
+    new phase's return scale takes over within a few iterations instead of being averaged
+    into every sample of the old phase's."""
+    stats = ts.value_stats
+    return ts.replace(value_stats=stats.replace(count=jnp.minimum(stats.count, batch)))
 
 
 def eta_s(iter_times: list, iterations_left: int) -> float:
@@ -306,8 +334,12 @@ def train(
             src = checkpoint.load_checkpoint(init_from)
             checkpoint.check_compatible(src.meta, phase.meta, str(init_from))
             loaded = checkpoint.restore_into(template, src.training_state, "policy", init_from)
+            lr = cfg.train.init_from_lr or cfg.ppo.learning_rate
             ts = ts.replace(
-                params=loaded.params, obs_stats=loaded.obs_stats, value_stats=loaded.value_stats
+                params=loaded.params,
+                obs_stats=loaded.obs_stats,
+                value_stats=loaded.value_stats,
+                lr=jnp.asarray(lr, jnp.float32),
             )
         env_state = phase.reset_fn(_env_key(cfg, phase.number))
         if out is not None and distributed.is_main():
@@ -320,6 +352,7 @@ def train(
     last_env_it = counters["iteration"] if resume else -1
     iter_times: list[float] = []
     save_time = 0.0
+    last_eval_s = None  # seconds of this process's last evaluation (None: not yet compiled)
     calls = 0
     stopped_early = False
 
@@ -346,25 +379,42 @@ def train(
         if max_iterations is not None and calls >= max_iterations:
             stopped_early = True
             break
+        switching = phase.number == 1 and _phase1_done(cfg, counters)
         if max_minutes is not None and iter_times:  # every process asks process 0 alike
-            late = out_of_time(max_minutes, iter_times, time.monotonic() - t_start, save_time)
+            # what the next iteration compiles or runs besides itself: the new phase's
+            # programs (about what this process's first iteration took), an evaluation
+            extra = iter_times[0] if switching else 0.0
+            if (
+                phase.eval_fn is not None
+                and (counters["iteration"] + 1) % cfg.train.eval_every == 0
+            ):
+                extra += eval_seconds_guess(cfg, iter_times, None if switching else last_eval_s)
+            elapsed = time.monotonic() - t_start
+            late = out_of_time(max_minutes, iter_times, elapsed, save_time, extra)
             if distributed.from_main(late):
                 stopped_early = True
                 break
-        if phase.number == 1 and _phase1_done(cfg, counters):
+        if switching:
             old_meta = phase.meta
             phase = _build_phase(cfg, 2, mesh, make_env_fn, make_vec_fn)
             checkpoint.check_compatible(old_meta, phase.meta, "of phase 1 (for phase 2)")
             counters["phase"] = 2
+            counters["phase2_start"] = counters["env_steps"]
             counters["recent_rewards"] = []
             env_state = phase.reset_fn(_env_key(cfg, 2))
+            ts = ppo.replicate(rebase_value_stats(jax.device_get(ts), batch), mesh)
+            last_eval_s = None
             if log_fn:
                 log_fn(f"phase 2 (moving ball) from env step {counters['env_steps']:,}")
 
         beta = mixing_beta(counters["env_steps"], cfg.train.total_steps, cfg.ppo.mix_ramp_fraction)
         t0 = time.monotonic()
-        ts, env_state, metrics = phase.epoch_fn(ts, env_state, jnp.float32(beta))
+        weight = penalty_weight(cfg, counters)
+        ts, env_state, metrics = phase.epoch_fn(
+            ts, env_state, jnp.float32(beta), jnp.float32(weight)
+        )
         metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
+        metrics["train/penalty_weight"] = weight
         dt = time.monotonic() - t0
         iter_times.append(dt)
         calls += 1
@@ -382,9 +432,9 @@ def train(
             -cfg.train.phase_window :
         ]
         if phase.eval_fn is not None and it % cfg.train.eval_every == 0:
-            ev = jax.device_get(phase.eval_fn(ts, _eval_key(cfg, it)))
-            ev = {k: float(v) for k, v in ev.items()}
-            metrics.update(without_empty_episodes(ev, "eval"))
+            t_eval = time.monotonic()
+            metrics.update(eval_metrics(phase.eval_fn(ts, _eval_key(cfg, it))))
+            metrics["eval/seconds"] = last_eval_s = time.monotonic() - t_eval
         metrics["train/env_steps_per_s"] = batch / dt
         metrics["train/iteration_s"] = dt
         record = {

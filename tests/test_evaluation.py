@@ -99,3 +99,48 @@ def test_percentile_of_histogram():
     assert evaluation.percentile_of_histogram(counts, 0.99, 0.05) == pytest.approx(0.2)
     assert evaluation.percentile_of_histogram(counts, 0.5, 0.05) == pytest.approx(0.05)
     assert evaluation.percentile_of_histogram(counts, 1.0, 0.05) == pytest.approx(0.55)
+
+
+def _sums(**values):
+    """Episode sums of 4 episodes for summarize: zeros but for ``values``."""
+    sums = {k: np.zeros(4) for k in evaluation.update_keys()}
+    sums["speed_hist"] = np.zeros((4, evaluation.SPEED_BINS))
+    sums["speed_hist"][:, 0] = 1.0
+    sums.update({k: np.asarray(v, np.float64) for k, v in values.items()})
+    return sums
+
+
+def test_xy_distance_is_none_when_every_episode_ends_early():
+    """Four episodes that all fell before 5 s: no distance to report, not 0 m (the best)."""
+    m = evaluation.summarize(_sums(steps=[100, 120, 80, 200], fell=[1, 1, 1, 1]))
+    assert m["xy_distance"] is None and m["settled_share"] == 0.0
+    # one of them lived past 5 s (late steps 50, settled): its distance alone counts
+    m = evaluation.summarize(
+        _sums(
+            steps=[100, 300, 80, 200],
+            late_steps=[0, 50, 0, 0],
+            settled=[0, 1, 0, 0],
+            xy_distance=[0, 25.0, 0, 0],
+            fell=[1, 1, 1, 1],
+        )
+    )
+    assert m["xy_distance"] == pytest.approx(0.5) and m["settled_share"] == 0.25
+
+
+def test_safety_rates_per_1000_alive_steps():
+    """2 falls, 30 tree-contact steps and 5 arm-hit steps in 4,000 alive steps: 0.5, 7.5 and
+    1.25 per 1,000 steps, whatever the episodes' lengths; the per-episode rates beside."""
+    m = evaluation.summarize(
+        _sums(
+            steps=[1000, 2000, 500, 500],
+            fell=[1, 0, 1, 0],
+            tree_contacts=[10, 20, 0, 0],
+            tree_hit=[1, 1, 0, 0],
+            arm_hit_steps=[0, 0, 5, 0],
+            arm_hit=[0, 0, 1, 0],
+        )
+    )
+    assert m["falls_per_1000_steps"] == pytest.approx(0.5)
+    assert m["tree_contacts_per_1000_steps"] == pytest.approx(7.5)
+    assert m["arm_hits_per_1000_steps"] == pytest.approx(1.25)
+    assert m["fall_rate"] == 0.5 and m["tree_collision_rate"] == 0.5 and m["arm_hit_rate"] == 0.25

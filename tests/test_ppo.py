@@ -8,10 +8,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from teacher import gaussian
+from teacher import config, gaussian, trainer
 from teacher.gae import compute_gae
 from teacher.losses import LossSettings, clipped_surrogate, mix_advantages, ppo_loss
-from teacher.normalizer import init_stats, normalize, update_stats
+from teacher.normalizer import RunningStats, init_stats, normalize, update_stats
+from teacher.ppo import TrainingState
 from teacher.schedules import adapt_learning_rate, mixing_beta
 
 
@@ -296,3 +297,52 @@ def test_gaussian_kl_and_entropy():
     kl = gaussian.kl_per_dim(jnp.zeros(1), jnp.zeros(1), jnp.ones(1), jnp.ones(1))
     assert float(kl[0]) == pytest.approx(0.5 + math.exp(-2.0), abs=1e-6)
     assert float(gaussian.entropy_per_dim(jnp.zeros(1))[0]) == pytest.approx(1.4189385, abs=1e-6)
+
+
+def test_penalty_ramp_schedule():
+    """Teacher v2: no penalties in phase 1, then 0 -> 1 over 40 M steps from the switch
+    (wherever it happened); a run with phase-1 penalties ramps from step 0."""
+    cfg = config.teacher_config()  # phase 1: 60 M steps, ramp 40 M
+    assert cfg.train.penalty_ramp_steps == 40_000_000 and not cfg.train.phase1_penalties
+
+    def weight(steps, phase, start=None):
+        counters = {"env_steps": steps, "phase": phase}
+        if start is not None:
+            counters["phase2_start"] = start
+        return trainer.penalty_weight(cfg, counters)
+
+    assert weight(10_000_000, 1) == 1.0  # phase 1's env has no penalty terms at all
+    assert weight(60_000_000, 2) == 0.0
+    assert weight(70_000_000, 2) == pytest.approx(0.25)
+    assert weight(100_000_000, 2) == 1.0 and weight(250_000_000, 2) == 1.0
+    assert weight(70_000_000, 2, start=65_000_000) == pytest.approx(0.125)  # a reward switch
+    early = config.apply_overrides(cfg, ["train.phase1_penalties=true"])
+    assert trainer.penalty_weight(early, {"env_steps": 20_000_000, "phase": 1}) == 0.5
+    none = config.apply_overrides(cfg, ["train.penalty_ramp_steps=0"])
+    assert trainer.penalty_weight(none, {"env_steps": 60_000_000, "phase": 2}) == 1.0
+
+
+def test_value_statistics_rebased_at_the_switch():
+    """60 M samples of phase 1's returns weigh as one rollout: the next phase's first
+    rollout then moves the mean halfway to its own, not by 1 part in 300."""
+
+    old = RunningStats(mean=jnp.zeros(1), var=jnp.ones(1), count=jnp.float32(60e6))
+    ts = TrainingState(None, None, {}, old, jnp.float32(1e-3), jnp.zeros(2, jnp.uint32))
+    rebased = trainer.rebase_value_stats(ts, 196_608).value_stats
+    assert float(rebased.count) == 196_608 and float(rebased.mean[0]) == 0.0
+    batch = jnp.full((196_608, 1), 10.0)
+    assert float(update_stats(rebased, batch).mean[0]) == pytest.approx(5.0)
+    assert float(update_stats(old, batch).mean[0]) < 0.04
+
+
+def test_out_of_time_counts_the_compiles_ahead():
+    """A 9-minute chunk 500 s in, 2 s iterations: one more plain iteration fits; one that
+    first compiles phase 2 (the first iteration took 60 s) or a first evaluation does not."""
+    times = [60.0, 2.0, 2.0, 2.0]
+    assert not trainer.out_of_time(9, times, 500.0, 1.0)
+    assert trainer.out_of_time(9, times, 500.0, 1.0, extra_s=times[0])
+    cfg = config.teacher_config()  # 1,000-step episodes, horizon 24
+    guess = trainer.eval_seconds_guess(cfg, times, None)
+    assert guess == pytest.approx(60.0 + 1000 * 2.0 / 24)
+    assert trainer.eval_seconds_guess(cfg, times, 7.5) == 7.5
+    assert trainer.out_of_time(9, times, 500.0, 1.0, extra_s=guess)

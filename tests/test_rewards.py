@@ -25,6 +25,7 @@ def signals(**changes):
         "leg_speed": jnp.zeros(12),
         "gravity": jnp.array([0.0, 0.0, -1.0]),
         "base_height": jnp.float32(0.52),
+        "failed": jnp.float32(0.0),
     }
     return {**base, **changes}
 
@@ -97,7 +98,7 @@ def test_each_penalty_sign_and_scale(name):
     terms = rewards.reward_terms(cfg, signals(**trigger))
     assert float(terms[name]) == pytest.approx(-scale * magnitude, rel=1e-5)
     stream = rewards.STREAMS[name]
-    reward, leg, arm = rewards.combine(cfg, terms)
+    reward, leg, arm, _ = rewards.combine(cfg, terms)
     assert float({"leg": leg, "arm": arm}[stream]) == pytest.approx(
         sum(float(v) for k, v in terms.items() if rewards.STREAMS[k] == stream)
     )
@@ -108,9 +109,54 @@ def test_only_positive_rewards_clips_at_zero():
     """A tree contact charged 5 against 1.6 of position reward: the step pays 0, not -3.4."""
     cfg = make_config(tree_contact_scale=5.0)
     terms = rewards.reward_terms(cfg, signals(tree_touch=jnp.float32(1.0)))
-    reward, leg, arm = rewards.combine(cfg, terms)
-    assert float(reward) == 0.0 and float(leg) == 0.0
+    reward, leg, arm, clipped = rewards.combine(cfg, terms)
+    assert float(reward) == 0.0 and float(leg) == 0.0 and float(clipped) == 1.0
     assert float(arm) == pytest.approx(0.005)  # the direction term, its own stream
     unclipped = make_config(tree_contact_scale=5.0, only_positive_rewards=False)
-    reward, _, _ = rewards.combine(unclipped, terms)
-    assert float(reward) == pytest.approx(2.0 / 1.25 + 0.005 - 5.0)
+    reward, _, _, clipped = rewards.combine(unclipped, terms)
+    assert float(reward) == pytest.approx(2.0 / 1.25 + 0.005 - 5.0) and float(clipped) == 0.0
+    # the same contact charged 1: 1.605 - 1 > 0 is not clipped
+    mild = make_config(tree_contact_scale=1.0)
+    terms = rewards.reward_terms(mild, signals(tree_touch=jnp.float32(1.0)))
+    assert float(rewards.combine(mild, terms)[3]) == 0.0
+
+
+def test_joint_speed_excess_is_capped_per_joint():
+    """legged_gym's dof_vel_limits: each joint's excess over the soft limit counts up to the
+    cap. Soft limit 6.75, cap 1: 7.0 -> 0.25, 20.0 -> 1 (not 13.25), 6.0 -> 0."""
+    speed = jnp.zeros(12).at[0].set(7.0).at[1].set(20.0).at[2].set(6.0)
+    cfg = make_config(joint_speed_scale=0.2)
+    assert float(rewards.joint_speed(signals(leg_speed=speed), cfg)) == pytest.approx(1.25)
+    wide = make_config(joint_speed_scale=0.2, joint_speed_cap=100.0)
+    assert float(rewards.joint_speed(signals(leg_speed=speed), wide)) == pytest.approx(13.5)
+    with pytest.raises(ValueError, match="joint_speed_cap"):
+        make_config(joint_speed_cap=0.0)
+
+
+def test_alive_pays_until_a_failure_and_keeps_penalties_unclipped_out_of_view():
+    """Out of view eq. 2 pays nothing: a 0.3 penalty is clipped to 0 (no gradient) unless
+    the alive term pays for it; the failing step gets no alive pay."""
+    out_of_view = signals(alpha=jnp.float32(0.0), leg_power=jnp.float32(3000.0))
+    bare = make_config(power_scale=1e-4)
+    assert "alive" not in rewards.term_names(bare)
+    assert float(rewards.combine(bare, rewards.reward_terms(bare, out_of_view))[3]) == 1.0
+    cfg = make_config(power_scale=1e-4, alive_scale=1.0)
+    assert rewards.term_names(cfg)[:3] == ["direction", "position", "alive"]
+    terms = rewards.reward_terms(cfg, out_of_view)
+    reward, leg, _, clipped = rewards.combine(cfg, terms)
+    assert float(terms["alive"]) == 1.0 and rewards.STREAMS["alive"] == "leg"
+    assert float(reward) == pytest.approx(0.7) and float(leg) == pytest.approx(0.7)
+    assert float(clipped) == 0.0
+    failing = rewards.reward_terms(cfg, {**out_of_view, "failed": jnp.float32(1.0)})
+    assert float(failing["alive"]) == 0.0
+
+
+def test_penalty_weight_scales_every_penalty_and_nothing_else():
+    cfg = make_config(power_scale=1e-4, action_rate_scale=0.01, alive_scale=0.5)
+    s = signals(leg_power=jnp.float32(500.0), action=jnp.ones(18) * 0.5)
+    full = rewards.reward_terms(cfg, s)
+    half = rewards.reward_terms(cfg, s, penalty_weight=0.5)
+    for name in full:
+        ratio = 0.5 if name in rewards.PENALTIES else 1.0
+        assert float(half[name]) == pytest.approx(ratio * float(full[name]))
+    assert float(full["power"]) == pytest.approx(-0.05)

@@ -33,6 +33,16 @@ TINY = [
     "ppo.num_epochs=2",
     "network.actor_hidden=16,16",
     "network.critic_hidden=16,16",
+    # teacher v2's reward machinery: an alive term, two penalties ramped in over 2
+    # iterations, a floor on the action std, whole-episode evaluations every 2 iterations
+    "env.alive_scale=0.5",
+    "env.power_scale=1e-4",
+    "env.joint_speed_scale=0.2",
+    "env.episode_seconds=1",
+    "train.penalty_ramp_steps=64",
+    "train.eval_every=2",
+    "train.eval_envs=4",
+    "ppo.min_log_std=-1.52",
 ]
 
 
@@ -102,7 +112,18 @@ def test_run_directory_layout(tiny_runs):
         "train/xy_distance",
     ):
         assert key in rec, key
-    assert any(k.startswith("reward/") for k in rec)
+    for term in ("direction", "position", "alive", "power", "joint_speed", "clip_share"):
+        assert f"reward/{term}" in rec, term
+    log = [json.loads(x) for x in (tiny_runs["b"] / "metrics.jsonl").read_text().splitlines()]
+    # the ramp: weight (env steps before the iteration) / 64, steps 0, 32, 64, 96
+    assert [r["train/penalty_weight"] for r in log] == [0.0, 0.5, 1.0, 1.0]
+    assert log[0]["reward/power"] == 0.0 and log[2]["reward/power"] < 0.0
+    assert 0.0 <= rec["reward/clip_share"] <= 1.0
+    # whole-episode evaluations on iterations 2 and 4, with evaluation.summarize's keys
+    assert ["eval/return" in r for r in log] == [False, True, False, True]
+    assert log[1]["eval/episodes"] == 4 and log[1]["eval/episode_length"] <= 50
+    assert "eval/settled_share" in log[1] and "eval/falls_per_1000_steps" in log[1]
+    assert min(r["train/log_std"] for r in log) >= -1.52 - 1e-6
 
 
 def test_nan_params_stop_without_poisoning_checkpoint(tiny_runs, tmp_path):
@@ -142,7 +163,7 @@ TWO_DEVICES = textwrap.dedent(
     ts = trainer.ppo.replicate(res.training_state, trainer.ppo.make_mesh(2))
     env_state = phase.reset_fn(jax.random.PRNGKey(5))
     assert len(jax.tree.leaves(env_state)[0].addressable_shards) == 2
-    ts, env_state, m = phase.epoch_fn(ts, env_state, np.float32(0.0))
+    ts, env_state, m = phase.epoch_fn(ts, env_state, np.float32(0.0), np.float32(1.0))
     for leaf in jax.tree.leaves(ts.params):
         a, b = (np.asarray(s.data) for s in leaf.addressable_shards)
         np.testing.assert_array_equal(a, b)

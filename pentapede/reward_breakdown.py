@@ -17,13 +17,15 @@ from pentapede import rewards
 from pentapede.env import PentapedeEnv
 from pentapede.vec_env import VecEnv
 
-# name -> (in view?, lowest XY distance m, highest): the situations the table splits by.
+# name -> (in view?, lowest XY distance m, highest): the situations the table splits by
+# (1.5-2.5 m: "at 2 m", where eq. 2 pays 0.4 and a walking gait's penalties must be less).
 BINS = {
     "all": (None, 0.0, np.inf),
     "out of view": (False, 0.0, np.inf),
     "in view, < 1 m": (True, 0.0, 1.0),
-    "in view, 1-2 m": (True, 1.0, 2.0),
-    "in view, > 2 m": (True, 2.0, np.inf),
+    "in view, 1-1.5 m": (True, 1.0, 1.5),
+    "in view, 1.5-2.5 m": (True, 1.5, 2.5),
+    "in view, > 2.5 m": (True, 2.5, np.inf),
 }
 
 

@@ -9,6 +9,7 @@ Stages, each a jitted ``lax.scan`` of ``--steps`` control steps of ``--num-envs`
   clamp       + the DC-motor clamp (pentapede.actuators)
   contacts    + each substep's robot-tree contact count and geometric pass-through tests
   kinematics  + fresh kinematics after the last substep (mjx.kinematics + camlight)
+  final_pose  + the final pose's collision pass and tests (each pose tested once)
   env         the whole VecEnv step: + observations, rewards, terminations, auto-reset
 Then ``--train-iterations`` PPO iterations of the teacher preset at the same number of
 envs (trainer.train, the first one compiling): env steps/s end to end.
@@ -33,7 +34,7 @@ from pentapede import actuators, cli
 from teacher import config, trainer
 
 PROG = "bench_env_costs.py"
-STAGES = ("physics", "clamp", "contacts", "kinematics", "env")
+STAGES = ("physics", "clamp", "contacts", "kinematics", "final_pose", "env")
 
 
 def stage_step(env, stage: str):
@@ -50,7 +51,7 @@ def stage_step(env, stage: str):
             else:
                 torque, _ = actuators.pd_torque(motors, targets, q, qd)
             d = mjx.step(m, d.replace(ctrl=torque))
-            if stage in ("contacts", "kinematics"):
+            if stage in ("contacts", "kinematics", "final_pose"):
                 contact = d._impl.contact
                 touching = (contact.dist < 0) & jnp.isin(contact.geom, env._tree_geoms).any(-1)
                 arm_hit, tree_touch = env.collisions(d)
@@ -60,6 +61,13 @@ def stage_step(env, stage: str):
         data, count = jax.lax.fori_loop(0, n, substep, (data, jnp.zeros((), jnp.int32)))
         if stage == "kinematics":
             data = mjx.camlight(m, mjx.kinematics(m, data))
+        if stage == "final_pose":  # as env.simulate: the final pose's own collision pass
+            data = mjx.collision(m, mjx.kinematics(m, data))
+            contact = data._impl.contact
+            touching = (contact.dist < 0) & jnp.isin(contact.geom, env._tree_geoms).any(-1)
+            arm_hit, tree_touch = env.collisions(data)
+            count = count + jnp.sum(touching) + arm_hit + tree_touch
+            data = mjx.camlight(m, data)
         return data, count
 
     return step

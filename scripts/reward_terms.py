@@ -9,11 +9,11 @@ policy starts from). The env is the policy's own (the phase of its checkpoint), 
 --preset that teacher preset's phase-2 env (its reward terms), plus --env overrides.
 Every step of --num-envs envs over --steps policy steps counts (episodes auto-reset),
 deterministic actions unless --noise-log-std adds Gaussian noise of std e^X (a PPO
-rollout's exploration). Per situation (all; ball out of view; in view < 1 m, 1-2 m,
-> 2 m from the base, XY): each term's mean and its share of the summed magnitudes, the
-penalties' sum, the reward after ``only_positive_rewards``' clip and the share of steps
-the clip zeroes (no penalty passes a gradient there). Seed 2000 by default: not a
-reporting seed.
+rollout's exploration). Per situation (all; ball out of view; in view < 1 m, 1-1.5 m,
+1.5-2.5 m, > 2.5 m from the base, XY): each term's mean and its share of the summed
+magnitudes, the penalties' sum, the reward after ``only_positive_rewards``' clip and the
+share of steps the clip zeroes (no penalty passes a gradient there). Seed 2000 by default:
+not a reporting seed.
 """
 
 from __future__ import annotations
@@ -50,13 +50,14 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     import pentapede
     from pentapede import reward_breakdown
-    from pentapede.config import parse_overrides
+    from pentapede.config import make_config, parse_overrides
     from teacher import checkpoint, policy
     from teacher import config as config_lib
     from teacher.trainer import phase_env_overrides
 
     try:
         overrides = parse_overrides(args.env)
+        make_config(**overrides)  # a bad value is refused before anything loads
         teacher = None if args.policy == "stand" else policy.load_policy(args.policy)
         base = {} if teacher is None else dict(teacher.env_overrides)
         if args.preset:

@@ -19,7 +19,12 @@ CURVE_KEYS = (
     "train/learning_rate",
     "train/log_std",
     "train/env_steps_per_s",
-    "eval/episode/return",
+    "reward/clip_share",
+    "train/penalty_weight",
+    "eval/return",
+    "eval/in_view",
+    "eval/falls_per_1000_steps",
+    "eval/joint_speed_within_limit",
 )
 
 

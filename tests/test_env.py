@@ -483,33 +483,41 @@ def test_env_overrides_parse_by_field_type():
         parse_overrides(["obstacles=maybe"])
 
 
-def test_a_brush_in_the_first_substep_alone_is_counted(env):
-    """A tree 0.5 mm into the LF shank while the leg swings inwards fast: only the first
-    substep's contacts touch (the last one's, all the old env read, do not), yet the step
-    counts a tree contact."""
+def test_a_brush_at_the_final_pose_alone_is_counted(env):
+    """The LF shank swings outwards at 3 rad/s (about 4 mm per substep) towards a tree placed
+    so that only the step's final pose is 0.5 mm into it: the step counts the contact.
+    (Before, each substep tested the pose it started from, so this brush was counted one
+    step late, and an episode's last pose never.) The tree's place and both gaps come from
+    C MuJoCo's mj_geomDistance."""
     m = env.mj_model
-    d = mujoco.MjData(m)
-    mujoco.mj_resetDataKeyframe(m, d, m.keyframe(model.HOME_KEY).id)
-    mujoco.mj_kinematics(m, d)
-    shank = m.geom("LF_shank").id
-    mid = d.geom_xpos[shank].copy()
-    # Which way LF_HAA swings the shank inwards (towards -y, the robot's middle).
-    probe = mujoco.MjData(m)
-    probe.qpos[:] = d.qpos
-    probe.qpos[7] += 0.01
-    mujoco.mj_kinematics(m, probe)
-    inwards = -np.sign(probe.geom_xpos[shank][1] - mid[1])
-    tree_xy = mid[:2] + np.array([0.0, model.TREE_RADIUS + 0.03 - 0.0005])
+    shank, tree = m.geom("LF_shank").id, env._tree_geoms[0]
     i = env._tree_mocap[0]
-    data = env._init_data
-    data = data.replace(
-        mocap_pos=data.mocap_pos.at[i, :2].set(jnp.asarray(tree_xy, jnp.float32)),
-        qvel=data.qvel.at[6].set(float(inwards) * 3.0),  # 3 rad/s: ~4 mm per substep
-    )
-    out, sim = jax.jit(env.simulate)(data, env.home_targets)
+    probe = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, probe, m.keyframe(model.HOME_KEY).id)
+    mujoco.mj_kinematics(m, probe)
+    start_mid = probe.geom_xpos[shank].copy()
+    probe.qpos[7] += 0.01  # which way LF_HAA moves the shank outwards (+y, the robot's left)
+    mujoco.mj_kinematics(m, probe)
+    outwards = np.sign(probe.geom_xpos[shank][1] - start_mid[1])
+    data = env._init_data.replace(qvel=env._init_data.qvel.at[6].set(float(outwards) * 3.0))
+    simulate = jax.jit(env.simulate)
+    free, _ = simulate(data, env.home_targets)  # the trees parked far away: the swing alone
+
+    def gap(qpos, tree_xy):
+        d = mujoco.MjData(m)
+        d.qpos[:] = qpos
+        d.mocap_pos[:] = np.asarray(data.mocap_pos)
+        d.mocap_pos[i, :2] = tree_xy
+        mujoco.mj_kinematics(m, d)
+        return mujoco.mj_geomDistance(m, d, shank, tree, 1.0, None)
+
+    final_qpos = np.asarray(free.qpos)
+    tree_xy = np.asarray(free.geom_xpos[shank][:2]) + [0.0, outwards * (model.TREE_RADIUS + 0.05)]
+    for _ in range(3):  # move the tree across until the final pose is 0.5 mm in
+        tree_xy[1] -= outwards * (gap(final_qpos, tree_xy) + 0.0005)
+    assert gap(final_qpos, tree_xy) == pytest.approx(-0.0005, abs=1e-4)
+    assert gap(np.asarray(data.qpos), tree_xy) > 0.01  # the start is well clear
+    placed = data.replace(mocap_pos=data.mocap_pos.at[i, :2].set(jnp.asarray(tree_xy, jnp.float32)))
+    out, sim = simulate(placed, env.home_targets)
+    np.testing.assert_allclose(np.asarray(out.qpos), final_qpos, atol=1e-6)  # untouched swing
     assert float(sim["tree_touch"]) == 1.0 and float(sim["tree_contacts"]) >= 1.0
-    contact = out._impl.contact  # the last substep's
-    last = (np.asarray(contact.dist) < 0) & np.isin(np.asarray(contact.geom), env._tree_geoms).any(
-        -1
-    )
-    assert not last.any(), "only an early substep touched"

@@ -110,6 +110,8 @@ BAD_VALUES = [
     ("bench_student", ["--calls", "0", "--json", "{file}"], "--calls must be >= 1"),
     ("bench_kills", ["--max-delay", "0", "--work", "{out}"], "--max-delay must be > 0"),
     ("bench_env_costs", ["--repeats", "0", "--json", "{file}"], "--repeats must be >= 1"),
+    ("reward_terms", ["stand", "--num-envs", "0", "--json", "{file}"], "--num-envs must be >= 1"),
+    ("reward_terms", [str(TEACHER), "--env", "joint_speed_cap=0"], "joint_speed_cap must be > 0"),
     ("bench_raycam", ["--variants", "fast", "--json", "{file}"], "--variants must be of"),
     ("check_raycam", ["--states", "0", "--json", "{file}"], "--states must be >= 1"),
     ("bench_xla_cpu", ["--num-envs", "0", "--json", "{file}"], "--num-envs must be >= 1"),

@@ -59,3 +59,11 @@ def normalize(stats: RunningStats, x: jax.Array, clip: float) -> jax.Array:
 def denormalize(stats: RunningStats, y: jax.Array) -> jax.Array:
     """Inverse of `normalize` without the clip (used for value outputs)."""
     return y * jnp.sqrt(stats.var + 1e-8) + stats.mean
+
+
+def rebase(stats: RunningStats, count: float) -> RunningStats:
+    """``stats`` made to weigh as at most ``count`` samples, mean and variance kept: the next
+    batches then move them as much as if only that many had come before (a new phase's
+    return scale takes over within a few iterations instead of being averaged into every
+    sample of the old phase's)."""
+    return stats.replace(count=jnp.minimum(stats.count, count))

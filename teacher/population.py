@@ -37,7 +37,8 @@ from jax.sharding import PartitionSpec as P
 from pentapede.vec_env import from_integration_state, integration_state
 from teacher import checkpoint, ppo, report, trainer
 from teacher import config as config_lib
-from teacher.schedules import mixing_beta
+from teacher.normalizer import rebase
+from teacher.schedules import mixing_beta, penalty_weight
 
 
 class PopulationDiverged(trainer.TrainingDiverged):
@@ -353,8 +354,9 @@ class _Population:
         self.counters["phase2_start"] = self.counters["env_steps"]
         self.recent = [[] for _ in self.cfgs]
         self.env_state = self._reset_all(2)
+        host = jax.device_get(self.ts)  # the return statistics weigh as one rollout
         self.ts = ppo.replicate(
-            trainer.rebase_value_stats(jax.device_get(self.ts), self.batch), self.mesh
+            host.replace(value_stats=rebase(host.value_stats, self.batch)), self.mesh
         )
         self._log(f"phase 2 (moving ball) from env step {self.counters['env_steps']:,}")
 
@@ -414,7 +416,7 @@ class _Population:
                 self._switch_to_phase2()
             beta = mixing_beta(self.counters["env_steps"], total, cfg.ppo.mix_ramp_fraction)
             t0 = time.monotonic()
-            weight = trainer.penalty_weight(cfg, self.counters)
+            weight = penalty_weight(cfg, self.counters)
             self.ts, self.env_state, metrics = self.phase.epoch_fn(
                 self.ts, self.env_state, jnp.float32(beta), jnp.float32(weight)
             )

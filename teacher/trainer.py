@@ -34,7 +34,8 @@ from pentapede.config import make_config as make_env_config
 from pentapede.vec_env import from_integration_state, integration_state
 from teacher import acting, checkpoint, distributed, ppo, report
 from teacher import config as config_lib
-from teacher.schedules import mixing_beta
+from teacher.normalizer import rebase
+from teacher.schedules import mixing_beta, penalty_weight
 
 ProgressFn = Callable[[int, dict[str, float]], None]
 
@@ -196,34 +197,14 @@ def out_of_time(
 def eval_seconds_guess(cfg: config_lib.Config, iter_times: list, last_eval_s: float | None):
     """Seconds the next evaluation may take: the last one's, or, before the first (which
     compiles), the first iteration's time (a compile) plus a bound on the episode: its
-    steps run one after another, each no slower than one of an iteration's horizon."""
+    steps run one after another, each no slower than one of an iteration's horizon (known
+    once an iteration has run without compiling)."""
     if last_eval_s is not None:
         return last_eval_s
+    if len(iter_times) < 2:
+        return iter_times[0]
     episode_steps = make_env_config(**cfg.env).episode_steps
-    return iter_times[0] + episode_steps * min(iter_times) / cfg.train.horizon
-
-
-def penalty_weight(cfg: config_lib.Config, counters: dict) -> float:
-    """The penalties' weight in [0, 1] for the next iteration (train.penalty_ramp_steps):
-    linear from the switch to phase 2 if phase 1 has no penalties, else from step 0."""
-    ramp = cfg.train.penalty_ramp_steps
-    if ramp <= 0:
-        return 1.0
-    if cfg.train.phase1_steps > 0 and not cfg.train.phase1_penalties:
-        if counters["phase"] == 1:
-            return 1.0  # phase 1's env has no penalties: the weight scales nothing
-        start = counters.get("phase2_start", cfg.train.phase1_steps)
-    else:
-        start = 0
-    return float(min(max((counters["env_steps"] - start) / ramp, 0.0), 1.0))
-
-
-def rebase_value_stats(ts: ppo.TrainingState, batch: int) -> ppo.TrainingState:
-    """The return statistics made to weigh as one rollout (``batch`` samples), so that a
-    new phase's return scale takes over within a few iterations instead of being averaged
-    into every sample of the old phase's."""
-    stats = ts.value_stats
-    return ts.replace(value_stats=stats.replace(count=jnp.minimum(stats.count, batch)))
+    return iter_times[0] + episode_steps * min(iter_times[1:]) / cfg.train.horizon
 
 
 def eta_s(iter_times: list, iterations_left: int) -> float:
@@ -402,7 +383,8 @@ def train(
             counters["phase2_start"] = counters["env_steps"]
             counters["recent_rewards"] = []
             env_state = phase.reset_fn(_env_key(cfg, 2))
-            ts = ppo.replicate(rebase_value_stats(jax.device_get(ts), batch), mesh)
+            host = jax.device_get(ts)  # the return statistics weigh as one rollout
+            ts = ppo.replicate(host.replace(value_stats=rebase(host.value_stats, batch)), mesh)
             last_eval_s = None
             if log_fn:
                 log_fn(f"phase 2 (moving ball) from env step {counters['env_steps']:,}")

@@ -11,9 +11,8 @@ import pytest
 from teacher import config, gaussian, trainer
 from teacher.gae import compute_gae
 from teacher.losses import LossSettings, clipped_surrogate, mix_advantages, ppo_loss
-from teacher.normalizer import RunningStats, init_stats, normalize, update_stats
-from teacher.ppo import TrainingState
-from teacher.schedules import adapt_learning_rate, mixing_beta
+from teacher.normalizer import RunningStats, init_stats, normalize, rebase, update_stats
+from teacher.schedules import adapt_learning_rate, mixing_beta, penalty_weight
 
 
 def gae_reference(rewards, values, next_values, terms, dones, gamma, lam):
@@ -309,7 +308,7 @@ def test_penalty_ramp_schedule():
         counters = {"env_steps": steps, "phase": phase}
         if start is not None:
             counters["phase2_start"] = start
-        return trainer.penalty_weight(cfg, counters)
+        return penalty_weight(cfg, counters)
 
     assert weight(10_000_000, 1) == 1.0  # phase 1's env has no penalty terms at all
     assert weight(60_000_000, 2) == 0.0
@@ -317,9 +316,9 @@ def test_penalty_ramp_schedule():
     assert weight(100_000_000, 2) == 1.0 and weight(250_000_000, 2) == 1.0
     assert weight(70_000_000, 2, start=65_000_000) == pytest.approx(0.125)  # a reward switch
     early = config.apply_overrides(cfg, ["train.phase1_penalties=true"])
-    assert trainer.penalty_weight(early, {"env_steps": 20_000_000, "phase": 1}) == 0.5
+    assert penalty_weight(early, {"env_steps": 20_000_000, "phase": 1}) == 0.5
     none = config.apply_overrides(cfg, ["train.penalty_ramp_steps=0"])
-    assert trainer.penalty_weight(none, {"env_steps": 60_000_000, "phase": 2}) == 1.0
+    assert penalty_weight(none, {"env_steps": 60_000_000, "phase": 2}) == 1.0
 
 
 def test_value_statistics_rebased_at_the_switch():
@@ -327,8 +326,7 @@ def test_value_statistics_rebased_at_the_switch():
     rollout then moves the mean halfway to its own, not by 1 part in 300."""
 
     old = RunningStats(mean=jnp.zeros(1), var=jnp.ones(1), count=jnp.float32(60e6))
-    ts = TrainingState(None, None, {}, old, jnp.float32(1e-3), jnp.zeros(2, jnp.uint32))
-    rebased = trainer.rebase_value_stats(ts, 196_608).value_stats
+    rebased = rebase(old, 196_608)
     assert float(rebased.count) == 196_608 and float(rebased.mean[0]) == 0.0
     batch = jnp.full((196_608, 1), 10.0)
     assert float(update_stats(rebased, batch).mean[0]) == pytest.approx(5.0)
@@ -345,4 +343,5 @@ def test_out_of_time_counts_the_compiles_ahead():
     guess = trainer.eval_seconds_guess(cfg, times, None)
     assert guess == pytest.approx(60.0 + 1000 * 2.0 / 24)
     assert trainer.eval_seconds_guess(cfg, times, 7.5) == 7.5
+    assert trainer.eval_seconds_guess(cfg, times[:1], None) == 60.0  # only a compile so far
     assert trainer.out_of_time(9, times, 500.0, 1.0, extra_s=guess)

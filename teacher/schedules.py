@@ -31,7 +31,7 @@ def penalty_weight(cfg: Config, counters: dict) -> float:
         return 1.0
     if cfg.train.phase1_steps > 0 and not cfg.train.phase1_penalties:
         if counters["phase"] == 1:
-            return 1.0  # phase 1's env has no penalties: the weight scales nothing
+            return 0.0  # phase 1's env has no penalty terms: none is charged
         start = counters.get("phase2_start", cfg.train.phase1_steps)
     else:
         start = 0

@@ -310,7 +310,7 @@ def test_penalty_ramp_schedule():
             counters["phase2_start"] = start
         return penalty_weight(cfg, counters)
 
-    assert weight(10_000_000, 1) == 1.0  # phase 1's env has no penalty terms at all
+    assert weight(10_000_000, 1) == 0.0  # phase 1's env has no penalty terms at all
     assert weight(60_000_000, 2) == 0.0
     assert weight(70_000_000, 2) == pytest.approx(0.25)
     assert weight(100_000_000, 2) == 1.0 and weight(250_000_000, 2) == 1.0

@@ -60,9 +60,9 @@ def parse(argv):
     ap.add_argument(
         "--pack-mb",
         type=float,
-        default=60.0,
-        help="pack size above which env "
-        "states are left out (their runs then restart their envs on resume)",
+        default=55.0,
+        help="pack size above which env states are left out (their runs then restart their "
+        "envs on resume); default 55, so that a pack and the repo fit a device call's 64 MiB",
     )
     ap.add_argument("--steps", type=int, help="override the table's budget (needs --root)")
     ap.add_argument("--seeds", help="override the table's seeds, e.g. 0,1 (needs --root)")
@@ -94,6 +94,26 @@ def parse(argv):
         value, name = getattr(args, flag), "--" + flag.replace("_", "-")
         ap.need(value is None or value >= 1, f"{name} must be >= 1, got {value}")
     ap.need_output(args.pack, "--pack", directory=True)
+    seeds = None
+    if args.seeds is not None:
+        try:
+            seeds = [int(s) for s in args.seeds.split(",")]
+        except ValueError:
+            ap.error(f"--seeds must be comma-separated integers, e.g. 0,1; got {args.seeds!r}")
+    from teacher import experiments
+
+    try:
+        if args.unpack:
+            args.unpack = experiments.check_pack_parts(args.unpack)
+        table = experiments.load_table(args.cells, args.steps, seeds, args.episodes, args.override)
+    except experiments.ExperimentError as e:
+        ap.error(str(e))
+    names = [c.name for c in table.cells]
+    for name in args.only or ():
+        ap.need(name in names, f"--only {name}: {args.cells} has no such cell; its cells: {names}")
+    if args.cells.resolve().is_relative_to(REPO):  # docs name it as the repo does
+        table = dataclasses.replace(table, source=str(args.cells.resolve().relative_to(REPO)))
+    args.table = table
     return args
 
 
@@ -101,14 +121,8 @@ def main(argv=None) -> int:
     args = parse(argv)
     from teacher import experiment_report, experiments
 
-    seeds = None if args.seeds is None else [int(s) for s in args.seeds.split(",") if s.strip()]
-    layout = experiments.Layout.under(args.root)
+    table, layout = args.table, experiments.Layout.under(args.root)
     try:
-        table = experiments.load_table(args.cells, args.steps, seeds, args.episodes)
-        if args.cells.resolve().is_relative_to(REPO):  # docs name it as the repo does
-            table = dataclasses.replace(table, source=str(args.cells.resolve().relative_to(REPO)))
-        if args.override:
-            table = dataclasses.replace(table, overrides=table.overrides + tuple(args.override))
         if args.unpack:
             experiments.unpack(args.unpack, layout)
             print(experiments.status_text(table, layout))

@@ -23,6 +23,7 @@ state between machines in a few files.
 from __future__ import annotations
 
 import dataclasses
+import gzip
 import io
 import json
 import math
@@ -32,6 +33,7 @@ import shutil
 import tarfile
 import time
 import tomllib
+import zlib
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -41,15 +43,21 @@ import numpy as np
 from teacher import checkpoint, population, report
 from teacher import config as config_lib
 
+# The table's metrics, each a key of pentapede.evaluation's summary. xy_distance is None when
+# no episode of a run lasted SETTLE_SECONDS; settled_share (the share that did) goes beside it.
 METRICS = (
     "in_view",
     "xy_distance",
+    "settled_share",
     "direction_error",
     "fall_rate",
     "tree_collision_rate",
+    "arm_hits_per_1000_steps",
     "return",
 )
-BETTER = ("higher", "lower")
+# higher / lower: a directional Welch test; equal: TOST equivalence within +- margin
+BETTER = ("higher", "lower", "equal")
+ALPHA = 0.05  # each hypothesis's level, family-wise over the table's hypotheses (Holm)
 STATES = ("done", "trained", "training", "pending", "diverged")
 TABLE_FIELDS = ("train.total_steps", "train.phase1_steps", "train.seed")
 CURVE_KEYS = (
@@ -87,7 +95,8 @@ class Cell:
 
 @dataclasses.dataclass(frozen=True)
 class Hypothesis:
-    """mean(cell) against (1 +- margin) mean(versus) on `metric`, `better` higher or lower."""
+    """mean(cell) against (1 +- margin) mean(versus) on `metric`: `better` higher or lower
+    (a directional test), or equal (equivalence: within +- margin of mean(versus))."""
 
     name: str
     claim: str
@@ -146,20 +155,71 @@ def _need(ok: bool, where: str, message: str) -> None:
         raise ExperimentError(f"{where}: {message}")
 
 
+# TOML types a value may have: (test, what the refusal calls it)
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+_KINDS: dict[str, tuple[Callable[[Any], bool], str]] = {
+    "int": (_is_int, "an integer"),
+    "number": (lambda v: _is_int(v) or isinstance(v, float), "a number"),
+    "str": (lambda v: isinstance(v, str), "a string"),
+    "ints": (lambda v: isinstance(v, list) and all(map(_is_int, v)), "a list of integers"),
+    "strs": (
+        lambda v: isinstance(v, list) and all(isinstance(x, str) for x in v),
+        "a list of strings",
+    ),
+}
+
+
+def _get(raw: dict, key: str, kind: str, default: Any, where: str, owner: str) -> Any:
+    """raw[key] (or `default` when absent) if it has the TOML type `kind`, else a refusal
+    that names `owner`.key, the type wanted and the value given."""
+    if key not in raw:
+        return default
+    value = raw[key]
+    test, wanted = _KINDS[kind]
+    _need(test(value), where, f"{owner}{key} must be {wanted}, got {value!r}")
+    if kind == "number":
+        return float(value)
+    return tuple(value) if kind in ("ints", "strs") else value
+
+
+def _key(override: str) -> str:
+    return override.split("=", 1)[0].strip()
+
+
+def _distinct_keys(overrides: Sequence[str], where: str, owner: str) -> None:
+    """Refuse a list that sets one key twice: the first value would be silently ignored."""
+    keys = [_key(o) for o in overrides]
+    twice = sorted({k for k in keys if keys.count(k) > 1})
+    _need(not twice, where, f"{owner} set {', '.join(twice)} more than once")
+
+
 def load_table(
     path: str | Path,
     total_steps: int | None = None,
     seeds: Sequence[int] | None = None,
     eval_episodes: int | None = None,
+    overrides: Sequence[str] = (),
+    overrides_from: str = "--override",
 ) -> Table:
-    """Read and check a cells file; the keyword arguments override its [table] values."""
+    """Read and check a cells file; the keyword arguments override its [table] values, and
+    `overrides` (named `overrides_from` in refusals) go after its table-wide overrides.
+
+    Refused, each with one line: a value of the wrong type; a table-wide override of a
+    setting the table makes itself (budget, phase 1, seed) or that a cell sets (the cell's
+    value would be silently replaced); a key set twice in one list; a budget whose phase 1
+    rounds to no iteration, or to all of them; a hypothesis of a cell against itself, or two
+    of one name."""
     path = Path(path)
     try:
         raw = tomllib.loads(path.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as e:
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
         raise ExperimentError(f"{path}: {e}") from None
     where = str(path)
-    t = dict(raw.get("table", {}))
+    t = raw.get("table", {})
+    _need(isinstance(t, dict), where, "[table] must be a table")
     known = {
         "total_steps",
         "seeds",
@@ -170,16 +230,27 @@ def load_table(
         "overrides",
     }
     _need(not set(t) - known, where, f"unknown [table] keys {sorted(set(t) - known)}")
+    for name in ("cell", "hypothesis"):
+        items = raw.get(name, [])
+        _need(
+            isinstance(items, list) and all(isinstance(i, dict) for i in items),
+            where,
+            f"{name} must be an array of tables ([[{name}]])",
+        )
+    get = lambda key, kind, default: _get(t, key, kind, default, where, "table.")  # noqa: E731
+    own_overrides = get("overrides", "strs", ())
+    _distinct_keys(own_overrides, where, "table.overrides")
+    _distinct_keys(overrides, where, overrides_from)
     table = Table(
-        total_steps=int(total_steps if total_steps is not None else t.get("total_steps", 0)),
-        seeds=tuple(int(s) for s in (seeds if seeds is not None else t.get("seeds", ()))),
-        eval_seed=int(t.get("eval_seed", 1000)),
-        eval_episodes=int(
-            eval_episodes if eval_episodes is not None else t.get("eval_episodes", 256)
+        total_steps=total_steps if total_steps is not None else get("total_steps", "int", 0),
+        seeds=tuple(seeds) if seeds is not None else get("seeds", "ints", ()),
+        eval_seed=get("eval_seed", "int", 1000),
+        eval_episodes=(
+            eval_episodes if eval_episodes is not None else get("eval_episodes", "int", 256)
         ),
-        in_view_level=float(t.get("in_view_level", 0.9)),
-        smooth_iterations=int(t.get("smooth_iterations", 10)),
-        overrides=tuple(t.get("overrides", ())),
+        in_view_level=get("in_view_level", "number", 0.9),
+        smooth_iterations=get("smooth_iterations", "int", 10),
+        overrides=own_overrides + tuple(overrides),
         cells=tuple(_cell(c, where) for c in raw.get("cell", ())),
         hypotheses=tuple(_hypothesis(h, where) for h in raw.get("hypothesis", ())),
         source=where,
@@ -196,35 +267,81 @@ def load_table(
     _need(table.eval_episodes > 0, where, "table.eval_episodes must be > 0")
     _need(0 < table.in_view_level <= 1, where, "table.in_view_level must lie in (0, 1]")
     _need(table.smooth_iterations >= 1, where, "table.smooth_iterations must be >= 1")
+    for o in table.overrides:
+        source = "table.overrides" if o in own_overrides else overrides_from
+        _need(
+            _key(o) not in TABLE_FIELDS,
+            where,
+            f"{source} {o}: {_key(o)} is set by the table itself (total_steps, seeds and each "
+            "cell's phase1_share), so this value would be ignored",
+        )
     names = [c.name for c in table.cells]
     _need(len(names) > 0, where, "no [[cell]]")
     _need(len(set(names)) == len(names), where, f"cell names must be distinct: {names}")
+    for cell in table.cells:
+        _check_cell_settings(table, cell, own_overrides, overrides_from)
+    hypotheses = [h.name for h in table.hypotheses]
+    twice = sorted({n for n in hypotheses if hypotheses.count(n) > 1})
+    _need(not twice, where, f"hypothesis names must be distinct: {', '.join(twice)} twice")
     for h in table.hypotheses:
         for name in (h.cell, h.versus):
             _need(name in names, where, f"hypothesis {h.name!r} names no cell {name!r}")
+        _need(h.cell != h.versus, where, f"hypothesis {h.name!r} compares {h.cell} with itself")
     return table
+
+
+def _check_cell_settings(table: Table, cell: Cell, own: Sequence[str], extra_from: str) -> None:
+    """A cell's config resolves; no table-wide override replaces what the cell sets; phase 1
+    is whole iterations short of the budget."""
+    where = table.source
+    mine = {_key(o) for o in cell.overrides}
+    for o in table.overrides:
+        source = "table.overrides" if o in own else extra_from
+        _need(
+            _key(o) not in mine,
+            where,
+            f"{source} {o} would replace cell {cell.name}'s own {_key(o)}: set it in the cell",
+        )
+    cfg = cell_config(table, cell, table.seeds[0])
+    if cell.phase1_share > 0:
+        batch = cfg.train.num_envs * cfg.train.horizon
+        total_it = config_lib.iterations(cfg)
+        phase1_it = cfg.train.phase1_steps // batch
+        _need(
+            0 < phase1_it < total_it,
+            where,
+            f"cell {cell.name}: phase1_share {cell.phase1_share:g} of {table.total_steps:,} env "
+            f"steps is {phase1_it} of its {total_it} iterations of {batch:,} steps "
+            "(num_envs x horizon): both phases need at least one; give a larger budget or "
+            "a smaller batch",
+        )
 
 
 def _cell(raw: dict, where: str) -> Cell:
     known = {"name", "title", "group", "preset", "phase1_share", "overrides"}
-    name = str(raw.get("name", ""))
-    _need(bool(_NAME.match(name)), where, f"cell name {name!r}: lowercase letters, digits, '-'")
+    name = raw.get("name", "")
+    _need(
+        isinstance(name, str) and bool(_NAME.match(name)),
+        where,
+        f"cell name {name!r}: lowercase letters, digits, '-'",
+    )
     _need(not set(raw) - known, where, f"cell {name}: unknown keys {sorted(set(raw) - known)}")
+    get = lambda key, kind, default: _get(raw, key, kind, default, where, f"cell {name}: ")  # noqa: E731
     _need(
         raw.get("preset") in config_lib.PRESETS,
         where,
         f"cell {name}: preset must be one of {sorted(config_lib.PRESETS)}",
     )
-    share = float(raw.get("phase1_share", 0.0))
+    share = get("phase1_share", "number", 0.0)
     _need(0.0 <= share < 1.0, where, f"cell {name}: phase1_share must lie in [0, 1)")
-    overrides = tuple(str(o) for o in raw.get("overrides", ()))
+    overrides = get("overrides", "strs", ())
+    _distinct_keys(overrides, where, f"cell {name}: overrides")
     for o in overrides:
-        key = o.split("=", 1)[0].strip()
-        _need(key not in TABLE_FIELDS, where, f"cell {name}: {key} is set by the table")
+        _need(_key(o) not in TABLE_FIELDS, where, f"cell {name}: {_key(o)} is set by the table")
     return Cell(
         name=name,
-        title=str(raw.get("title", name)),
-        group=str(raw.get("group", "")),
+        title=get("title", "str", name),
+        group=get("group", "str", ""),
         preset=raw["preset"],
         phase1_share=share,
         overrides=overrides,
@@ -233,21 +350,28 @@ def _cell(raw: dict, where: str) -> Cell:
 
 def _hypothesis(raw: dict, where: str) -> Hypothesis:
     known = {"name", "claim", "cell", "versus", "metric", "better", "margin"}
-    name = str(raw.get("name", ""))
+    name = raw.get("name", "")
+    _need(isinstance(name, str) and name != "", where, f"hypothesis name {name!r}: a string")
     _need(
         not set(raw) - known, where, f"hypothesis {name}: unknown keys {sorted(set(raw) - known)}"
     )
+    get = lambda key, kind, default: _get(raw, key, kind, default, where, f"hypothesis {name}: ")  # noqa: E731
     _need(
         raw.get("metric") in METRICS, where, f"hypothesis {name}: metric must be one of {METRICS}"
     )
     _need(raw.get("better") in BETTER, where, f"hypothesis {name}: better must be one of {BETTER}")
-    margin = float(raw.get("margin", 0.0))
+    margin = get("margin", "number", 0.0)
     _need(0.0 <= margin < 1.0, where, f"hypothesis {name}: margin must lie in [0, 1)")
+    _need(
+        raw["better"] != "equal" or margin > 0,
+        where,
+        f'hypothesis {name}: better = "equal" needs a margin > 0 (the equivalence bounds)',
+    )
     return Hypothesis(
         name=name,
-        claim=str(raw.get("claim", name)),
-        cell=str(raw.get("cell")),
-        versus=str(raw.get("versus")),
+        claim=get("claim", "str", name),
+        cell=get("cell", "str", ""),
+        versus=get("versus", "str", ""),
         metric=raw["metric"],
         better=raw["better"],
         margin=margin,
@@ -330,8 +454,25 @@ def _config_diff(a: config_lib.Config, b: config_lib.Config) -> str:
     return ", ".join(f"{k}: {fa.get(k)!r} there, {fb.get(k)!r} now" for k in keys)
 
 
+def read_json(path: Path, then: str) -> Any:
+    """A JSON file of a run; ExperimentError naming it and what to do (`then`) if corrupt."""
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ExperimentError(f"{path} is unreadable ({e}); {then}") from None
+
+
+def _move_away(directory: Path) -> str:
+    return f"move {directory} away (its run then starts again) or restore it from a pack"
+
+
 def _check_same_config(directory: Path, expected: config_lib.Config, table: Table) -> None:
-    saved = checkpoint.read_config(directory)
+    try:
+        saved = checkpoint.read_config(directory)
+    except (checkpoint.CheckpointError, ValueError, TypeError, KeyError, AttributeError) as e:
+        raise ExperimentError(
+            f"{directory / checkpoint.CONFIG} is unreadable ({e}); {_move_away(directory)}"
+        ) from None
     if saved != expected:
         raise ExperimentError(
             f"{directory} was trained with another config than {table.source} gives now "
@@ -348,11 +489,17 @@ def run_state(table: Table, layout: Layout, cell: Cell, seed: int) -> RunState:
         _check_same_config(ship, cfg, table)
         return RunState(cell.name, seed, "done", total_it, total_it)
     if (run / DIVERGED).is_file():
-        note = json.loads((run / DIVERGED).read_text()).get("message", "")
-        return RunState(cell.name, seed, "diverged", note=note)
+        then = f"delete it to train the run on from its last checkpoint, or {_move_away(run)}"
+        marker = read_json(run / DIVERGED, then)
+        if not isinstance(marker, dict) or not isinstance(marker.get("message"), str):
+            raise ExperimentError(f"{run / DIVERGED} holds no message; {then}")
+        return RunState(cell.name, seed, "diverged", note=marker["message"])
     if (run / checkpoint.CHECKPOINT).is_file():
         _check_same_config(run, cfg, table)
-        counters = checkpoint.load_checkpoint(run).counters
+        try:
+            counters = checkpoint.load_checkpoint(run).counters
+        except checkpoint.CheckpointError as e:
+            raise ExperimentError(f"{e}; {_move_away(run)}") from None
         state = "trained" if counters["env_steps"] >= cfg.train.total_steps else "training"
         return RunState(cell.name, seed, state, counters["iteration"], total_it)
     return RunState(cell.name, seed, "pending", 0, total_it)
@@ -394,25 +541,48 @@ def status_text(table: Table, layout: Layout) -> str:
 
 
 # ------------------------------------------------------------------ curves and timing
-def cumulative_times(records: Sequence[dict]) -> list[float]:
+def _stretches(records: Sequence[dict], calls: Sequence[dict]) -> list[tuple[int, int, float]]:
+    """The records cut into the calls that logged them: (first index, end index, the call's
+    wall seconds). A record belongs to the call of calls.jsonl whose (from_iteration,
+    to_iteration] holds its iteration; records no call line covers (a call killed before it
+    wrote its line) form stretches of their own, cut where trainer.train's clock `time_s`
+    restarts, each lasting its last `time_s`."""
+    out: list[list] = []
+    last_t, last_call = math.inf, None
+    for i, r in enumerate(records):
+        it, t = int(r["iteration"]), float(r.get("time_s", 0.0))
+        call = next((c for c in calls if c["from_iteration"] < it <= c["to_iteration"]), None)
+        if not out or call is not last_call or (call is None and t < last_t):
+            out.append([i, i + 1, 0.0])
+        out[-1][1] = i + 1
+        out[-1][2] = float(call["wall_s"]) if call is not None else t
+        last_t, last_call = t, call
+    return [tuple(x) for x in out]
+
+
+def cumulative_times(records: Sequence[dict], calls: Sequence[dict] = ()) -> list[float]:
     """Wall seconds since the run's start at each record, across resumed calls: `time_s`
-    restarts at each call (trainer.train's clock), so each restart adds the last time."""
-    out, offset, last = [], 0.0, 0.0
-    for r in records:
-        t = float(r.get("time_s", 0.0))
-        if t < last:
-            offset += last
-        last = t
-        out.append(offset + t)
+    (since its call began) plus the wall time of the calls before it, from calls.jsonl."""
+    out, offset = [], 0.0
+    for lo, hi, wall in _stretches(records, calls):
+        out += [offset + float(r.get("time_s", 0.0)) for r in records[lo:hi]]
+        offset += wall
     return out
 
 
+def run_wall_s(records: Sequence[dict], calls: Sequence[dict]) -> float:
+    """The run's wall time: every call's wall_s in calls.jsonl (compiles, saves and the
+    population's shared iterations included), and the last time_s of any stretch of records
+    that no call line covers."""
+    return sum(wall for _, _, wall in _stretches(records, calls))
+
+
 def time_to_level(
-    records: Sequence[dict], key: str, level: float, window: int
+    records: Sequence[dict], key: str, level: float, window: int, calls: Sequence[dict] = ()
 ) -> tuple[int | None, float | None]:
     """(env steps, wall s) at the first record where the running mean of `key` over the
     last `window` records reaches `level`; (None, None) if it never does."""
-    times = cumulative_times(records)
+    times = cumulative_times(records, calls)
     values: list[float] = []
     for r, t in zip(records, times, strict=True):
         v = r.get(key)
@@ -423,10 +593,12 @@ def time_to_level(
     return None, None
 
 
-def downsample_curve(records: Sequence[dict], points: int = CURVE_POINTS) -> dict:
+def downsample_curve(
+    records: Sequence[dict], points: int = CURVE_POINTS, calls: Sequence[dict] = ()
+) -> dict:
     """The learning curve in at most `points` bins of whole iterations: each key's mean
     over the bin (None where it has no value), env steps and wall time at the bin's end."""
-    times = cumulative_times(records)
+    times = cumulative_times(records, calls)
     n = len(records)
     edges = np.linspace(0, n, min(points, n) + 1).round().astype(int)
     out: dict[str, list] = {"env_steps": [], "time_s": [], "phase": []}
@@ -456,12 +628,12 @@ def device_line() -> dict:
     }
 
 
-def record_call(run_dir: Path, size: int, start_iteration: int, result: Any, wall_s: float):
+def record_call(run_dir: Path, size: int, start_iteration: int, end_iteration: int, wall_s: float):
     """One line of calls.jsonl: who trained which iterations of this run, on what."""
     line = {
         "population": size,
         "from_iteration": start_iteration,
-        "to_iteration": int(result.counters["iteration"]),
+        "to_iteration": end_iteration,
         "wall_s": round(wall_s, 3),
         **device_line(),
     }
@@ -510,22 +682,22 @@ def ship_run(table: Table, layout: Layout, cell: Cell, seed: int, metrics: dict)
         "obs_stats": {"actor": state["obs_stats"]["actor"]},
     }
     records = report.read_metrics(run / checkpoint.METRICS)
+    calls = report.read_metrics(run / CALLS)
     steps, wall = time_to_level(
-        records, "train/in_view", table.in_view_level, table.smooth_iterations
+        records, "train/in_view", table.in_view_level, table.smooth_iterations, calls
     )
-    times = cumulative_times(records)
     summary = {
         "cell": cell.name,
         "seed": seed,
         "iterations": ckpt.counters["iteration"],
         "env_steps": ckpt.counters["env_steps"],
         "total_steps": ckpt.config.train.total_steps,
-        "wall_s": times[-1] if times else None,
+        "wall_s": round(run_wall_s(records, calls), 3),
         "in_view_level": table.in_view_level,
         "smooth_iterations": table.smooth_iterations,
         "steps_to_in_view": steps,
         "wall_to_in_view": wall,
-        "calls": report.read_metrics(run / CALLS),
+        "calls": calls,
         "evaluated_on": device_line(),
     }
     tmp = ship.with_name(f".{ship.name}.tmp")
@@ -535,7 +707,7 @@ def ship_run(table: Table, layout: Layout, cell: Cell, seed: int, metrics: dict)
     for name, payload in (
         ("eval.json", metrics),
         ("run.json", summary),
-        ("curve.json", downsample_curve(records)),
+        ("curve.json", downsample_curve(records, calls=calls)),
     ):
         checkpoint.atomic_write(tmp / name, json.dumps(payload, indent=1).encode())
     if ship.exists():
@@ -612,14 +784,20 @@ def _train_cell(table, layout, cell, size, budget, max_iterations, log_fn) -> bo
                     log_fn=log_fn,
                 )
             except population.PopulationDiverged as e:
-                for k in e.members:
-                    _mark_diverged(dirs[k], str(e))
-                break  # the others stopped with a checkpoint: regroup them
+                wall = time.monotonic() - t0
+                for k, d in enumerate(dirs):  # the others stopped with a checkpoint
+                    if k in e.members:
+                        _mark_diverged(d, str(e))
+                    else:
+                        end = checkpoint.load_checkpoint(d).counters["iteration"]
+                        record_call(d, len(group), group[0].iteration, end, wall)
+                break  # regroup the others
             except trainer.TrainingDiverged as e:
                 _mark_diverged(dirs[0], str(e))
                 break
             for d, r in zip(dirs, results, strict=True):
-                record_call(d, len(group), group[0].iteration, r, time.monotonic() - t0)
+                end = int(r.counters["iteration"])
+                record_call(d, len(group), group[0].iteration, end, time.monotonic() - t0)
             if results[0].stopped_early and max_iterations is None:
                 return False  # out of time
         else:
@@ -639,9 +817,11 @@ def _ship_cell(table, layout, cell, budget, evaluate, log_fn) -> bool:
         ship = ship_run(table, layout, cell, seed, metrics)
         if log_fn:
             m = metrics
+            xy = "none lasted 5 s" if m["xy_distance"] is None else f"{m['xy_distance']:.3f} m"
             log_fn(
-                f"{cell.name}/{seed}: in_view {m['in_view']:.3f} xy {m['xy_distance']:.3f} m "
-                f"return {m['return']:.1f} ({budget.eval_s:.0f} s) -> {ship}"
+                f"{cell.name}/{seed}: in_view {m['in_view']:.3f} xy {xy} (settled "
+                f"{m['settled_share']:.2f}) return {m['return']:.1f} ({budget.eval_s:.0f} s) "
+                f"-> {ship}"
             )
     return True
 
@@ -719,7 +899,7 @@ def pack(
     table: Table,
     layout: Layout,
     out_dir: str | Path,
-    limit_mb: float = 60.0,
+    limit_mb: float = 55.0,
     log_fn: Callable[[str], None] | None = print,
 ) -> list[Path]:
     """The unfinished runs (env states included while the whole fits in `limit_mb`),
@@ -758,12 +938,44 @@ def pack(
     return parts
 
 
+_PART = re.compile(re.escape(PACK) + r"\.(\d{2,})$")
+
+
+def check_pack_parts(parts: Sequence[str | Path]) -> list[Path]:
+    """The parts of one pack in order: files named experiments.tgz.00, .01, ... with none
+    missing, the first a gzip stream; ExperimentError (one line) otherwise."""
+    paths = [Path(p) for p in parts]
+    for p in paths:
+        if not p.is_file():
+            raise ExperimentError(f"{p}: no such file (give the parts {PACK}.NN of a pack)")
+        if not _PART.match(p.name):
+            raise ExperimentError(f"{p} is not a part of a pack: its name is not {PACK}.NN")
+    paths.sort(key=lambda p: int(_PART.match(p.name).group(1)))
+    numbers = [int(_PART.match(p.name).group(1)) for p in paths]
+    if numbers != list(range(len(paths))):
+        missing = sorted(set(range(max(numbers) + 1)) - set(numbers))
+        detail = f"{PACK}.{missing[0]:02d} is missing" if missing else "a part is given twice"
+        raise ExperimentError(f"{paths[0].parent}: {detail}; give every part of the pack")
+    with open(paths[0], "rb") as f:
+        if f.read(2) != b"\x1f\x8b":
+            raise ExperimentError(f"{paths[0]} is not a pack: it is not gzip data")
+    return paths
+
+
 def unpack(parts: Sequence[str | Path], layout: Layout, log_fn=print) -> None:
-    """Replace the layout's runs, shipped runs and docs by those of a pack's parts."""
-    parts = sorted(Path(p) for p in parts)
-    data = b"".join(p.read_bytes() for p in parts)
-    with tarfile.open(fileobj=io.BytesIO(data), mode="r:gz") as tar:
+    """Replace the layout's runs, shipped runs and docs by those of a pack's parts. The
+    whole pack is read and checked (gzip's CRC, every member) before anything is replaced."""
+    parts = check_pack_parts(parts)
+    try:
+        raw = gzip.decompress(b"".join(p.read_bytes() for p in parts))
+        tar = tarfile.open(fileobj=io.BytesIO(raw), mode="r:")
         members = tar.getmembers()
+    except (OSError, EOFError, zlib.error, tarfile.TarError) as e:
+        raise ExperimentError(
+            f"{parts[0]}: a cut or corrupt pack ({type(e).__name__}: {e}); give every part of "
+            "one pack, as the call that made it wrote them"
+        ) from None
+    with tar:
         for m in members:
             top = m.name.split("/", 1)[0]
             if top not in ("runs", "data", "docs") or ".." in m.name.split("/"):

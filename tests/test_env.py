@@ -209,9 +209,15 @@ def test_fixed_camera_locks_the_arm(still_env):
     assert float(jnp.abs(a.data.qvel[:6]).max()) > 0.01
     np.testing.assert_array_equal(np.asarray(a.data.qpos[19:25]), np.asarray(env.home_targets[12:]))
     np.testing.assert_array_equal(np.asarray(a.data.qvel[18:24]), 0.0)
-    # The camera still looks ahead (about 7 deg down at home).
-    _, axis, _ = camera_frame(a, env)
-    assert axis[0] > 0.95 and abs(axis[2]) < 0.35
+    # The camera is welded to the trunk: in the base frame its axis is where it was at the
+    # start, looking straight ahead and about 7 deg down, however the base has moved.
+    def base_axis(s):
+        _, axis, _ = camera_frame(s, env)
+        return np.asarray(s.data.xmat[env._base]).reshape(3, 3).T @ axis
+
+    start, moved = base_axis(state), base_axis(a)
+    np.testing.assert_allclose(moved, start, atol=1e-5)
+    assert abs(moved[1]) < 1e-3 and 5 < math.degrees(math.asin(-moved[2])) < 9, moved
     assert env.action_mask[:12].all() and not env.action_mask[12:].any()
     np.testing.assert_allclose(
         np.asarray(a.obs["privileged"][privileged_slices()["trees_from_base"]]), 0

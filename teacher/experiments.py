@@ -912,7 +912,8 @@ def pack(
     ]
     env_bytes = sum(f.stat().st_size for f in env_files if f.is_file())
     # an env state gzips to about 1/8 (12 % measured on 64 envs after 20 steps): a try
-    # with them is hopeless beyond 4 x the limit (memory cells: 22 kB an env)
+    # with them is hopeless beyond 4 x the limit (memory cells: 21.6 kB an env, 507 MiB for
+    # 3 x 8192 envs, so their env states never come along at the default 55 MiB)
     hopeful = env_bytes < 4 * limit
     data = _pack_bytes(table, layout, with_env_state=hopeful)
     if not hopeful or len(data) > limit:

@@ -185,8 +185,8 @@ class Equivalence:
 
 
 def tost(x: Sequence[float], y: Sequence[float], margin: float, alpha: float = 0.05):
-    """`Equivalence` of mean(x) and mean(y) within +- margin x mean(y); None unless both
-    samples hold at least 2 values."""
+    """`Equivalence` of mean(x) and mean(y) within +- margin x mean(y) (for a positive
+    mean(y), as the table's returns are); None unless both samples hold at least 2 values."""
     if not 0.0 < margin < 1.0:
         raise ValueError(f"tost: margin must lie in (0, 1), got {margin}")
     x, y = _floats(x), _floats(y)

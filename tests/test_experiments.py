@@ -397,6 +397,10 @@ def test_tiny_table_end_to_end(tiny, capsys):
     for name, metric in [("a-vs-b", "in_view"), ("a-closer", "xy_distance")]:
         a, b = values[("a", metric)], values[("b", metric)]
         assert hyps[name]["cell_values"] == a and hyps[name]["versus_values"] == b
+        if len(set(a)) == len(set(b)) == 1:  # no spread (4 iterations: in view 0 throughout)
+            assert hyps[name]["p"] is None and hyps[name]["verdict"] == "no spread"
+            raw.append(1.0)  # in the family, as Holm counts an untestable hypothesis
+            continue
         want = scipy.stats.ttest_ind(a, b, equal_var=False)
         assert hyps[name]["p"] == pytest.approx(want.pvalue, rel=1e-9)
         assert hyps[name]["welch"]["statistic"] == pytest.approx(want.statistic, rel=1e-9)
@@ -410,10 +414,13 @@ def test_tiny_table_end_to_end(tiny, capsys):
     )
     assert hyps["a-equals-b"]["p"] == pytest.approx(tost, rel=1e-9)
     raw.append(tost)
+    assert hyps["a-closer"]["p"] is not None  # the rows below need one tested hypothesis
     order = np.argsort(raw)
     holm = np.maximum.accumulate(np.minimum(1, np.asarray(raw)[order] * [3, 2, 1]))
     for rank, i in enumerate(order):
         h = doc["hypotheses"][i]
+        if h["p"] is None:
+            continue
         assert h["p_holm"] == pytest.approx(holm[rank], rel=1e-9), h["name"]
         if h["better"] == "equal":
             want = "equivalent" if holm[rank] < 0.05 else "not shown equivalent"
@@ -426,16 +433,17 @@ def test_tiny_table_end_to_end(tiny, capsys):
     md = (layout.docs / "EXPERIMENTS.md").read_text()
     assert "**Status: 4 of 4 runs done** (complete)." in md
     assert "| 1 | `a`: tiny a | 2/2 | 2, t = 12.71 |" in md
-    h = hyps["a-vs-b"]
+    h = hyps["a-closer"]
     report = experiment_report
-    test, tdf = report._ci(h["interval"], 3), f"t = {h['welch']['statistic']:.2f} (df "
+    test, tdf = report._ci(h["interval"], 2), f"t = {h['welch']['statistic']:.2f} (df "
     p, p_holm = report._p(h["p"]), report._p(h["p_holm"])
-    assert "| a keeps the ball in view more than b | `a` vs `b` | in_view: cell > versus |" in md
+    assert "| a ends closer to the ball than b | `a` vs `b` | xy_distance: cell < versus |" in md
     assert f"| 2 vs 2 | {test} | {tdf}" in md and f"| {p} | {p_holm} | **{h['verdict']}** |" in md
     assert "Holm's step-down correction over all 3 hypotheses" in md
     assert "those may\noverlap while the difference's interval excludes 0" in md
     # the plot: one row (the group) of three panels (80 dpi), in each with data a line of
-    # each cell in matplotlib's first two colours
+    # each cell in matplotlib's first two colours, and both in its legend (where the lines
+    # coincide, the second hides the first but for its legend)
     png = matplotlib.image.imread(layout.docs / "experiments.png")
     assert png.shape[:2] == (240, 1104)
     curve = json.loads((layout.ship_dir("a", 0) / "curve.json").read_text())
@@ -446,9 +454,11 @@ def test_tiny_table_end_to_end(tiny, capsys):
         if all(v is None for v in curve[key]):
             continue
         drawn += 1
-        for color in ((0x1F, 0x77, 0xB4), (0xFF, 0x7F, 0x0E)):
-            near = np.all(np.abs(panel[..., :3] - np.asarray(color) / 255) < 0.02, axis=-1)
-            assert near.sum() > 50, (key, color)
+        counts = [
+            np.all(np.abs(panel[..., :3] - np.asarray(color) / 255) < 0.02, axis=-1).sum()
+            for color in ((0x1F, 0x77, 0xB4), (0xFF, 0x7F, 0x0E))
+        ]
+        assert min(counts) > 10 and sum(counts) > 100, (key, counts)
     assert drawn >= 2  # in view and the return at least
     # a shipped run: the policy alone, tens of kB, which evaluate.py's loader reads
     ship = layout.ship_dir("a", 1)
@@ -506,11 +516,18 @@ def test_population_member_equals_alone(tiny, tmp_path):
         log = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
         ref = alone[seed].history
         assert [r["iteration"] for r in log] == [r["iteration"] for r in ref] == [1, 2, 3, 4]
+        other_log = alone[1 - seed].history
         for mine, own in zip(log, ref, strict=True):  # every iteration
+            it = mine["iteration"]
             assert mine["train/learning_rate"] == pytest.approx(
                 own["train/learning_rate"], rel=1e-6
-            ), mine["iteration"]
-            assert mine["loss/kl"] == pytest.approx(own["loss/kl"], rel=1e-3, abs=1e-9)
+            ), it
+            # float rounding grows through the contacts to 0.2 % by iteration 2
+            assert mine["loss/kl"] == pytest.approx(own["loss/kl"], rel=1e-2), it
+        # the yardstick: the other seed's learning rate and KL part from this one's
+        pairs = list(zip(log, other_log, strict=True))
+        assert any(m["train/learning_rate"] != o["train/learning_rate"] for m, o in pairs)
+        assert any(abs(m["loss/kl"] / o["loss/kl"] - 1) > 0.1 for m, o in pairs)
         for key in ("loss/total", "loss/value", "train/reward", "train/in_view"):
             assert log[0][key] == pytest.approx(ref[0][key], rel=1e-4), key  # one rollout
         state = checkpoint.load_checkpoint(run).training_state  # a flax state dict
@@ -520,7 +537,7 @@ def test_population_member_equals_alone(tiny, tmp_path):
         for part in ("params", "opt_state", "obs_stats", "lr"):
             to_own, to_other = (_distance(state[part], ref[part]) for ref in (own, other))
             assert to_other > 0, part  # the two seeds' runs differ here
-            assert to_own < 1e-6 * to_other, (part, to_own, to_other)
+            assert to_own < 1e-3 * to_other, (part, to_own, to_other)
 
 
 def test_resume_skips_finished_and_continues_cut_run_exactly(tiny, tmp_path):
@@ -613,11 +630,20 @@ def test_an_undefined_xy_distance_refuses_the_verdict(tiny, tmp_path):
     h = hyps["a-closer"]
     assert h["verdict"] == "refused" and h["p"] is None and h["p_holm"] is None
     assert h["refused"] == "xy_distance is undefined (no episode lasted 5 s) for a seed 1"
-    assert hyps["a-vs-b"]["p"] is not None  # the others are still tested
+    assert hyps["a-equals-b"]["p"] is not None  # the others are still tested
     md = (layout.docs / "EXPERIMENTS.md").read_text()
     row = next(line for line in md.splitlines() if line.startswith("| 1 | `a`"))
     assert "| undefined in 1/2 | 0.50 ± " in row  # xy_distance, then settled_share
     assert "**refused**: xy_distance is undefined (no episode lasted 5 s) for a seed 1 |" in md
+
+
+def run_main(cli, argv: list[str]) -> int:
+    """The script's main(argv) in this process: its exit status (a refusal in its argument
+    parser exits)."""
+    try:
+        return cli.main(argv)
+    except SystemExit as e:
+        return e.code
 
 
 def one_line_err(capsys) -> str:
@@ -641,21 +667,22 @@ def test_the_script_refuses_bad_files_in_one_line(tiny, tmp_path, capsys):
     run = layout.run_dir("a", 0)
     good = (run / "checkpoint.msgpack").read_bytes()
     (run / "checkpoint.msgpack").write_bytes(good[: len(good) // 2])
-    assert cli.main(argv + ["--status"]) == 1
+    assert run_main(cli, argv + ["--status"]) == 1
     line = one_line_err(capsys)
     assert f"corrupt checkpoint {run / 'checkpoint.msgpack'}" in line, line
     assert f"move {run} away" in line
     (run / "checkpoint.msgpack").write_bytes(good)
+    config = (run / "config.json").read_text()
     (run / "config.json").write_text("{")
-    assert cli.main(argv + ["--status"]) == 1
+    assert run_main(cli, argv + ["--status"]) == 1
     assert f"{run / 'config.json'} is unreadable" in one_line_err(capsys)
-    shutil.copy(layout.run_dir("a", 1) / "config.json", run / "config.json")
+    (run / "config.json").write_text(config)
     (layout.run_dir("a", 1) / experiments.DIVERGED).write_text("[not json")
-    assert cli.main(argv + ["--status"]) == 1
+    assert run_main(cli, argv + ["--status"]) == 1
     line = one_line_err(capsys)
     assert "diverged.json is unreadable" in line and "delete it to train the run on" in line
     (layout.run_dir("a", 1) / experiments.DIVERGED).unlink()
-    assert cli.main(argv + ["--status"]) == 0
+    assert run_main(cli, argv + ["--status"]) == 0
     assert "trained, not yet evaluated 2" in capsys.readouterr().out
     # packs: a cut one (exit 1), garbage or a part missing (refused as arguments, exit 2)
     before = sorted(p.relative_to(tmp_path) for p in (tmp_path / "root").rglob("*"))
@@ -663,24 +690,26 @@ def test_the_script_refuses_bad_files_in_one_line(tiny, tmp_path, capsys):
     cut = tmp_path / "cut" / part.name
     cut.parent.mkdir()
     cut.write_bytes(part.read_bytes()[: part.stat().st_size // 2])
-    assert cli.main(argv + ["--unpack", str(cut)]) == 1
+    assert run_main(cli, argv + ["--unpack", str(cut)]) == 1
     assert "a cut or corrupt pack" in one_line_err(capsys)
     cut.write_bytes(b"PK\x03\x04 not a pack")
-    assert cli.main(argv + ["--unpack", str(cut)]) == 2
+    assert run_main(cli, argv + ["--unpack", str(cut)]) == 2
     assert "is not a pack: it is not gzip data" in one_line_err(capsys)
     (tmp_path / "cut" / "experiments.tgz.02").write_bytes(part.read_bytes())
-    assert cli.main(argv + ["--unpack", str(part), str(tmp_path / "cut/experiments.tgz.02")]) == 2
+    assert (
+        run_main(cli, argv + ["--unpack", str(part), str(tmp_path / "cut/experiments.tgz.02")]) == 2
+    )
     assert "experiments.tgz.01 is missing" in one_line_err(capsys)
     assert sorted(p.relative_to(tmp_path) for p in (tmp_path / "root").rglob("*")) == before
     # a wrongly typed value in the cells file: a bad config value, exit 2
     bad = tmp_path / "bad.toml"
     bad.write_text(cells.read_text().replace("phase1_share = 0.5", 'phase1_share = "half"', 1))
-    assert cli.main(["--cells", str(bad), "--status"]) == 2
+    assert run_main(cli, ["--cells", str(bad), "--status"]) == 2
     assert "cell a: phase1_share must be a number, got 'half'" in one_line_err(capsys)
 
 
 def test_a_diverged_member_leaves_the_others_call_records(tiny, tmp_path, monkeypatch):
-    """Seed 1 of cell b goes non-finite at iteration 1 (a fault injected into the real
+    """Seed 1 of cell a goes non-finite at iteration 1 (a fault injected into the real
     population's records): it is marked diverged, seed 0 was checkpointed there, keeps the
     call that trained it in calls.jsonl, and trains on alone."""
     real = population._Population._records
@@ -693,15 +722,17 @@ def test_a_diverged_member_leaves_the_others_call_records(tiny, tmp_path, monkey
 
     monkeypatch.setattr(population._Population, "_records", records)
     table, layout = tiny["table"], experiments.Layout.under(tmp_path)
-    experiments.run_table(table, layout, population_size=2, max_iterations=1, only=["b"],
+    experiments.run_table(table, layout, population_size=2, max_iterations=1, only=["a"],
                           log_fn=None)  # fmt: skip
-    states = {s.seed: s for s in experiments.table_states(table, layout) if s.cell == "b"}
+    states = {s.seed: s for s in experiments.table_states(table, layout) if s.cell == "a"}
     assert states[1].state == "diverged" and "(injected)" in states[1].note
     assert states[0].label == "training 2/4"  # 1 in the population, 1 alone after it
-    calls = [json.loads(x) for x in (layout.run_dir("b", 0) / "calls.jsonl").read_text().split()]
+    calls = [
+        json.loads(x) for x in (layout.run_dir("a", 0) / "calls.jsonl").read_text().splitlines()
+    ]
     assert [(c["population"], c["from_iteration"], c["to_iteration"]) for c in calls] == [
         (2, 0, 1),
         (1, 1, 2),
     ]
-    assert not (layout.run_dir("b", 1) / "calls.jsonl").exists()
-    assert "b/1 diverged: seed 1: non-finite" in experiments.status_text(table, layout)
+    assert not (layout.run_dir("a", 1) / "calls.jsonl").exists()
+    assert "a/1 diverged: seed 1: non-finite" in experiments.status_text(table, layout)

@@ -117,6 +117,13 @@ BAD_VALUES = [
     ("bench_population", ["--iterations", "0", "--json", "{file}"], "--iterations must be"),
     ("experiments", ["--population", "0", "--pack", "{out}"], "--population must be >= 1"),
     ("experiments", ["--root", "{out}", "--steps", "0"], "--steps must be >= 1"),
+    ("experiments", ["--root", "{out}", "--seeds", "a,b"], "--seeds must be comma-separated"),
+    ("experiments", ["--root", "{out}", "--steps", "2048"], "is 0 of its 1 iterations"),
+    ("experiments", ["--root", "{out}", "--override", "train.total_steps=5"], "set by the table"),
+    ("experiments", ["--root", "{out}", "--override", "env.reward=eq3"], "would replace cell"),
+    ("experiments", ["--root", "{out}", "--only", "nowhere"], "--only nowhere: "),
+    ("experiments", ["--root", "{out}", "--unpack", "{file}"], "x.json: no such file"),
+    ("experiments", ["--root", "{out}", "--unpack", str(ROOT / "README.md")], "not a part of"),
 ]
 
 

@@ -399,8 +399,11 @@ class _Population:
                 stopped_early = True
                 break
             if self.phase.number == 1 and trainer._phase1_done(cfg, self._member_counters(0)):
-                # a new phase compiles: stop first if that would overrun the budget
-                if self._out_of_time(max_minutes, iter_times, extra_s=iter_times[0]):
+                # a new phase compiles: stop first if that would overrun the budget (the
+                # first iteration of this call, a compile too, is the guess; a call resumed
+                # at the switch has timed none, and its budget is whole)
+                compile_s = iter_times[0] if iter_times else 0.0
+                if self._out_of_time(max_minutes, iter_times, extra_s=compile_s):
                     stopped_early = True
                     break
                 self._switch_to_phase2()

@@ -585,6 +585,25 @@ def test_resume_skips_finished_and_continues_cut_run_exactly(tiny, tmp_path):
         experiments.run_state(bigger, fresh, bigger.cell("a"), 0)
 
 
+def test_a_population_resumed_at_the_phase_switch(tiny, tmp_path):
+    """A call that stops exactly at the end of phase 1 (a GPU call's budget can end there);
+    the next call switches to phase 2 before it has timed any iteration, and ends where
+    one uninterrupted call ended, bit for bit (phase 2 starts from fresh envs either way)."""
+    table, whole = tiny["table"], tiny["layout"]
+    cfgs = [experiments.cell_config(table, table.cell("a"), s) for s in table.seeds]
+    dirs = [tmp_path / str(s) for s in table.seeds]
+    population.train_population(cfgs, dirs, max_iterations=2, log_fn=None)
+    assert {checkpoint.load_checkpoint(d).counters["phase"] for d in dirs} == {1}
+    lines: list[str] = []
+    population.train_population(cfgs, dirs, resume=True, max_minutes=8, log_fn=lines.append)
+    assert any(line.startswith("phase 2 (moving ball) from env step 64") for line in lines)
+    for seed, d in zip(table.seeds, dirs, strict=True):
+        got = checkpoint.load_checkpoint(d).training_state
+        want = checkpoint.load_checkpoint(whole.run_dir("a", seed)).training_state
+        for x, y in zip(jax.tree.leaves(got), jax.tree.leaves(want), strict=True):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
 def test_population_refuses_what_it_cannot_run():
     cfg = test_train_teacher.tiny_config()
     with pytest.raises(teacher.ConfigError, match="distinct"):

@@ -27,7 +27,7 @@ import jax
 import numpy as np
 
 from pentapede import cli
-from teacher import config, experiments, population
+from teacher import config, experiment_table, experiments, population
 
 PROG = "bench_population.py"
 
@@ -37,8 +37,8 @@ REPO = Path(__file__).resolve().parents[1]
 def base_config(args) -> config.Config:
     if args.preset:
         return config.make_config(args.preset, args.overrides)
-    table = experiments.load_table(args.cells)
-    cfg = experiments.cell_config(table, table.cell(args.cell), 0)
+    table = experiment_table.load_table(args.cells)
+    cfg = experiment_table.cell_config(table, table.cell(args.cell), 0)
     return config.apply_overrides(cfg, args.overrides)
 
 
@@ -116,7 +116,7 @@ def main(argv=None) -> int:
     try:
         base = base_config(args)
         cfgs = {n: row_config(base, n, args.iterations) for n, _ in grid}
-    except (config.ConfigError, experiments.ExperimentError, ValueError) as e:
+    except (config.ConfigError, experiment_table.ExperimentError, ValueError) as e:
         return cli.refuse(PROG, e)
     doc = {
         "jax": jax.__version__,

@@ -100,13 +100,15 @@ def parse(argv):
             seeds = [int(s) for s in args.seeds.split(",")]
         except ValueError:
             ap.error(f"--seeds must be comma-separated integers, e.g. 0,1; got {args.seeds!r}")
-    from teacher import experiments
+    from teacher import experiment_pack, experiment_table
 
     try:
         if args.unpack:
-            args.unpack = experiments.check_pack_parts(args.unpack)
-        table = experiments.load_table(args.cells, args.steps, seeds, args.episodes, args.override)
-    except experiments.ExperimentError as e:
+            args.unpack = experiment_pack.check_pack_parts(args.unpack)
+        table = experiment_table.load_table(
+            args.cells, args.steps, seeds, args.episodes, args.override
+        )
+    except experiment_table.ExperimentError as e:
         ap.error(str(e))
     names = [c.name for c in table.cells]
     for name in args.only or ():
@@ -119,12 +121,12 @@ def parse(argv):
 
 def main(argv=None) -> int:
     args = parse(argv)
-    from teacher import experiment_report, experiments
+    from teacher import experiment_pack, experiment_report, experiment_table, experiments
 
     table, layout = args.table, experiments.Layout.under(args.root)
     try:
         if args.unpack:
-            experiments.unpack(args.unpack, layout)
+            experiment_pack.unpack(args.unpack, layout)
             print(experiments.status_text(table, layout))
             return 0
         if args.status:
@@ -141,7 +143,7 @@ def main(argv=None) -> int:
 
             def pack():
                 experiment_report.write_report(table, layout)
-                experiments.pack(table, layout, args.pack, args.pack_mb)
+                experiment_pack.pack(table, layout, args.pack, args.pack_mb)
 
             experiments.run_table(
                 table,
@@ -155,9 +157,9 @@ def main(argv=None) -> int:
         for path in experiment_report.write_report(table, layout):
             print(f"wrote {path}")
         if args.pack and not args.report:
-            experiments.pack(table, layout, args.pack, args.pack_mb)
+            experiment_pack.pack(table, layout, args.pack, args.pack_mb)
         print(experiments.status_text(table, layout))
-    except experiments.ExperimentError as e:
+    except experiment_table.ExperimentError as e:
         return cli.refuse(PROG, e, cli.FAILED)
     return 0
 

@@ -15,17 +15,15 @@ from typing import Any
 import numpy as np
 
 from teacher import stats
-from teacher.experiments import (
+from teacher.experiment_table import (
     ALPHA,
     METRICS,
     Hypothesis,
-    Layout,
     Table,
     cell_config,
     env_steps_per_run,
-    read_json,
-    table_states,
 )
+from teacher.experiments import Layout, read_json, table_states
 
 # (column title, digits) of each table metric
 COLUMNS = {

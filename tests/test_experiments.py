@@ -25,7 +25,16 @@ import scipy.stats
 import test_train_teacher
 
 import teacher
-from teacher import checkpoint, experiment_report, experiments, population, stats, trainer
+from teacher import (
+    checkpoint,
+    experiment_pack,
+    experiment_report,
+    experiment_table,
+    experiments,
+    population,
+    stats,
+    trainer,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 CELLS = REPO / "experiments" / "cells.toml"
@@ -37,18 +46,18 @@ TINY = [
 
 
 def test_cells_resolve_to_valid_configs():
-    table = experiments.load_table(CELLS)
+    table = experiment_table.load_table(CELLS)
     assert table.seeds == (0, 1, 2) and table.eval_seed == 1000 and table.eval_episodes == 256
     assert len(table.cells) == 9
     steps = set()
     for cell in table.cells:
-        cfg = experiments.check_cell(table, cell)  # builds the env of both phases
+        cfg = experiment_table.check_cell(table, cell)  # builds the env of both phases
         batch = cfg.train.num_envs * cfg.train.horizon
         assert cfg.train.total_steps == table.total_steps and cfg.train.eval_every == 0
         assert (
             cfg.train.phase1_steps % batch == 0 and 0 < cfg.train.phase1_steps < table.total_steps
         )
-        steps.add(experiments.env_steps_per_run(table, cell))
+        steps.add(experiment_table.env_steps_per_run(table, cell))
         env = cfg.env
         assert env.get("fixed_camera", False) == cell.name.endswith("fixed"), cell.name
         if cell.name.startswith(("open", "trees")):  # the report's cells: only falls end
@@ -77,14 +86,15 @@ def test_cells_resolve_to_valid_configs():
     for h in hyps.values():
         if h.metric == "return":  # returns only within one reward
             a, b = (
-                experiments.cell_config(table, table.cell(n), 0).env for n in (h.cell, h.versus)
+                experiment_table.cell_config(table, table.cell(n), 0).env
+                for n in (h.cell, h.versus)
             )
             assert (a["reward"], a.get("s_dir")) == (b["reward"], b.get("s_dir")), h.name
 
 
 def test_bad_cells_refused(tmp_path):
     good = CELLS.read_text()
-    experiments.load_table(CELLS)
+    experiment_table.load_table(CELLS)
     table_overrides = '"train.eval_every=0",'
     for bad, match in [
         (
@@ -138,15 +148,17 @@ def test_bad_cells_refused(tmp_path):
         assert bad != good, match
         path = tmp_path / "cells.toml"
         path.write_text(bad)
-        with pytest.raises(experiments.ExperimentError, match=re.escape(match)):
-            experiments.load_table(path)
+        with pytest.raises(experiment_table.ExperimentError, match=re.escape(match)):
+            experiment_table.load_table(path)
     # a budget whose phase 1 rounds to no iteration (8192 x 24 steps each)
-    with pytest.raises(experiments.ExperimentError, match="is 0 of its 1 iterations"):
-        experiments.load_table(CELLS, total_steps=2048)
-    with pytest.raises(experiments.ExperimentError, match="--override train.seed=3: train.seed"):
-        experiments.load_table(CELLS, overrides=["train.seed=3"])
+    with pytest.raises(experiment_table.ExperimentError, match="is 0 of its 1 iterations"):
+        experiment_table.load_table(CELLS, total_steps=2048)
+    with pytest.raises(
+        experiment_table.ExperimentError, match="--override train.seed=3: train.seed"
+    ):
+        experiment_table.load_table(CELLS, overrides=["train.seed=3"])
     extra = ["train.checkpoint_every=1"]  # an override of the table's own override is fine
-    assert experiments.load_table(CELLS, overrides=extra).overrides[-1] == extra[0]
+    assert experiment_table.load_table(CELLS, overrides=extra).overrides[-1] == extra[0]
 
 
 def test_interval_maths_on_known_numbers():
@@ -218,7 +230,7 @@ def test_interval_maths_on_known_numbers():
     assert stats.holm([0.01, None]) == pytest.approx([0.02, 1.0])
     assert stats.holm([0.6, 0.5]) == pytest.approx([1.0, 1.0])
     # the verdicts: "at least 20 % lower" on xy_distance, a family of one
-    h = experiments.Hypothesis("h", "", "a", "b", "xy_distance", "lower", 0.2)
+    h = experiment_table.Hypothesis("h", "", "a", "b", "xy_distance", "lower", 0.2)
     near = [1.0, 1.02, 0.98]
     assert experiment_report.decide(h, [0.50, 0.52, 0.48], near)["verdict"] == (
         "supported"  # 0.5 - 0.8 x 1.0 = -0.3, well below 0
@@ -235,7 +247,7 @@ def test_interval_maths_on_known_numbers():
     refused = experiment_report.decide(h, [0.5, None, 0.48], near)
     assert refused["verdict"] == "refused" and refused["p"] is None
     assert experiment_report.decide(h, [0.5, 0.5, 0.5], [1.0, 1.0, 1.0])["verdict"] == "no spread"
-    eq = experiments.Hypothesis("eq", "", "a", "b", "return", "equal", 0.1)
+    eq = experiment_table.Hypothesis("eq", "", "a", "b", "return", "equal", 0.1)
     assert experiment_report.decide(eq, x, y)["verdict"] == "equivalent"
     assert experiment_report.decide(eq, [150.0, 250.0, 200.0], y)["verdict"] == (
         "not shown equivalent"
@@ -353,7 +365,7 @@ margin = 0.5
 def tiny(tmp_path_factory):
     """The whole tiny table in one call (populations of 2), and its docs."""
     root = tmp_path_factory.mktemp("tiny")
-    table = experiments.load_table(write_tiny_cells(root / "cells.toml"))
+    table = experiment_table.load_table(write_tiny_cells(root / "cells.toml"))
     layout = experiments.Layout.under(root / "whole")
     logs: list[str] = []
     states = experiments.run_table(table, layout, population_size=2, log_fn=logs.append)
@@ -378,12 +390,12 @@ def test_tiny_table_end_to_end(tiny, capsys):
         assert [r["seed"] for r in cell["runs"]] == [0, 1]
         assert cell["n"] == 2 and cell["t"] == pytest.approx(12.706204736174694)  # 1 df
         for r in cell["runs"]:
-            assert set(experiments.METRICS) <= set(r["metrics"])
+            assert set(experiment_table.METRICS) <= set(r["metrics"])
             assert r["metrics"]["episodes"] == 2 and r["metrics"]["seed"] == 1000
             assert r["run"]["env_steps"] == 128 and r["run"]["calls"][0]["population"] == 2
             # the run's wall time is its calls' (one here), not the last logged time_s
             assert r["run"]["wall_s"] == r["run"]["calls"][0]["wall_s"]
-        for m in experiments.METRICS:
+        for m in experiment_table.METRICS:
             s = cell["summary"][m]
             assert s["n"] == 2 and s["estimate"] == pytest.approx(np.mean(s["values"]))
     # each hypothesis against scipy on the shipped values, then Holm over the 3 of them
@@ -391,7 +403,7 @@ def test_tiny_table_end_to_end(tiny, capsys):
     values = {
         (c["name"], m): [r["metrics"][m] for r in c["runs"]]
         for c in doc["cells"]
-        for m in experiments.METRICS
+        for m in experiment_table.METRICS
     }
     raw = []
     for name, metric in [("a-vs-b", "in_view"), ("a-closer", "xy_distance")]:
@@ -509,7 +521,7 @@ def test_population_member_equals_alone(tiny, tmp_path):
     cell = table.cell("a")
     alone = {}
     for seed in table.seeds:
-        cfg = experiments.cell_config(table, cell, seed)
+        cfg = experiment_table.cell_config(table, cell, seed)
         alone[seed] = trainer.train(cfg, tmp_path / str(seed), log_fn=None)
     for seed in table.seeds:
         run = layout.run_dir("a", seed)
@@ -558,9 +570,9 @@ def test_resume_skips_finished_and_continues_cut_run_exactly(tiny, tmp_path):
         shipped_a
     )
     # the next call runs on a fresh machine: only the pack carries over
-    parts = experiments.pack(table, cut, tmp_path / "out", log_fn=None)
+    parts = experiment_pack.pack(table, cut, tmp_path / "out", log_fn=None)
     fresh = experiments.Layout.under(tmp_path / "fresh")
-    experiments.unpack(parts, fresh, log_fn=None)
+    experiment_pack.unpack(parts, fresh, log_fn=None)
     assert "training 1/4" in experiments.status_text(table, fresh)
     experiments.run_table(table, fresh, population_size=2, log_fn=None)
     for seed in table.seeds:  # b: the whole training state, its evaluation and its log
@@ -570,7 +582,9 @@ def test_resume_skips_finished_and_continues_cut_run_exactly(tiny, tmp_path):
             np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
         got = json.loads((fresh.ship_dir("b", seed) / "eval.json").read_text())
         want = json.loads((whole.ship_dir("b", seed) / "eval.json").read_text())
-        assert {m: got[m] for m in experiments.METRICS} == {m: want[m] for m in experiments.METRICS}
+        assert {m: got[m] for m in experiment_table.METRICS} == {
+            m: want[m] for m in experiment_table.METRICS
+        }
         log, ref = (
             [
                 json.loads(x)["loss/total"]
@@ -580,8 +594,8 @@ def test_resume_skips_finished_and_continues_cut_run_exactly(tiny, tmp_path):
         )
         assert log == ref
     # a run folder that another budget made is refused, not silently retrained
-    bigger = experiments.load_table(tiny["root"] / "cells.toml", total_steps=256)
-    with pytest.raises(experiments.ExperimentError, match="another config"):
+    bigger = experiment_table.load_table(tiny["root"] / "cells.toml", total_steps=256)
+    with pytest.raises(experiment_table.ExperimentError, match="another config"):
         experiments.run_state(bigger, fresh, bigger.cell("a"), 0)
 
 
@@ -590,7 +604,7 @@ def test_a_population_resumed_at_the_phase_switch(tiny, tmp_path):
     the next call switches to phase 2 before it has timed any iteration, and ends where
     one uninterrupted call ended, bit for bit (phase 2 starts from fresh envs either way)."""
     table, whole = tiny["table"], tiny["layout"]
-    cfgs = [experiments.cell_config(table, table.cell("a"), s) for s in table.seeds]
+    cfgs = [experiment_table.cell_config(table, table.cell("a"), s) for s in table.seeds]
     dirs = [tmp_path / str(s) for s in table.seeds]
     population.train_population(cfgs, dirs, max_iterations=2, log_fn=None)
     assert {checkpoint.load_checkpoint(d).counters["phase"] for d in dirs} == {1}
@@ -680,7 +694,7 @@ def test_the_script_refuses_bad_files_in_one_line(tiny, tmp_path, capsys):
     layout = _copy_layout(tiny, tmp_path / "root")
     argv = ["--cells", str(cells), "--root", str(tmp_path / "root")]
     assert cli.parse(argv).pack_mb == 55  # a pack plus the repo fit a device call's 64 MiB
-    parts = experiments.pack(tiny["table"], layout, tmp_path / "pack", log_fn=None)
+    parts = experiment_pack.pack(tiny["table"], layout, tmp_path / "pack", log_fn=None)
     shutil.rmtree(layout.ship_dir("a", 0))  # a/0 and a/1 now read as trained, from runs/
     shutil.rmtree(layout.ship_dir("a", 1))
     run = layout.run_dir("a", 0)

@@ -209,6 +209,7 @@ def test_fixed_camera_locks_the_arm(still_env):
     assert float(jnp.abs(a.data.qvel[:6]).max()) > 0.01
     np.testing.assert_array_equal(np.asarray(a.data.qpos[19:25]), np.asarray(env.home_targets[12:]))
     np.testing.assert_array_equal(np.asarray(a.data.qvel[18:24]), 0.0)
+
     # The camera is welded to the trunk: in the base frame its axis is where it was at the
     # start, looking straight ahead and about 7 deg down, however the base has moved.
     def base_axis(s):

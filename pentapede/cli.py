@@ -16,6 +16,7 @@ import platform
 import shutil
 import sys
 import tempfile
+import warnings
 from pathlib import Path
 
 from pentapede import xla_cpu
@@ -44,11 +45,14 @@ class Parser(argparse.ArgumentParser):
 
     ``need(ok, message)`` refuses a parsed value the same way, ``need_output`` an output
     path that cannot be written. Made before JAX starts, it sets XLA's fast CPU option
-    (``pentapede.xla_cpu``).
+    (``pentapede.xla_cpu``), and it keeps JAX's warning about a compilation-cache entry it
+    could not write (a full disk) off stderr: the cache only saves a later start's compile,
+    and the script's own writes report such a disk in their one line.
     """
 
     def __init__(self, description: str | None = None, **kwargs):
         xla_cpu.use_fast_cpu_flags()
+        warnings.filterwarnings("ignore", "Error writing persistent compilation cache entry")
         kwargs.setdefault("formatter_class", argparse.RawTextHelpFormatter)
         super().__init__(description=description, **kwargs)
 

@@ -41,7 +41,9 @@ CELLS = REPO / "experiments" / "cells.toml"
 TINY = [
     o
     for o in test_train_teacher.TINY
-    if not o.startswith(("train.total_steps", "train.phase1_steps"))
+    if not o.startswith(
+        ("train.total_steps", "train.phase1_steps", "train.eval_every", "train.eval_envs")
+    )
 ]
 
 

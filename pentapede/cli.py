@@ -47,12 +47,14 @@ class Parser(argparse.ArgumentParser):
     path that cannot be written. Made before JAX starts, it sets XLA's fast CPU option
     (``pentapede.xla_cpu``), and it keeps JAX's warning about a compilation-cache entry it
     could not write (a full disk) off stderr: the cache only saves a later start's compile,
-    and the script's own writes report such a disk in their one line.
+    and the script's own writes report such a disk in their one line (JAX then compiles anew).
     """
 
     def __init__(self, description: str | None = None, **kwargs):
         xla_cpu.use_fast_cpu_flags()
-        warnings.filterwarnings("ignore", "Error writing persistent compilation cache entry")
+        warnings.filterwarnings(
+            "ignore", "Error (reading|writing) persistent compilation cache entry"
+        )
         kwargs.setdefault("formatter_class", argparse.RawTextHelpFormatter)
         super().__init__(description=description, **kwargs)
 

@@ -38,11 +38,19 @@ from teacher import (
 
 REPO = Path(__file__).resolve().parents[1]
 CELLS = REPO / "experiments" / "cells.toml"
+# The training tests' tiny config less what the table sets (budget, evaluations) and their
+# 1 s episodes (the cells' evaluations need episodes past 5 s for xy_distance).
 TINY = [
     o
     for o in test_train_teacher.TINY
     if not o.startswith(
-        ("train.total_steps", "train.phase1_steps", "train.eval_every", "train.eval_envs")
+        (
+            "train.total_steps",
+            "train.phase1_steps",
+            "train.eval_every",
+            "train.eval_envs",
+            "env.episode_seconds",
+        )
     )
 ]
 

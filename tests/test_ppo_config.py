@@ -1,5 +1,6 @@
 """Config presets, dotted overrides with type coercion, JSON round trip."""
 
+import dataclasses
 import json
 
 import pytest
@@ -79,7 +80,8 @@ def test_teacher_preset_is_teacher_v2():
     assert env.tree_contact_ends_episode and env.arm_hit_ends_episode
     assert all(getattr(env, name) > 0 for name in PENALTY_SCALES)
     assert env.reward == "eq2" and env.obstacles and env.moving_ball
-    assert cfg.ppo == config.fast_config().ppo
+    # fast's PPO settings with a floor on the action std (issue 19)
+    assert cfg.ppo == dataclasses.replace(config.fast_config().ppo, min_log_std=-2.5)
     # Phase 1: the still ball without the penalties, the terminations kept.
     phase1 = make_config(**phase_env_overrides(cfg, 1))
     assert not phase1.moving_ball and phase1.tree_contact_ends_episode

@@ -86,11 +86,16 @@ def test_frames_identical_under_jit_and_vmap(env, ref_model, camera, batch):
     batched = np.asarray(jax.jit(camera.render_batch)(stacked))
     chunked = np.asarray(jax.jit(lambda p: camera.render_batch(p, chunk=3))(stacked))
     assert vmapped.shape == (batch, SIZE, SIZE, 3) and vmapped.dtype == np.uint8
+    seg = np.asarray(jax.jit(jax.vmap(camera.segment))(stacked))
+    single_seg = jax.jit(camera.segment)
     for i, pose_i in enumerate(poses):
-        np.testing.assert_array_equal(np.asarray(single(pose_i)), vmapped[i])
+        # The ray hits are the same; the shading of a lone frame is another XLA program, whose
+        # float32 rounding moved 2 of 12,288 channel values by one level in CI (not here).
+        np.testing.assert_array_equal(np.asarray(single_seg(pose_i)), seg[i])
+        diff = np.abs(np.asarray(single(pose_i)).astype(int) - vmapped[i])
+        assert diff.max() <= 1 and (diff > 0).mean() < 1e-3, (diff.max(), (diff > 0).sum())
     np.testing.assert_array_equal(batched, vmapped)
     np.testing.assert_array_equal(chunked, vmapped)
-    seg = np.asarray(jax.jit(jax.vmap(camera.segment))(stacked))
     np.testing.assert_array_equal(np.asarray(jax.jit(camera.segment_batch)(stacked)), seg)
 
 

@@ -299,8 +299,12 @@ def test_closed_loop_evaluation(distilled, renderer):
         evaluation.evaluate(env, actor, 2, seed=5, observer=actor)
     # 6 episodes: the batch of tests/test_evaluation.py's loop path, so its compiled step.
     metrics = evaluation.evaluate(env, actor, 6, seed=5, jittable=False, observer=actor)
-    for key in ("return", "in_view", "xy_distance", "direction_error", "fall_rate"):
+    for key in ("return", "in_view", "direction_error", "fall_rate", "settled_share"):
         assert np.isfinite(metrics[key])
+    # xy_distance is defined by the episodes that lasted 5 s (an untrained student may have none)
+    assert (metrics["xy_distance"] is None) == (metrics["settled_share"] == 0)
+    if metrics["xy_distance"] is not None:
+        assert np.isfinite(metrics["xy_distance"])
     assert 0.0 <= metrics["ball_alpha_accuracy"] <= 1.0
     # ball_position_rmse by hand: |predicted - true ball - base| on visible, alive steps.
     pred, truth, alive = (np.stack(x) for x in zip(*seen, strict=True))

@@ -196,8 +196,8 @@ def test_checkpoint_round_trip(tmp_path):
     np.testing.assert_allclose(action, want_action, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(ball, want_ball, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(
-        student.predict_ball(inputs["image"], inputs["state"]), want_ball, atol=1e-6
-    )
+        student.predict_ball(inputs["image"], inputs["state"]), want_ball, rtol=1e-5, atol=1e-6
+    )  # its own compiled program: float32 rounding of a few ulp (1.5e-6 at 3.7 seen in CI)
     assert student.env_overrides == {"obstacles": False}
 
 

@@ -119,7 +119,7 @@ def _make_eval_fn(cfg: config_lib.Config, spec: ppo.EnvSpec, env: Any, mesh) -> 
 def eval_metrics(sums: dict) -> dict[str, float]:
     """eval/<name> of pentapede.evaluation.summarize; a None figure (xy_distance when no
     episode lasted 5 s) is left out."""
-    summary = evaluation.summarize(jax.device_get(sums))
+    summary = evaluation.summarize(distributed.to_host(sums))  # a gather across processes
     return {f"eval/{k}": float(v) for k, v in summary.items() if v is not None}
 
 

@@ -184,8 +184,9 @@ def test_two_device_data_parallel(tmp_path):
 
 
 def test_smoke_preset_improves(tmp_path):
-    """The real script, smoke preset: the mean per-step reward of the last 8 iterations
-    beats the first 8 by 10% (each mean over 16k env steps)."""
+    """The real script, smoke preset: the mean per-step reward of the last 16 iterations
+    beats the first 8 by 10% (means over 33k and 16k env steps; measured +20 % and +70 % on
+    seeds 0 and 1)."""
     out = tmp_path / "smoke"
     proc = subprocess.run(
         [sys.executable, str(REPO / "scripts" / "train_teacher.py"), "--preset", "smoke", "--out",
@@ -199,7 +200,7 @@ def test_smoke_preset_improves(tmp_path):
     assert len(records) == 40
     # Per-step reward (episode means are censored early on: only short episodes end).
     first = np.mean([r["train/reward"] for r in records[:8]])
-    last = np.mean([r["train/reward"] for r in records[-8:]])
+    last = np.mean([r["train/reward"] for r in records[-16:]])
     print(f"smoke: reward/step first {first:.4f} last {last:.4f}")
     assert last > 1.1 * first, (first, last)
 

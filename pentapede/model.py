@@ -69,9 +69,14 @@ HOME_KEY = "home"
 PITCH_CTRL_LIMIT = math.pi / 2 + 0.8  # rad
 
 
+def qpos_indices(m: mujoco.MjModel, joints=JOINTS) -> np.ndarray:
+    """The qpos addresses (``jnt_qposadr``) of the named 1-DoF joints, in the order given."""
+    return np.array([m.jnt_qposadr[m.joint(j).id] for j in joints], np.int64)
+
+
 def home_targets(m: mujoco.MjModel) -> np.ndarray:
     """The 18 joint targets of the `home` stand, rad (the joint part of its qpos)."""
-    return np.array(m.keyframe(HOME_KEY).qpos[7:25])
+    return np.array(m.keyframe(HOME_KEY).qpos[qpos_indices(m)])
 
 
 def load_model(obstacles: bool = True) -> mujoco.MjModel:

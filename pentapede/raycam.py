@@ -57,6 +57,8 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from pentapede.camera_setup import render_model
+
 HAND_CAMERA = "hand_camera"
 SKY = -1  # segment() value where no geom is hit
 PLANE_BACK_ALPHA = 0.3  # MuJoCo draws a plane seen from behind with 0.3 x its alpha
@@ -965,18 +967,14 @@ class RayRenderer:
 
     ``render(state)`` -> numpy uint8 [B, H, W, 3] for a batched ``State`` or ``mjx.Data``
     ([H, W, 3] for one env's), drawn on the device by a :class:`RayCamera` of the model as
-    the GL renderer sets it up (its clip planes: ``raycheck.reference_model``); ``camera``
+    the GL renderer sets it up (``camera_setup.render_model``: its clip planes); ``camera``
     is that RayCamera, for use inside jitted code. ``close`` has nothing to free.
     """
 
     def __init__(self, env, width: int = 64, height: int = 64, camera: str = HAND_CAMERA):
-        from pentapede import raycheck
-
         model = getattr(env, "mj_model", env)
         self.width, self.height = width, height
-        self.camera = RayCamera(
-            raycheck.reference_model(model, height, width), height, width, camera
-        )
+        self.camera = RayCamera(render_model(model, width, height), height, width, camera)
         self._batch = jax.jit(self.camera.render_batch)
         self._single = jax.jit(self.camera.render)
 

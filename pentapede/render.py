@@ -31,24 +31,20 @@ from multiprocessing import shared_memory
 import mujoco  # the backend was chosen by pentapede.gl, imported first by pentapede/__init__
 import numpy as np
 
-NEAR_M, FAR_M = 0.01, 100.0  # clip planes, m
+_WORKER_RUN_NAME = "__pentapede_render_worker__"
+if __name__ == _WORKER_RUN_NAME:  # a worker runs this file alone: the package stays unloaded
+    _setup = runpy.run_path(os.path.join(os.path.dirname(__file__), "camera_setup.py"))
+    FLAGS_OFF, render_model = _setup["FLAGS_OFF"], _setup["render_model"]
+else:
+    from pentapede.camera_setup import FLAGS_OFF, render_model
+
 MAX_BUFFER_PX = 2048  # the tiled offscreen buffer's largest side, px
 DEFAULT_TILES = 1024  # frames per readback by default (32 x 32 tiles at 64x64)
 # The workers' shared frames at most: /dev/shm is 64 MB in a default Docker container.
 SHARED_BYTES = 32 * 2**20
 
 HAND_CAMERA = "hand_camera"
-_WORKER_RUN_NAME = "__pentapede_render_worker__"
 TRACK_CAMERA = "track"
-
-# Render flags that cost much and add nothing to a 64x64 student image.
-_FLAGS_OFF = (
-    mujoco.mjtRndFlag.mjRND_SHADOW,
-    mujoco.mjtRndFlag.mjRND_REFLECTION,
-    mujoco.mjtRndFlag.mjRND_SKYBOX,
-    mujoco.mjtRndFlag.mjRND_FOG,
-    mujoco.mjtRndFlag.mjRND_HAZE,
-)
 
 # Camera / light modes whose pose needs the subtree centres of mass (mj_comPos).
 _COM_MODES = (
@@ -115,7 +111,7 @@ class _FrameMaker:
         self.cols = max(1, min(tiles, MAX_BUFFER_PX // width))
         self.rows = max(1, min(-(-tiles // self.cols), MAX_BUFFER_PX // height))
         buffer_w, buffer_h = self.cols * width, self.rows * height
-        model = _render_model(model, buffer_w, buffer_h)
+        model = render_model(model, buffer_w, buffer_h)
         self.model = model
         self.data = mujoco.MjData(model)
         cam_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
@@ -129,7 +125,7 @@ class _FrameMaker:
         self.needs_com = any(int(m) in (int(c) for c in _COM_MODES) for m in modes)
         self.option = mujoco.MjvOption()
         self.scene = mujoco.MjvScene(model, maxgeom=max(1000, 2 * model.ngeom))
-        for flag in _FLAGS_OFF:
+        for flag in FLAGS_OFF:
             self.scene.flags[flag] = False
         self._gl = self.context = None
         try:
@@ -229,20 +225,6 @@ def _gl_renderer_name() -> str:
         return GL.glGetString(GL.GL_RENDERER).decode(errors="replace")
     except Exception as err:  # PyOpenGL missing or no current context: say so, do not fail
         return f"unknown ({type(err).__name__})"
-
-
-def _render_model(model: mujoco.MjModel, width: int, height: int) -> mujoco.MjModel:
-    """A copy of ``model`` set up for cheap offscreen frames of at least ``width x height``."""
-    model = pickle.loads(pickle.dumps(model))
-    model.vis.quality.offsamples = 0  # no multisampling
-    # MuJoCo scales the clip planes by the model's extent, which far-parked mocap bodies
-    # inflate; an arm's-length near plane would then cut a tree right in front of the lens.
-    extent = max(model.stat.extent, 1e-6)
-    model.vis.map.znear = NEAR_M / extent
-    model.vis.map.zfar = FAR_M / extent
-    model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
-    model.vis.global_.offheight = max(model.vis.global_.offheight, height)
-    return model
 
 
 class _SharedFrames:

@@ -40,10 +40,10 @@ def main(argv=None) -> int:
     import numpy as np
 
     import pentapede
-    from pentapede import gl, raycam, raycheck
+    from pentapede import camera_setup, gl, raycam, raycheck
 
     env = pentapede.make_env(obstacles=True, occlusion=True)
-    ref_model = raycheck.reference_model(env.mj_model, args.size, args.size)
+    ref_model = camera_setup.render_model(env.mj_model, args.size, args.size)
     camera = raycam.RayCamera(ref_model, args.size, args.size)
     states = raycheck.random_states(env.mj_model, np.random.default_rng(args.seed), args.states)
     start = time.perf_counter()
@@ -70,6 +70,11 @@ def main(argv=None) -> int:
             "ball_counts": result["ball_counts"],
             "agreement": result["agreement"].tolist(),
             "colour_diff": result["colour_diff"].tolist(),
+            "ball": result["ball"],
+            **{
+                k: result[k].tolist()
+                for k in ("ball_pixels", "gl_ball_pixels", "ball_distance", "alpha")
+            },
         }
         with open(args.json, "w") as f:
             json.dump(out, f, indent=1)

@@ -34,7 +34,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -46,7 +45,6 @@ REFERENCE = "reference.json"
 CHECKED = ("return", "in_view")  # the figures a reference holds a policy to
 SIGMAS = 3.0  # tolerance: this many standard deviations of the reference's episode mean
 FLOORS = {"return": 0.01, "in_view": 0.01}  # least tolerance: 1% of the return, 0.01 in view
-ROOT = Path(__file__).resolve().parents[1]
 
 TASK_KEYS = ("return", "in_view", "xy_distance", "direction_error")
 SAFETY_KEYS = ("fall_rate", "tree_collision_rate", "arm_hit_rate", "arm_hits_per_episode")
@@ -171,6 +169,7 @@ def run(loaded: tuple, episodes: int, seed: int, overrides: dict, workers=0, log
         seed=seed,
         env=dict(policy.env_overrides, **overrides),
         wall_seconds=time.perf_counter() - t0,
+        provenance=provenance_of(loaded, metrics),
     )
     for key in keys:
         value = metrics[key]
@@ -210,11 +209,22 @@ def _evaluate_student(student, env, episodes, seed, workers, policy_dir, log_fn)
 
 def checkpoint_sha256(policy_dir) -> str:
     """sha256 of the file that holds the policy's params (student.msgpack or checkpoint.msgpack)."""
-    from student import dataset
+    from pentapede import provenance
     from student import policy as student_policy
 
     name = "student.msgpack" if student_policy.is_student_dir(policy_dir) else "checkpoint.msgpack"
-    return dataset.sha256_file(Path(policy_dir) / name)
+    return provenance.sha256_file(Path(policy_dir) / name)
+
+
+def provenance_of(loaded: tuple, metrics: dict) -> dict:
+    """What an evaluation of a `load`-ed policy was measured on (``pentapede.provenance``): a
+    student's renderer and picture labels from its metrics (``ClosedLoopStudent.summary``)."""
+    from pentapede import provenance
+
+    policy_dir, kind, _, env = loaded
+    renderer = metrics.pop("renderer", None)
+    labels = metrics.pop("labels", None)
+    return provenance.describe(env.mj_model, checkpoint_sha256(policy_dir), renderer, labels)
 
 
 def tolerances(spread: dict, episodes: int) -> dict:
@@ -236,6 +246,8 @@ def write_reference(policy_dir, metrics: dict, spread: dict, episodes: int, argv
     reference = {
         "policy": metrics["policy"],
         "checkpoint_sha256": checkpoint_sha256(policy_dir),
+        "model_hash": metrics["provenance"]["model_hash"],
+        "provenance": metrics["provenance"],
         "episodes": episodes,
         "seed": metrics["seed"],
         "workers": metrics.get("workers"),
@@ -258,7 +270,6 @@ def write_reference(policy_dir, metrics: dict, spread: dict, episodes: int, argv
             for k in ("xy_distance", "fall_rate", "tree_collision_rate", "episode_length")
         },
         "command": "python scripts/evaluate.py " + " ".join(argv),
-        "commit": _commit(),
         "machine": f"{cli.cpu_name()} ({os.cpu_count()} cores), {jax.devices()[0].device_kind}, "
         f"jax {jax.__version__}",
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
@@ -281,23 +292,6 @@ def _given_env(argv: list[str]) -> dict:
         elif taking:
             items.append(arg)
     return parse_overrides(items)
-
-
-CODE = ("pentapede", "teacher", "student", "scripts", "assets")  # what a figure depends on
-
-
-def _commit() -> str:
-    """The code's git commit (with ``-dirty`` if the code has changes; data/ does not count),
-    or ``unknown``."""
-    git = ["git", "-C", str(ROOT)]
-    try:
-        head = subprocess.run([*git, "rev-parse", "HEAD"], capture_output=True, text=True)
-        status = [*git, "status", "--porcelain", "--untracked-files=no", "--", *CODE]
-        dirty = subprocess.run(status, capture_output=True, text=True).stdout.strip()
-        head = head.stdout.strip()
-    except OSError:
-        return "unknown"
-    return (head + ("-dirty" if dirty else "")) or "unknown"
 
 
 def compare(reference: dict, metrics: dict) -> list[str]:
@@ -330,13 +324,25 @@ def read_reference(policy_dir) -> dict:
 
 def check_reference(policy_dir, workers: int = 0, log_fn=say) -> int:
     """Re-evaluate ``policy_dir`` as its reference.json says (its render workers too); 0 if
-    within tolerance, else 1 with one line that says what fell."""
+    within tolerance, else 1 with one line that says what fell. A reference recorded on
+    another robot model (its model hash) is refused before anything runs."""
+    from pentapede import provenance
+
     try:
         reference = read_reference(policy_dir)
         overrides = reference["env_overrides"]
         loaded = load(policy_dir, overrides)
     except (ValueError, KeyError, RuntimeError) as e:  # JSONDecodeError is a ValueError
         return cli.refuse(PROG, e, cli.FAILED)
+    now = provenance.model_hash(loaded[3].mj_model)
+    if reference.get("model_hash") != now:
+        return cli.refuse(
+            PROG,
+            f"{Path(policy_dir) / REFERENCE} was recorded on another robot model (model hash "
+            f"{str(reference.get('model_hash'))[:12]}..., now {now[:12]}...); record it again: "
+            f"{reference['command']}",
+            cli.FAILED,
+        )
     workers = reference.get("workers") or workers  # the reference's: pixels depend on it
     metrics = run(loaded, reference["episodes"], reference["seed"], overrides, workers, log_fn)
     problems = compare(reference, metrics)

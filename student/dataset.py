@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pentapede.provenance import sha256_file
 from teacher.checkpoint import atomic_write
 
 FORMAT_VERSION = 1
@@ -42,15 +43,6 @@ class DatasetError(RuntimeError):
 
 def shard_name(index: int) -> str:
     return f"shard_{index:05d}.npz"
-
-
-def sha256_file(path: str | Path, chunk: int = 1 << 20) -> str:
-    """Hex sha256 of a file's bytes."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        while block := f.read(chunk):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def write_shard(path: str | Path, arrays: dict[str, np.ndarray]) -> str:

@@ -16,7 +16,7 @@ import pytest
 
 import pentapede
 from pentapede import model as pmodel
-from pentapede import raycam, raycheck, render
+from pentapede import camera_setup, raycam, raycheck, render
 from pentapede.env import BALL_SIZE, PRIVILEGED_SIZE
 from student import ball_labels, training
 
@@ -27,7 +27,7 @@ SIZE = 64
 def scenes():
     """(frames [N, 64, 64, 3] uint8, labels [N, 7], states [N, S], MjData copies)."""
     env = pentapede.make_env(obstacles=False)
-    m = raycheck.reference_model(env.mj_model, SIZE, SIZE)
+    m = camera_setup.render_model(env.mj_model, SIZE, SIZE)
     camera = raycam.RayCamera(m, SIZE, SIZE)
     render_fn = jax.jit(camera.render)
     rng = np.random.default_rng(3)

@@ -17,7 +17,7 @@ from mujoco import mjx
 
 import pentapede
 from pentapede import model as pmodel
-from pentapede import raycam, raycheck, render
+from pentapede import camera_setup, raycam, raycheck, render
 
 SIZE = 64
 
@@ -29,7 +29,7 @@ def env():
 
 @pytest.fixture(scope="module")
 def ref_model(env):
-    return raycheck.reference_model(env.mj_model, SIZE, SIZE)
+    return camera_setup.render_model(env.mj_model, SIZE, SIZE)
 
 
 @pytest.fixture(scope="module")

@@ -1,0 +1,78 @@
+"""What a measured figure was measured on: the code, the robot, the renderer, the policy.
+
+Every evaluation file (``scripts/evaluate.py``'s JSON, a policy's ``reference.json``)
+carries ``describe(...)``'s block:
+  commit             the code's git commit (``-dirty`` when the code has changes);
+  model_hash         sha256 of the compiled model (``model_hash``): the robot version;
+  renderer           what drew the policy's frames (None for a policy that sees no image);
+  checkpoint_sha256  sha256 of the file that holds the policy's parameters;
+  labels             what the figures' labels mean (``IN_VIEW`` and, for a student, its
+                     picture labels).
+A figure whose model hash is not the current model's was measured on another robot.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import subprocess
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+CODE = ("pentapede", "teacher", "student", "scripts", "assets")  # what a figure depends on
+
+# The env's in_view, the teacher's alpha (SPEC eq. 1): the one label a teacher's figures use.
+IN_VIEW = (
+    "eq. 1: the ball's centre within fov_deg / 2 of the hand camera's axis (a cone), and, "
+    "with occlusion on, no trunk within r_tree + r_ball of the camera-ball line"
+)
+
+
+def commit() -> str:
+    """The code's git commit (with ``-dirty`` if the code has changes; data/ does not count),
+    or ``unknown``."""
+    git = ["git", "-C", str(ROOT)]
+    try:
+        head = subprocess.run([*git, "rev-parse", "HEAD"], capture_output=True, text=True)
+        status = [*git, "status", "--porcelain", "--untracked-files=no", "--", *CODE]
+        dirty = subprocess.run(status, capture_output=True, text=True).stdout.strip()
+        head = head.stdout.strip()
+    except OSError:
+        return "unknown"
+    return (head + ("-dirty" if dirty else "")) or "unknown"
+
+
+def model_hash(mj_model: mujoco.MjModel) -> str:
+    """sha256 of a compiled model's binary form (``mj_saveModel``): every field the physics,
+    the contacts and the rendering read. The same for the same model file, compile options
+    and MuJoCo version, wherever the file lies; another robot, another hash."""
+    buffer = np.empty(mujoco.mj_sizeModel(mj_model), np.uint8)
+    mujoco.mj_saveModel(mj_model, None, buffer)
+    return hashlib.sha256(buffer.tobytes()).hexdigest()
+
+
+def sha256_file(path: str | Path, chunk: int = 1 << 20) -> str:
+    """Hex sha256 of a file's bytes."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def describe(
+    mj_model: mujoco.MjModel,
+    checkpoint_sha256: str,
+    renderer: str | None = None,
+    labels: dict | None = None,
+) -> dict:
+    """The provenance block of a figure measured on ``mj_model`` (see the module)."""
+    return {
+        "commit": commit(),
+        "model_hash": model_hash(mj_model),
+        "renderer": renderer,
+        "checkpoint_sha256": checkpoint_sha256,
+        "labels": {"in_view": IN_VIEW, **(labels or {})},
+    }

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from pentapede import cli
 
@@ -55,6 +56,13 @@ def parse_args(argv=None) -> argparse.Namespace:
         0 <= args.inset <= min(args.width, args.height),
         f"--inset must be in [0, {min(args.width, args.height)}] px, got {args.inset}",
     )
+    folder = Path(args.out).absolute().parent
+    p.need(
+        folder.is_dir(),
+        f"--out {args.out}: the folder {folder} does not exist (OpenCV's writer makes no "
+        "folders); make it or choose another --out",
+    )
+    p.need_output(args.out, "--out")
     return args
 
 
@@ -69,12 +77,11 @@ def main(argv=None) -> int:
     try:
         overrides = parse_overrides(args.env)
         student_lib.check_env_overrides(args.policy_dir, overrides)
-        cli.check_output_file(args.out)
         load = student_lib.load_student if is_student else teacher.load_policy
         policy = load(args.policy_dir)
         env = policy.make_env(**overrides)
         policy.check_env(env)
-    except (ValueError, KeyError) as err:  # a bad value (cli.OutputError is one)
+    except (ValueError, KeyError) as err:  # a bad value
         return cli.refuse(PROG, err)
     except (OSError, RuntimeError) as err:  # a missing, corrupt or mismatched checkpoint
         return cli.refuse(PROG, err, cli.FAILED)

@@ -11,6 +11,7 @@ onnxruntime and JAX are compared on random inputs (max abs difference, must be <
 
 from __future__ import annotations
 
+import importlib.util
 import sys
 from pathlib import Path
 
@@ -18,6 +19,8 @@ from pentapede import cli
 
 PROG = "export_onnx.py"
 TOLERANCE = 1e-4
+EXPORT_MODULES = ("onnx", "onnxruntime")  # what the export and its parity check import
+INSTALL = 'pip install -e ".[export]" (onnx, onnxruntime)'
 
 
 def main(argv=None) -> int:
@@ -29,6 +32,9 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     p.need(args.check_batch >= 1, f"--check-batch must be >= 1, got {args.check_batch}")
     out = Path(args.out) if args.out else Path(args.student_dir) / "student.onnx"
+    missing = [name for name in EXPORT_MODULES if importlib.util.find_spec(name) is None]
+    if missing:
+        return cli.refuse(PROG, f"{' and '.join(missing)} not installed: {INSTALL}", cli.FAILED)
 
     from student import export, policy
 

@@ -103,6 +103,38 @@ class Poses(NamedTuple):
     xmat: jax.Array
 
 
+class Looks(NamedTuple):
+    """Per-env replacements of what the camera reads from the model, for image randomization
+    (``pentapede.image_randomization`` draws them). A field left None keeps the model's.
+    One env's fields as below; a batch's with a leading [B] axis.
+
+    ``rgb`` [G, 3] the visible geoms' colour (what the lights' diffuse terms multiply) and
+    ``base`` [G, 3] their emission + ambient colour (G: ``RayCamera.geom_ids``);
+    ``texture`` [G, 4] texture scale (2) and offset (2) of each geom (as ``texrepeat``
+    scales and offsets it); ``light_dir`` [L, 3] each light's direction (in the frame
+    ``RayCamera`` stores it), ``light_diffuse``, ``light_specular``, ``light_ambient``
+    [L, 3] its colours (L: the headlight, then the model's lights); ``mount_pos`` [3] (m)
+    and ``mount_rot`` [3, 3] the camera moved in its own frame (columns: the moved axes);
+    ``ray_scale`` [] tan(fovy' / 2) / tan(fovy / 2) of another field of view; and the
+    sensor's ``exposure`` [] (a gain), ``noise`` [] (Gaussian std, of full scale; needs a
+    key per frame) and ``gamma`` [] (out = in ** (1 / gamma)).
+    """
+
+    rgb: jax.Array | None = None
+    base: jax.Array | None = None
+    texture: jax.Array | None = None
+    light_dir: jax.Array | None = None
+    light_diffuse: jax.Array | None = None
+    light_specular: jax.Array | None = None
+    light_ambient: jax.Array | None = None
+    mount_pos: jax.Array | None = None
+    mount_rot: jax.Array | None = None
+    ray_scale: jax.Array | None = None
+    exposure: jax.Array | None = None
+    noise: jax.Array | None = None
+    gamma: jax.Array | None = None
+
+
 def poses_of(data) -> Poses:
     """:class:`Poses` of an ``mjx.Data``, a ``State`` (its ``.data``) or a ``mujoco.MjData``.
 
@@ -384,6 +416,9 @@ class RayCamera:
       specular: add the lights' specular term (MuJoCo's renderer does).
       unroll: test a type's geoms as a chain of minimums (one elementwise kernel;
         twice as fast on the CPU) rather than as a reduction over them.
+      near_margin: m; a geom welded to the camera is dropped only if its farthest point
+        stays this much before the near plane (a camera whose mount ``Looks`` move needs
+        the distance it may move).
     """
 
     def __init__(
@@ -398,6 +433,7 @@ class RayCamera:
         chunk: int | None = None,
         specular: bool = True,
         unroll: bool = True,
+        near_margin: float = 0.0,
     ):
         m = mj_model
         if height < 1 or width < 1:
@@ -411,7 +447,7 @@ class RayCamera:
         if m.cam_sensorsize[cam][1] > 0:
             raise ValueError(f"RayCamera: camera {camera!r} has a sensor size; only fovy is read")
         self.height, self.width, self.camera_id = height, width, cam
-        self.specular, self.unroll = specular, unroll
+        self.specular, self.unroll, self.near_margin = specular, unroll, near_margin
         self.near = float(m.vis.map.znear * m.stat.extent)  # m, as mjv_cameraFrustum
         self.far = float(m.vis.map.zfar * m.stat.extent)
         self.tan_y = math.tan(math.radians(float(m.cam_fovy[cam])) / 2)
@@ -470,7 +506,7 @@ class RayCamera:
                 c = (data.geom_xpos[g] - cam_pos) @ cam_mat
                 rot = cam_mat.T @ data.geom_xmat[g].reshape(3, 3)
                 lo, _ = _aabb_np(kind, c, rot, m.geom_size[g])
-                if -lo[2] < self.near:  # its farthest point is still before the near plane
+                if -lo[2] + self.near_margin < self.near:  # its far point: before the near plane
                     self.dropped.append(g)
                     continue
             visible.append(g)
@@ -588,6 +624,7 @@ class RayCamera:
         rgb = self._rgba[:, :3]
         ambient = self._global_ambient + self._emission[:, None]
         ambient = ambient + self._light_ambient[self._light_directional].sum(0)
+        self.ambient = np.broadcast_to(ambient, rgb.shape).astype(np.float32)  # base / rgb
         self._look = np.concatenate(
             [
                 rgb,
@@ -639,7 +676,56 @@ class RayCamera:
             if kind != _PLANE and limit is not None and sl.stop - sl.start > limit:
                 self.max_per_tile[kind] = int(limit)
 
+    @property
+    def light_directional(self) -> np.ndarray:
+        """bool [L]: which of ``Looks``' lights are directional (else spot lights)."""
+        return self._light_directional.copy()
+
+    @property
+    def light_headlight(self) -> np.ndarray:
+        """bool [L]: which of ``Looks``' lights is the headlight (fixed to the camera)."""
+        return self._light_body == -2
+
+    @property
+    def textured(self) -> np.ndarray:
+        """bool [G]: which visible geoms carry a 2D texture."""
+        return self._texrow >= 0
+
+    def nominal_looks(self) -> Looks:
+        """The model's own looks, every field filled (numpy, one env): a draw of zero ranges."""
+        f32 = np.float32
+        return Looks(
+            rgb=self._look[:, 0:3].copy(),
+            base=self._look[:, _LOOK_BASE : _LOOK_BASE + 3].copy(),
+            texture=self._texscale.copy(),
+            light_dir=self._light_dir.copy(),
+            light_diffuse=self._light_diffuse.copy(),
+            light_specular=self._light_specular.copy(),
+            light_ambient=self._light_ambient.copy(),
+            mount_pos=np.zeros(3, f32),
+            mount_rot=np.eye(3, dtype=f32),
+            ray_scale=f32(1.0),
+            exposure=f32(1.0),
+            noise=f32(0.0),
+            gamma=f32(1.0),
+        )
+
     # --------------------------------------------------------------- per frame
+    def _mount(self, poses: Poses, looks: Looks | None) -> Poses:
+        """``poses`` with the camera moved by ``looks``' mount (in its own frame)."""
+        if looks is None or (looks.mount_pos is None and looks.mount_rot is None):
+            return poses
+        poses = Poses(*(jnp.asarray(x) for x in poses))
+        cam = self.camera_id
+        pos, mat = poses.cam_xpos[cam], poses.cam_xmat[cam]
+        if looks.mount_pos is not None:
+            pos = pos + mat @ looks.mount_pos
+        if looks.mount_rot is not None:
+            mat = mat @ looks.mount_rot
+        return poses._replace(
+            cam_xpos=poses.cam_xpos.at[cam].set(pos), cam_xmat=poses.cam_xmat.at[cam].set(mat)
+        )
+
     def _camera_frame(self, poses: Poses):
         """Camera-frame centres [G, 3] and rotations [G, 3, 3] of the visible geoms, the
         camera's world rotation [3, 3] and position [3]."""
@@ -684,9 +770,10 @@ class RayCamera:
             key = kj if key is None else jnp.minimum(key, kj)
         return key
 
-    def _trace_dense(self, params) -> jax.Array:
-        """Sort keys [H*W] testing every visible geom."""
-        d = jnp.asarray(self._rays)[:, None, :]
+    def _trace_dense(self, params, scale=None) -> jax.Array:
+        """Sort keys [H*W] testing every visible geom (rays scaled by ``scale`` [3], if given:
+        another field of view)."""
+        d = _scaled(self._rays, scale)[:, None, :]
         dd = jnp.sum(d * d, -1)
         key = jnp.full(self._rays.shape[0], _MISS)
         for kind, sl in self._slices.items():
@@ -694,9 +781,12 @@ class RayCamera:
             key = jnp.minimum(key, self._keys(d, dd, kind, params[kind][None], index))
         return key
 
-    def _screen_rects(self, c, m):
+    def _screen_rects(self, c, m, scale=None):
         """Pixel-centre ranges (columns c0..c1, rows r0..r1) the visible geoms can cover,
         and their nearest depth: each [G]; empty (c0 > c1) when out of the depth range."""
+        tan_x, tan_y = self.tan_x, self.tan_y
+        if scale is not None:
+            tan_x, tan_y = tan_x * scale[0], tan_y * scale[1]
         lo, hi = _aabb(self._types, c, m, jnp.asarray(self._size))
         z_far = -lo[:, 2]  # depths of the box's far and near faces
         z_near = jnp.maximum(-hi[:, 2], self.near)
@@ -710,24 +800,24 @@ class RayCamera:
         v_hi = jnp.maximum(hi[:, 1] / z_near, hi[:, 1] / z_far)
         half_w, half_h = self.width / 2, self.height / 2
         margin = 0.05  # px: float error at a tile's edge must not drop a geom
-        col0 = (u_lo / self.tan_x + 1) * half_w - 0.5 - margin
-        col1 = (u_hi / self.tan_x + 1) * half_w - 0.5 + margin
-        row0 = (1 - v_hi / self.tan_y) * half_h - 0.5 - margin
-        row1 = (1 - v_lo / self.tan_y) * half_h - 0.5 + margin
+        col0 = (u_lo / tan_x + 1) * half_w - 0.5 - margin
+        col1 = (u_hi / tan_x + 1) * half_w - 0.5 + margin
+        row0 = (1 - v_hi / tan_y) * half_h - 0.5 - margin
+        row1 = (1 - v_lo / tan_y) * half_h - 0.5 + margin
         col0 = jnp.where(live, col0, jnp.inf)
         return col0, col1, row0, row1, z_near
 
-    def _trace_tiled(self, params, c, m):
+    def _trace_tiled(self, params, c, m, scale=None):
         """Sort keys [H*W] testing, per tile and type, the nearest geoms whose screen box
         meets the tile; and whether some tile held more than ``max_per_tile``."""
-        col0, col1, row0, row1, z_near = self._screen_rects(c, m)
+        col0, col1, row0, row1, z_near = self._screen_rects(c, m, scale)
         overlap = (
             (col0[None] <= self._tile_c1[:, None])
             & (col1[None] >= self._tile_c0[:, None])
             & (row0[None] <= self._tile_r1[:, None])
             & (row1[None] >= self._tile_r0[:, None])
         )  # [T, G]
-        d = jnp.asarray(self._tile_rays)[:, :, None, :]  # [T, Pt, 1, 3]
+        d = _scaled(self._tile_rays, scale)[:, :, None, :]  # [T, Pt, 1, 3]
         dd = jnp.sum(d * d, -1)
         key = jnp.full(self._tile_rays.shape[:2], _MISS)
         overflow = jnp.zeros((), bool)
@@ -749,14 +839,25 @@ class RayCamera:
         key = key.reshape(ty, tx, self.tile[0], self.tile[1]).transpose(0, 2, 1, 3)
         return key.reshape(-1), overflow
 
-    def _shade(self, poses: Poses, key: jax.Array, c, m) -> jax.Array:
-        """uint8 [H*W, 3] colours of the pixels whose nearest hits are ``key`` [H*W]."""
+    def _shade(
+        self, poses: Poses, key: jax.Array, c, m, looks: Looks | None = None, noise_key=None
+    ) -> jax.Array:
+        """uint8 [H*W, 3] colours of the pixels whose nearest hits are ``key`` [H*W]
+        (``looks``: one env's; ``noise_key``: this frame's, for ``looks.noise``)."""
+        looks = looks or Looks()
         idx, t = _unpack(key, self.bits)
         hit = key != _MISS
         t = jnp.where(hit, t, 1.0)
-        d = jnp.asarray(self._rays)
+        scale = _ray_scale(looks)
+        d = _scaled(self._rays, scale)
         p = t[:, None] * d  # hit points, camera frame
-        look = jnp.asarray(self._look)[idx]  # one gather of the static tables: [P, 12]
+        look = jnp.asarray(self._look)
+        for column, value in ((0, looks.rgb), (_LOOK_BASE, looks.base)):
+            if value is not None:
+                look = look.at[:, column : column + 3].set(value)
+        if looks.texture is not None:
+            look = look.at[:, _LOOK_TEXSCALE : _LOOK_TEXSCALE + 4].set(looks.texture)
+        look = look[idx]  # one gather of the per-geom tables: [P, 17]
         frame = jnp.concatenate([c, m.reshape(-1, 9)], -1)[idx]  # and of the poses: [P, 12]
         rgb, kind = look[:, 0:3], look[:, _LOOK_KIND]
         cg, mg = frame[:, 0:3], frame[:, 3:12].reshape(-1, 3, 3)
@@ -766,7 +867,10 @@ class RayCamera:
         facing = (kind != _PLANE) | (_dot(n, d) < 0)
         view = -d / jnp.linalg.norm(d, axis=-1, keepdims=True)
 
-        light_pos, light_dir = self._lights_camera_frame(poses)
+        light_pos, light_dir = self._lights_camera_frame(poses, looks.light_dir)
+        diffuse = _or(looks.light_diffuse, self._light_diffuse)
+        specular = _or(looks.light_specular, self._light_specular)
+        light_ambient = _or(looks.light_ambient, self._light_ambient)
         # emission + global ambient + the directional lights' ambient: a per-geom constant
         colour = look[:, _LOOK_BASE : _LOOK_BASE + 3]
         for i in range(self._light_pos.shape[0]):
@@ -787,31 +891,33 @@ class RayCamera:
                     0.0,
                 )
                 gain = (gain * spot)[:, None]
-                ambient = jnp.asarray(self._light_ambient[i]) * rgb
+                ambient = jnp.asarray(light_ambient[i]) * rgb
             n_l = _dot(n, to_light)
-            term = ambient + jnp.maximum(n_l, 0.0)[:, None] * self._light_diffuse[i] * rgb
+            term = ambient + jnp.maximum(n_l, 0.0)[:, None] * diffuse[i] * rgb
             if self.specular:
                 half = to_light + view
                 half = half / jnp.maximum(jnp.linalg.norm(half, axis=-1, keepdims=True), _EPS)
                 n_h = jnp.maximum(_dot(n, half), 0.0)
                 highlight = jnp.where(n_l > 0, n_h ** look[:, _LOOK_SHINE], 0.0)
                 highlight = highlight * look[:, _LOOK_SPEC]
-                term = term + highlight[:, None] * self._light_specular[i]
+                term = term + highlight[:, None] * specular[i]
             colour = colour + (term if gain is None else gain * term)
         colour = jnp.clip(colour, 0.0, 1.0)
         if self.has_texture:
-            colour = colour * self._texture(look, t, p, d, n, cg, mg)
+            colour = colour * self._texture(look, t, p, d, n, cg, mg, scale)
         back = jnp.where(facing, 1.0, PLANE_BACK_ALPHA)
         colour = jnp.where(hit, back, 0.0)[:, None] * colour  # the background: black
+        colour = _sensor(colour, looks, noise_key)
         return jnp.round(colour * 255.0).astype(jnp.uint8)
 
-    def _lights_camera_frame(self, poses: Poses):
-        """Light positions and directions [nlight, 3] in the camera frame."""
+    def _lights_camera_frame(self, poses: Poses, light_dir=None):
+        """Light positions and directions [nlight, 3] in the camera frame (``light_dir``:
+        other directions, as ``Looks.light_dir``)."""
         poses = Poses(*(jnp.asarray(x) for x in poses))
         cam_mat, cam_pos = poses.cam_xmat[self.camera_id], poses.cam_xpos[self.camera_id]
         body = self._light_body
         pos = jnp.asarray(self._light_pos)
-        direction = jnp.asarray(self._light_dir)
+        direction = jnp.asarray(_or(light_dir, self._light_dir))
         moving = np.nonzero(body >= 0)[0]
         if moving.size:
             xmat = poses.xmat[body[moving]]
@@ -827,7 +933,7 @@ class RayCamera:
         dir_c = dir_c / jnp.maximum(jnp.linalg.norm(dir_c, axis=-1, keepdims=True), _EPS)
         return pos_c, dir_c
 
-    def _texture(self, look, t, p, d, n, cg, mg) -> jax.Array:
+    def _texture(self, look, t, p, d, n, cg, mg, scale=None) -> jax.Array:
         """Texture colour [P, 3] (1 for untextured geoms), trilinear over the mip levels."""
         tex = self._tex
         row = look[:, _LOOK_TEX].astype(jnp.int32)
@@ -845,8 +951,8 @@ class RayCamera:
         width0 = jnp.asarray(tex.width)[row, 0].astype(jnp.float32)
         height0 = jnp.asarray(tex.height)[row, 0].astype(jnp.float32)
         rho = jnp.zeros_like(t)
-        for step in (self._step_x, self._step_y):
-            dp = t[:, None] * (step - d * (_dot(n, jnp.asarray(step)) / nd)[:, None])
+        for step in (_scaled(self._step_x, scale), _scaled(self._step_y, scale)):
+            dp = t[:, None] * (step - d * (_dot(n, step) / nd)[:, None])
             ds = 0.5 * k[:, 0] * _dot(dp, ex) * width0
             du = 0.5 * k[:, 1] * _dot(dp, ey) * height0
             rho = jnp.maximum(rho, jnp.sqrt(ds * ds + du * du))
@@ -878,57 +984,77 @@ class RayCamera:
         return (1 - fy) * top + fy * bottom
 
     # ---------------------------------------------------------------------- API
-    def _frame_keys(self, data):
-        poses = poses_of(data)
+    # ``looks``: a ``Looks`` of one env (of a batch: [B] leading axes), None for the model's;
+    # ``key``: the frame's PRNG key (a batch's: [B, 2]), for the sensor noise of ``looks``.
+    def _frame_keys(self, data, looks: Looks | None):
+        poses = self._mount(poses_of(data), looks)
         params, (c, m) = self._params(poses)
-        return poses, self._trace_dense(params), c, m
+        return poses, self._trace_dense(params, _ray_scale(looks)), c, m
 
-    def segment(self, data) -> jax.Array:
+    def segment(self, data, looks: Looks | None = None) -> jax.Array:
         """Geom id of each pixel: int32 [H, W], ``SKY`` (-1) where nothing is hit."""
-        _, key, _, _ = self._frame_keys(data)
+        _, key, _, _ = self._frame_keys(data, looks)
         return self._segment_of(key)
 
-    def depth(self, data) -> jax.Array:
+    def depth(self, data, looks: Looks | None = None) -> jax.Array:
         """Depth of each pixel's hit along the camera axis: float32 [H, W], m (inf: sky)."""
-        _, key, _, _ = self._frame_keys(data)
+        _, key, _, _ = self._frame_keys(data, looks)
         return _unpack(key, self.bits)[1].reshape(self.height, self.width)
 
-    def render(self, data) -> jax.Array:
+    def render(self, data, looks: Looks | None = None, key=None) -> jax.Array:
         """The picture: uint8 [H, W, 3] RGB."""
-        poses, key, c, m = self._frame_keys(data)
-        return self._shade(poses, key, c, m).reshape(self.height, self.width, 3)
+        poses, keys, c, m = self._frame_keys(data, looks)
+        return self._shade(poses, keys, c, m, looks, key).reshape(self.height, self.width, 3)
 
     def _segment_of(self, key):
         idx, _ = _unpack(key, self.bits)
         gid = jnp.where(key != _MISS, jnp.asarray(self.geom_ids)[idx], SKY)
         return gid.reshape(self.height, self.width)
 
-    def _batch_keys(self, poses: Poses):
-        """Sort keys [B, H*W] of a chunk of poses, tile-culled unless a tile overflows."""
+    def _batch_keys(self, poses: Poses, looks: Looks | None):
+        """Sort keys [B, H*W] of a chunk of (mounted) poses, tile-culled unless a tile
+        overflows."""
         params, (c, m) = jax.vmap(self._params)(poses)
+        scale = _ray_scale(looks)  # [B, 3] or None
+        dense = lambda: jax.vmap(self._trace_dense)(params, scale)  # noqa: E731
         if not self.max_per_tile:
-            return jax.vmap(self._trace_dense)(params), c, m, jnp.zeros((), bool)
-        key, overflow = jax.vmap(self._trace_tiled)(params, c, m)
+            return dense(), c, m, jnp.zeros((), bool)
+        key, overflow = jax.vmap(self._trace_tiled)(params, c, m, scale)
         overflow = jnp.any(overflow)
-        key = jax.lax.cond(overflow, lambda: jax.vmap(self._trace_dense)(params), lambda: key)
+        key = jax.lax.cond(overflow, dense, lambda: key)
         return key, c, m, overflow
 
-    def _chunked(self, data, fn, chunk: int | None, per_env: bool = True):
-        """``fn`` over chunks of ``chunk`` envs of batched ``data`` (``lax.map``; the last
-        chunk padded with copies of the last env); outputs [B, ...], or [chunks, ...]."""
+    def _chunked(self, data, fn, chunk, per_env=True, looks=None, key=None):
+        """``fn(poses, looks, key)`` over chunks of ``chunk`` envs of batched ``data`` (and
+        of ``looks`` and ``key``, the camera already mounted; ``lax.map``; the last chunk
+        padded with copies of the last env); outputs [B, ...], or [chunks, ...]."""
         poses = poses_of(data)
         n = poses.geom_xpos.shape[0]
+        if looks is not None and (looks.mount_pos is not None or looks.mount_rot is not None):
+            poses = jax.vmap(self._mount)(Poses(*(jnp.asarray(x) for x in poses)), looks)
         chunk = max(1, min(n, chunk or self.chunk))
         pad = -n % chunk
+        tree = (poses, looks, key)
         if pad:
-            poses = jax.tree.map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, 0)]), poses)
-        split = jax.tree.map(lambda x: x.reshape(-1, chunk, *x.shape[1:]), poses)
-        out = jax.lax.map(fn, split)
+            tree = jax.tree.map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, 0)]), tree)
+        split = jax.tree.map(lambda x: x.reshape(-1, chunk, *x.shape[1:]), tree)
+        out = jax.lax.map(lambda part: fn(*part), split)
         if not per_env:
             return out
         return jax.tree.map(lambda x: x.reshape(-1, *x.shape[2:])[:n], out)
 
-    def render_batch(self, data, chunk: int | None = None, return_overflow: bool = False):
+    def _shade_batch(self, poses, key, c, m, looks, noise_key):
+        rgb = jax.vmap(self._shade)(poses, key, c, m, looks, noise_key)
+        return rgb.reshape(-1, self.height, self.width, 3)
+
+    def render_batch(
+        self,
+        data,
+        chunk: int | None = None,
+        return_overflow: bool = False,
+        looks: Looks | None = None,
+        key=None,
+    ):
         """Frames of batched ``data`` ([B] leading axis): uint8 [B, H, W, 3].
 
         ``chunk`` envs are drawn at once (default ``self.chunk``); each chunk's geoms
@@ -937,29 +1063,72 @@ class RayCamera:
         fell back to testing every geom (see ``overflow_batch``).
         """
 
-        def fn(poses):
-            key, c, m, overflow = self._batch_keys(poses)
-            rgb = jax.vmap(self._shade)(poses, key, c, m)
-            return rgb.reshape(-1, self.height, self.width, 3), overflow
+        def fn(poses, looks, key):
+            keys, c, m, overflow = self._batch_keys(poses, looks)
+            return self._shade_batch(poses, keys, c, m, looks, key), overflow
 
-        frames, overflow = self._chunked(data, fn, chunk, per_env=False)
+        frames, overflow = self._chunked(data, fn, chunk, False, looks, key)
         n = poses_of(data).geom_xpos.shape[0]
         frames = frames.reshape(-1, *frames.shape[2:])[:n]
         return (frames, overflow) if return_overflow else frames
 
-    def segment_batch(self, data, chunk: int | None = None) -> jax.Array:
+    def render_segment_batch(self, data, looks: Looks | None = None, key=None, chunk=None):
+        """(frames uint8 [B, H, W, 3], geom ids int32 [B, H, W]) of batched ``data``, from one
+        trace: the picture and what each of its pixels shows."""
+
+        def fn(poses, looks, key):
+            keys, c, m, _ = self._batch_keys(poses, looks)
+            rgb = self._shade_batch(poses, keys, c, m, looks, key)
+            return rgb, jax.vmap(self._segment_of)(keys)
+
+        return self._chunked(data, fn, chunk, True, looks, key)
+
+    def segment_batch(self, data, chunk: int | None = None, looks: Looks | None = None):
         """Geom ids of batched ``data``: int32 [B, H, W] (``render_batch``'s culling)."""
 
-        def fn(poses):
-            key, _, _, _ = self._batch_keys(poses)
-            return jax.vmap(self._segment_of)(key)
+        def fn(poses, looks, _):
+            keys, _, _, _ = self._batch_keys(poses, looks)
+            return jax.vmap(self._segment_of)(keys)
 
-        return self._chunked(data, fn, chunk)
+        return self._chunked(data, fn, chunk, True, looks)
 
     def overflow_batch(self, data, chunk: int | None = None) -> jax.Array:
         """Per chunk of batched ``data``: whether a tile held more geoms of a type than
         ``max_per_tile``, so the chunk was drawn without culling: bool [ceil(B / chunk)]."""
-        return self._chunked(data, lambda poses: self._batch_keys(poses)[3], chunk, False)
+        return self._chunked(data, lambda p, lk, _: self._batch_keys(p, lk)[3], chunk, False)
+
+
+def _or(value, default):
+    return default if value is None else value
+
+
+def _ray_scale(looks: Looks | None):
+    """The [3] scale of the rays' (x, y, z) for ``looks``' field of view, or None."""
+    if looks is None or looks.ray_scale is None:
+        return None
+    s = jnp.asarray(looks.ray_scale, jnp.float32)
+    return jnp.stack([s, s, jnp.ones_like(s)], -1)
+
+
+def _scaled(rays, scale):
+    """Constant rays (numpy [..., 3]) times ``scale`` [3], or as they are when it is None."""
+    return jnp.asarray(rays) if scale is None else jnp.asarray(rays) * scale
+
+
+def _sensor(colour: jax.Array, looks: Looks, key) -> jax.Array:
+    """Linear colours [P, 3] in [0, 1] through ``looks``' exposure, noise and gamma."""
+    if looks.exposure is None and looks.noise is None and looks.gamma is None:
+        return colour
+    if looks.exposure is not None:
+        colour = colour * looks.exposure
+    if looks.noise is not None:
+        if key is None:
+            raise ValueError("RayCamera: sensor noise (Looks.noise) needs a key per frame")
+        colour = colour + looks.noise * jax.random.normal(key, colour.shape)
+    colour = jnp.clip(colour, 0.0, 1.0)
+    if looks.gamma is not None:
+        colour = colour ** (1.0 / looks.gamma)
+    return colour
 
 
 class RayRenderer:

@@ -9,6 +9,15 @@
   python scripts/distill_student.py --resume runs/student   # go on after a stop or a kill
   python scripts/distill_student.py data/images --out runs/student3 --teacher runs/teacher \\
       --init-from runs/student --bc-steps 0 --dagger-rounds 4 --dagger-backend device
+  python scripts/distill_student.py --preset student-v2 --teacher runs/teacher \\
+      --out runs/student_v2 --max-minutes 8      # again and again, until it says "finished"
+
+--preset NAME runs a whole recipe (student/recipes.py) from the teacher alone: the images
+(OUT/images: the teacher driving with occlusion on, the ray camera with image
+randomization, the labels from each frame's ball pixels), behaviour cloning and device
+DAgger (OUT/student). student-v2 is student v2's (one H100); student-v2-tiny the same in
+minutes on a CPU. With --max-minutes it stops between shards and DAgger rounds and the
+same command goes on; behaviour cloning starts in a call of its own.
 
 DATASET is a directory written by scripts/collect_images.py. DAgger needs the teacher
 that labelled it (--teacher; checked against the dataset's teacher sha256) and runs
@@ -39,6 +48,14 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("dataset", nargs="?", help="image dataset directory (manifest.json + shards)")
     p.add_argument("--out", help="student directory to write")
     p.add_argument("--resume", metavar="STUDENT_DIR", help="go on with the run saved in DIR")
+    p.add_argument(
+        "--preset", help="run a whole recipe from --teacher into --out: student-v2, student-v2-tiny"
+    )
+    p.add_argument(
+        "--max-minutes",
+        type=float,
+        help="start no DAgger round (nor, with --preset, shard) that would end later than this",
+    )
     p.add_argument("--teacher", help="teacher run directory (needed for DAgger)")
     p.add_argument(
         "--init-from",
@@ -74,16 +91,28 @@ def parse_args(argv=None) -> argparse.Namespace:
         help="sections: network, train, dagger (see student/networks.py, student/train.py)",
     )
     args = p.parse_intermixed_args(argv)
-    if args.resume:
-        given = [
-            k
-            for k, v in vars(args).items()
-            if k not in ("resume", "workers") and v is not None and v is not False and v != []
-        ]
+    p.need(
+        args.max_minutes is None or args.max_minutes > 0,
+        f"--max-minutes must be > 0, got {args.max_minutes}",
+    )
+    if args.preset:
+        from student import recipes
+
+        p.need(args.preset in recipes.RECIPES, f"--preset must be one of {sorted(recipes.RECIPES)}")
+        given = [k for k, v in _given(args) if k not in ("preset", "teacher", "out", "max_minutes")]
+        p.need(not given, f"--preset takes the recipe's settings; leave out {', '.join(given)}")
+        p.need(bool(args.teacher and args.out), "--preset needs --teacher DIR and --out DIR")
+    elif args.resume:
+        given = [k for k, _ in _given(args) if k not in ("resume", "workers", "max_minutes")]
         p.need(not given, f"--resume takes the saved run's settings; leave out {', '.join(given)}")
     else:
         p.need(bool(args.dataset and args.out), "give DATASET and --out DIR (or --resume DIR)")
     return args
+
+
+def _given(args):
+    """(name, value) of the arguments given on the command line."""
+    return [(k, v) for k, v in vars(args).items() if v is not None and v is not False and v != []]
 
 
 def _coerce(cls, section: str, name: str, text: str):
@@ -169,8 +198,17 @@ def main(argv=None) -> int:
     start = time.perf_counter()
     log_fn = lambda line: print(line, flush=True)
     try:
+        if args.preset:
+            from student import recipes
+
+            result = recipes.run_recipe(
+                args.preset, args.teacher, args.out, args.max_minutes, log_fn
+            )
+            return _recipe_line(args, result, time.perf_counter() - start)
         if args.resume:
-            result = train_lib.resume_distill(args.resume, log_fn, workers=args.workers)
+            result = train_lib.resume_distill(
+                args.resume, log_fn, workers=args.workers, max_minutes=args.max_minutes
+            )
         else:
             result = train_lib.distill(
                 args.dataset,
@@ -181,6 +219,7 @@ def main(argv=None) -> int:
                 teacher_dir=args.teacher,
                 log_fn=log_fn,
                 init_from=args.init_from,
+                max_minutes=args.max_minutes,
             )
     except (dataset.DatasetError, train_lib.DistillError, CheckpointError) as err:
         return cli.refuse(PROG, err, cli.FAILED)
@@ -194,8 +233,23 @@ def main(argv=None) -> int:
     print(
         f"distill_student: {c['bc_steps']} BC steps, {c['dagger_rounds']} DAgger round(s) "
         f"({c['dagger_frames']} frames) in {time.perf_counter() - start:.0f} s; "
-        f"student in {out}"
+        f"student in {out}" + ("" if result["finished"] else f"; go on with --resume {out}")
     )
+    return 0
+
+
+def _recipe_line(args, result: dict, seconds: float) -> int:
+    """The last line of a --preset call: finished, or what the same command goes on with."""
+    again = "run the same command again to go on"
+    if result["stage"] == "images":
+        state = f"{result['frames']} frames collected in {args.out}/images; {again}"
+    else:
+        c = result["counters"]
+        state = (
+            f"{c['bc_steps']} BC steps, {c['dagger_rounds']} DAgger round(s) in "
+            f"{args.out}/student; " + ("finished" if result["finished"] else again)
+        )
+    print(f"distill_student: {args.preset}: {state} ({seconds:.0f} s)")
     return 0
 
 

@@ -77,6 +77,18 @@ def parse_args(argv=None):
         help="student only: render processes (0: 1 on a GPU host, all cores on a CPU)",
     )
     p.add_argument(
+        "--renderer",
+        choices=("gl", "raycam"),
+        help="student only: what draws its frames (default: its config's)",
+    )
+    p.add_argument(
+        "--image-randomization",
+        default="none",
+        choices=("none", "training", "visual-shift"),
+        help="student on the ray camera only: looks drawn per episode from --seed "
+        "(pentapede/image_randomization.py; visual-shift: outside the training ranges)",
+    )
+    p.add_argument(
         "--reference", action="store_true", help=f"write POLICY_DIR/{REFERENCE} (see above)"
     )
     p.add_argument(
@@ -115,13 +127,20 @@ def main(argv=None) -> int:
         return cli.refuse(PROG, e)
     except RuntimeError as e:  # a missing, corrupt or mismatched checkpoint
         return cli.refuse(PROG, e, cli.FAILED)
-    metrics = run(loaded, args.episodes, args.seed, overrides, args.workers)
+    frames = {"renderer": args.renderer, "randomization": args.image_randomization}
+    if loaded[1] == "teacher" and (args.renderer or args.image_randomization != "none"):
+        return cli.refuse(PROG, "--renderer and --image-randomization are a student's options")
+    if args.image_randomization != "none" and (args.renderer or loaded[2].renderer) != "raycam":
+        return cli.refuse(PROG, "--image-randomization needs the ray camera: add --renderer raycam")
+    metrics = run(loaded, args.episodes, args.seed, overrides, args.workers, frames=frames)
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(metrics, indent=1))
         say(f"wrote {args.json}")
     if args.reference:
-        spread = run(loaded, args.spread_episodes, args.seed + 1, overrides, args.workers)
+        spread = run(
+            loaded, args.spread_episodes, args.seed + 1, overrides, args.workers, frames=frames
+        )
         path = write_reference(args.policy_dir, metrics, spread, args.episodes, argv)
         say(f"wrote {path}")
     return 0
@@ -150,8 +169,11 @@ def load(policy_dir, overrides: dict) -> tuple:
     return policy_dir, kind, policy, env
 
 
-def run(loaded: tuple, episodes: int, seed: int, overrides: dict, workers=0, log_fn=say) -> dict:
-    """The metrics of ``episodes`` seeded episodes of a `load`-ed policy, printed."""
+def run(
+    loaded: tuple, episodes: int, seed: int, overrides: dict, workers=0, log_fn=say, frames=None
+) -> dict:
+    """The metrics of ``episodes`` seeded episodes of a `load`-ed policy, printed; ``frames``:
+    a student's renderer and image randomization (``main``'s)."""
     from pentapede import evaluation
 
     policy_dir, kind, policy, env = loaded
@@ -162,8 +184,11 @@ def run(loaded: tuple, episodes: int, seed: int, overrides: dict, workers=0, log
         metrics = evaluation.evaluate(env, lambda s: policy(s.obs), episodes, seed)
         metrics["policy"] = "teacher"
     else:
-        metrics = _evaluate_student(policy, env, episodes, seed, workers, policy_dir, log_fn)
-        keys += ("ball_position_rmse", "ball_alpha_accuracy")
+        frames = frames or {}
+        metrics = _evaluate_student(
+            policy, env, episodes, seed, workers, policy_dir, log_fn, **frames
+        )
+        keys += ("ball_in_picture", "ball_position_rmse", "ball_alpha_accuracy")
     metrics.update(
         policy_dir=str(Path(policy_dir)),
         seed=seed,
@@ -177,7 +202,9 @@ def run(loaded: tuple, episodes: int, seed: int, overrides: dict, workers=0, log
     return metrics
 
 
-def _evaluate_student(student, env, episodes, seed, workers, policy_dir, log_fn) -> dict:
+def _evaluate_student(
+    student, env, episodes, seed, workers, policy_dir, log_fn, renderer=None, randomization="none"
+) -> dict:
     """Closed-loop evaluation of a vision student: render, act, score the ball head."""
     from pentapede import evaluation
     from pentapede.render import default_workers
@@ -196,13 +223,14 @@ def _evaluate_student(student, env, episodes, seed, workers, policy_dir, log_fn)
         if t % every == 0 or t == horizon:
             log_fn(f"  step {t}/{horizon} ({time.perf_counter() - t0:.0f} s)")
 
-    actor = student_policy.ClosedLoopStudent(student, env, workers=workers)
+    frames = student.make_renderer(env, workers, renderer, randomization, seed)
+    actor = student_policy.ClosedLoopStudent(student, env, workers, frames, randomization)
     try:
         metrics = evaluation.evaluate(
             env, actor, episodes, seed, jittable=False, progress_fn=progress, observer=actor
         )
     finally:
-        actor.close()
+        frames.close()
     metrics.update(policy="student", workers=workers)  # pixels differ by worker count, a little
     return metrics
 

@@ -3,14 +3,19 @@
 Each shard is an independent, seeded rollout: shard ``i`` resets ``num_envs`` envs from
 ``fold_in(PRNGKey(seed), i)``, rolls ``warmup_steps + steps_per_shard`` control steps
 (``VecEnv`` auto-resets finished episodes) and keeps every ``render_every``-th state:
-its hand-camera image, ``obs["state"]``, the 7 privileged ball values and the
-teacher's deterministic action (the label; the executed action may carry Gaussian
-noise, for coverage). So a resumed collection skips finished shards and redoes the
-rest bit for bit, and a larger ``num_shards`` extends a dataset.
+its hand-camera image, the ball's pixels in it (``ball_mask``, from the ray camera's
+segmentation of the same state), ``obs["state"]``, the ball's truth
+(``ball_labels.BallPictures.ball_truth``) and the teacher's deterministic action (the
+label; the executed action may carry Gaussian noise, for coverage). So a resumed
+collection skips finished shards and redoes the rest bit for bit, and a larger
+``num_shards`` extends a dataset.
 
-The physics of the next ``render_every`` steps (one jitted ``lax.scan``) is
-dispatched before the current frames are rendered, so on a GPU host the env steps
-while the CPU workers draw.
+``renderer="gl"``: the frames are drawn by MuJoCo's OpenGL renderer on the host, and the
+physics of the next ``render_every`` steps (one jitted ``lax.scan``) is dispatched
+before the current frames are drawn, so on a GPU host the env steps while the CPU
+workers draw. ``renderer="raycam"``: the ray camera draws them inside the jitted
+rollout, with image randomization (``randomization``, a
+``pentapede.image_randomization`` preset) drawn per env at each episode's start.
 """
 
 from __future__ import annotations
@@ -26,13 +31,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pentapede import VecEnv
+from pentapede import VecEnv, image_randomization
 from pentapede.config import requirement
-from pentapede.env import BALL_SIZE, config_dict
+from pentapede.env import config_dict
 from pentapede.render import HandCameraRenderer, default_workers
 from student import dataset
+from student.ball_labels import MIN_BALL_PIXELS, BallPictures
 
 EPISODE_STRIDE = 1 << 20  # episode id = (shard * num_envs + env) * EPISODE_STRIDE + local count
+RENDERERS = ("gl", "raycam")  # CollectConfig.renderer
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,7 +65,12 @@ class CollectConfig:
     seed: int = 0
     """Shard i uses jax.random.fold_in(PRNGKey(seed), i)."""
     workers: int = 0
-    """Render processes; 0 takes every core of this machine, 1 renders in-process."""
+    """Render processes (renderer gl); 0 takes every core of this machine, 1 in-process."""
+    renderer: str = "gl"
+    """What draws the frames: gl (MuJoCo's OpenGL renderer, on the host) or raycam (the
+    ray camera, inside the jitted rollout)."""
+    randomization: str = "none"
+    """raycam: the image randomization preset (``pentapede.image_randomization.PRESETS``)."""
 
     def __post_init__(self):
         need = requirement("CollectConfig")
@@ -79,6 +91,19 @@ class CollectConfig:
         need(self.action_noise >= 0, f"action_noise must be >= 0, got {self.action_noise}")
         need(self.width >= 1 and self.height >= 1, "width and height must be >= 1")
         need(self.workers >= 0, f"workers must be >= 0, got {self.workers}")
+        need(
+            self.renderer in RENDERERS,
+            f"renderer must be one of {RENDERERS}, got {self.renderer!r}",
+        )
+        need(
+            self.randomization in image_randomization.PRESETS,
+            f"randomization must be one of {sorted(image_randomization.PRESETS)}, "
+            f"got {self.randomization!r}",
+        )
+        need(
+            self.randomization == "none" or self.renderer == "raycam",
+            "image randomization is the ray camera's: give renderer raycam",
+        )
 
     @property
     def frames_per_shard(self) -> int:
@@ -118,63 +143,96 @@ class Collector:
     """Jitted rollout pieces for one env, policy and collection config; reuse it across runs.
 
     ``policy_fn(obs_dict) -> action [B, 18]`` must be jittable (``TeacherPolicy`` is).
+    ``pictures`` (``ball_labels.BallPictures``) gives the ball's truth and pixels, from the
+    randomizer's camera with image randomization.
     """
 
     def __init__(self, env, policy_fn: Callable, config: CollectConfig):
         self.env, self.policy_fn, self.config = env, policy_fn, config
         self.vec = VecEnv(env, config.num_envs)
+        ranges = image_randomization.preset(config.randomization)
+        self.randomizer = None
+        if ranges.enabled:
+            self.randomizer = image_randomization.make_randomizer(
+                env.mj_model, config.height, config.width, ranges
+            )
+            self.pictures = BallPictures(env, self.randomizer.camera)
+        else:
+            self.pictures = BallPictures.for_env(env, config.height, config.width)
         self._reset = jax.jit(self.vec.reset)
         self._chunk = jax.jit(self._make_chunk())
 
     def _make_chunk(self):
         vec, policy_fn, cfg = self.vec, self.policy_fn, self.config
+        pictures, randomizer = self.pictures, self.randomizer
+        noisy_sensor = randomizer is not None and randomizer.ranges.noise > 0
 
         def one_step(carry, key):
-            state, episodes = carry
+            state, episodes, looks = carry
             clean = policy_fn(state.obs)
             noisy = clean + cfg.action_noise * jax.random.normal(key, clean.shape)
             state = vec.step(state, noisy if cfg.action_noise > 0 else clean)
-            return (state, episodes + state.done.astype(jnp.int32)), clean
+            if randomizer is not None:  # an env that starts an episode gets new looks
+                looks = randomizer.redraw(
+                    jax.random.fold_in(key, 1), looks, state.info["step"] == 0
+                )
+            return (state, episodes + state.done.astype(jnp.int32), looks), clean
 
-        def chunk(state, episodes, key):
-            """Record ``state``, then roll ``render_every`` steps: (state, episodes, record)."""
+        def chunk(state, episodes, looks, key):
+            """Record ``state``, then roll ``render_every`` steps: (state, episodes, looks,
+            record)."""
+            data = state.data
             record = {
-                "qpos": state.data.qpos,
-                "mocap_pos": state.data.mocap_pos,
-                "mocap_quat": state.data.mocap_quat,
                 "state": state.obs["state"],
-                "ball": state.obs["privileged"][:, :BALL_SIZE],
+                "ball": pictures.truth(data),
                 "step": state.info["step"],
                 "local_episode": episodes,
             }
+            if cfg.renderer == "raycam":
+                frame_keys = None
+                if noisy_sensor:
+                    frame_keys = jax.random.split(jax.random.fold_in(key, 1), cfg.num_envs)
+                frames, seg = pictures.camera.render_segment_batch(data, looks, frame_keys)
+                record.update(images=frames, ball_mask=pictures.mask(seg))
+            else:  # drawn by OpenGL on the host from these
+                record.update(qpos=data.qpos, mocap_pos=data.mocap_pos, mocap_quat=data.mocap_quat)
+                record["ball_mask"] = pictures.mask(pictures.camera.segment_batch(data))
             keys = jax.random.split(key, cfg.render_every)
-            (state, episodes), actions = jax.lax.scan(one_step, (state, episodes), keys)
+            (state, episodes, looks), actions = jax.lax.scan(
+                one_step, (state, episodes, looks), keys
+            )
             record["action"] = actions[0]
-            return state, episodes, record
+            return state, episodes, looks, record
 
         return chunk
 
-    def rollout_shard(self, index: int, renderer) -> dict[str, np.ndarray]:
-        """The arrays of shard ``index`` (deterministic in the seed and the index)."""
+    def rollout_shard(self, index: int, renderer=None) -> dict[str, np.ndarray]:
+        """The arrays of shard ``index`` (deterministic in the seed and the index);
+        ``renderer``: the GL renderer (``renderer="gl"``)."""
         cfg = self.config
         key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), index)
         key_reset, key_noise = jax.random.split(key)
         state = _strong(self._reset(key_reset))
         episodes = jnp.zeros(cfg.num_envs, jnp.int32)
+        looks = None
+        if self.randomizer is not None:
+            looks = self.randomizer.draw(jax.random.fold_in(key_reset, 1), cfg.num_envs)
         skip = cfg.warmup_steps // cfg.render_every
         total = skip + cfg.steps_per_shard // cfg.render_every
-        pending = self._chunk(state, episodes, jax.random.fold_in(key_noise, 0))
+        pending = self._chunk(state, episodes, looks, jax.random.fold_in(key_noise, 0))
         parts = []
         for j in range(total):
-            state, episodes, record = pending
+            state, episodes, looks, record = pending
             if j + 1 < total:  # dispatch the next physics before rendering this frame
-                pending = self._chunk(state, episodes, jax.random.fold_in(key_noise, j + 1))
+                key_j = jax.random.fold_in(key_noise, j + 1)
+                pending = self._chunk(state, episodes, looks, key_j)
             if j < skip:
                 continue
             record = jax.device_get(record)
-            record["images"] = renderer.render_arrays(
-                record.pop("qpos"), record.pop("mocap_pos"), record.pop("mocap_quat")
-            )
+            if cfg.renderer == "gl":
+                record["images"] = renderer.render_arrays(
+                    record.pop("qpos"), record.pop("mocap_pos"), record.pop("mocap_quat")
+                )
             parts.append(record)
         out = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
         envs = np.tile(np.arange(cfg.num_envs, dtype=np.int64), len(parts))
@@ -191,13 +249,18 @@ def collect(
     teacher_path: str = "",
     renderer=None,
     progress_fn: Callable[[str], None] = print,
+    max_minutes: float | None = None,
 ) -> dict:
     """Collect (or resume) ``config.num_shards`` shards in ``out_dir``; return the manifest.
 
     Finished shards whose sha256 matches the manifest are skipped; a shard that is
     missing or fails its checksum is collected again. A directory collected with
-    another config, env or teacher is refused.
+    another config, env or teacher is refused. ``max_minutes``: no shard starts that
+    would end (at the slowest shard's pace) later than this after the call began; the
+    manifest then says ``complete: false`` and the same call goes on.
     """
+    deadline = None if max_minutes is None else time.monotonic() + 60.0 * max_minutes
+    slowest = 0.0
     cfg = collector.config
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -241,12 +304,15 @@ def collect(
     todo = [i for i in range(cfg.num_shards) if i not in done]
     if done:
         progress_fn(f"collect: resuming, {len(done)} shard(s) done, {len(todo)} to go")
-    own = renderer is None and bool(todo)
+    own = renderer is None and bool(todo) and cfg.renderer == "gl"
     if own:
         workers = cfg.workers or default_workers()
         renderer = HandCameraRenderer(collector.env, cfg.width, cfg.height, workers=workers)
     try:
         for i in todo:
+            if deadline is not None and time.monotonic() + slowest > deadline:
+                progress_fn(f"collect: stopping before shard {i + 1}: the time given is spent")
+                break
             start = time.perf_counter()
             arrays = collector.rollout_shard(i, renderer)
             name = dataset.shard_name(i)
@@ -255,10 +321,13 @@ def collect(
             done[i] = {"index": i, "file": name, "count": count, "sha256": digest}
             dataset.write_manifest(out, manifest())
             seconds = time.perf_counter() - start
+            slowest = max(slowest, seconds)
             note = ", with the jit compile" if i == todo[0] else ""
+            in_view, in_picture = arrays["ball"][:, 0].mean(), picture_share(arrays["ball_mask"])
             progress_fn(
                 f"collect: shard {i + 1}/{cfg.num_shards}: {count} frames in {seconds:.1f} s "
-                f"({count / seconds:.0f} frames/s{note}; in view {arrays['ball'][:, 0].mean():.2f})"
+                f"({count / seconds:.0f} frames/s{note}; in view {in_view:.2f}, "
+                f"in the picture {in_picture:.2f})"
             )
     finally:
         if own:
@@ -266,6 +335,12 @@ def collect(
     result = manifest()
     dataset.write_manifest(out, result)
     return result
+
+
+def picture_share(ball_mask: np.ndarray) -> float:
+    """Share of frames whose packed ball mask [N, H, W / 8] shows the ball (in_picture)."""
+    pixels = np.unpackbits(ball_mask, axis=-1).sum(axis=(1, 2))
+    return float(np.mean(pixels >= MIN_BALL_PIXELS)) if len(pixels) else 0.0
 
 
 def _jsonish(x):

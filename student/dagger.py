@@ -2,7 +2,8 @@
 
 A batched ``VecEnv`` with the hand camera rendered every step; with probability
 ``beta`` per env and step the teacher's action is executed instead; the teacher
-labels every visited state; the samples are written as a shard of the round, join
+labels every visited state (its action; the ball's truth and its pixels in the frame,
+``ball_labels.BallPictures``); the samples are written as a shard of the round, join
 the training samples and training goes on. A later chunk of rounds (``--init-from``)
 aggregates the earlier rounds' shards again (``prior_dagger_rounds``).
 """
@@ -20,10 +21,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pentapede import image_randomization
 from pentapede.config import requirement
-from pentapede.env import BALL_SIZE
 from student import dataset as dataset_lib
 from student import networks, policy
+from student.ball_labels import BallPictures, mask_pixels, picture_labels, unpack_mask
 
 DAGGER_EPISODE_OFFSET = 1 << 44  # DAgger episode ids: (round + 1) * offset + env * 2**20 + local
 BACKENDS = ("host", "device")  # DaggerConfig.backend
@@ -60,6 +62,9 @@ class DaggerConfig:
     buffer_frames: int = 0
     """device: the ring buffer's capacity, frames; 0: the training samples and every
     round's frames, nothing overwritten (the host backend's aggregate)."""
+    randomization: str = "none"
+    """device: the ray camera's image randomization (``pentapede.image_randomization``
+    preset), drawn per env at each episode's start."""
 
     def __post_init__(self):
         need = requirement("DaggerConfig")
@@ -73,6 +78,15 @@ class DaggerConfig:
         need(self.workers >= 0, f"workers must be >= 0, got {self.workers}")
         need(self.backend in BACKENDS, f"backend must be one of {BACKENDS}, got {self.backend!r}")
         need(self.buffer_frames >= 0, f"buffer_frames must be >= 0, got {self.buffer_frames}")
+        need(
+            self.randomization in image_randomization.PRESETS,
+            f"randomization must be one of {sorted(image_randomization.PRESETS)}, "
+            f"got {self.randomization!r}",
+        )
+        need(
+            self.randomization == "none" or self.backend == "device",
+            "image randomization is the ray camera's: give backend device",
+        )
 
     def beta_of(self, round_index: int) -> float:
         """beta of round ``round_index`` (1-based)."""
@@ -94,14 +108,17 @@ class DaggerCollector:
         self._reset = jax.jit(self.vec.reset)
         apply = networks.make_apply_fn(net_cfg)
         vec = self.vec
+        pictures = BallPictures.for_env(env, net_cfg.image_height, net_cfg.image_width)
 
         def step(params, normalizer, state, images, key, beta):
             student_action, ball = apply(params, normalizer, images, state.obs["state"])
             teacher_action = teacher_fn(state.obs)
             action, use_teacher = mix_actions(key, beta, teacher_action, student_action)
+            truth, mask = pictures.of(state.data)
             record = {
                 "state": state.obs["state"],
-                "ball": state.obs["privileged"][:, :BALL_SIZE],
+                "ball": truth,
+                "ball_mask": mask,
                 "action": teacher_action,
                 "step": state.info["step"],
             }
@@ -162,17 +179,20 @@ def mix_actions(key: jax.Array, beta, teacher_action: jax.Array, student_action:
 def step_stats(nxt, student_action, ball, record: dict, use_teacher) -> dict[str, jax.Array]:
     """Per-env figures [B] of one DAgger step (``summarize`` adds them up): the step's reward,
     in_view, done, fell; the student's action MSE to the label ``record["action"]``; its
-    squared ball - base error where the ball is visible (``record["ball"]``: the truth)."""
-    truth, teacher_action = record["ball"], record["action"]
+    squared ball - base error where the ball is in the picture (``record["ball"]``: the
+    truth, ``record["ball_mask"]`` its pixels)."""
+    teacher_action = record["action"]
+    width = 8 * record["ball_mask"].shape[-1]  # padded columns are never set
+    labels = picture_labels(record["ball"], mask_pixels(unpack_mask(record["ball_mask"], width)))
     return {
         "reward": nxt.reward,
         "in_view": nxt.metrics["in_view"],
         "done": nxt.done,
         "fell": nxt.metrics["fell"],
         "action_mse": jnp.mean(jnp.square(jnp.clip(student_action, -1, 1) - teacher_action), -1),
-        "ball_sq": truth[:, 0] * jnp.sum(jnp.square(ball[:, 4:7] - truth[:, 4:7]), -1),
+        "ball_sq": labels[:, 0] * jnp.sum(jnp.square(ball[:, 4:7] - labels[:, 4:7]), -1),
         "teacher_driven": use_teacher.astype(jnp.float32),
-        "visible": truth[:, 0],
+        "visible": labels[:, 0],
     }
 
 
@@ -188,6 +208,7 @@ def summarize(totals: dict, n: int, recorded: int) -> dict:
         "teacher_driven": t["teacher_driven"] / n,
         "recorded": recorded,
     }
+    summary["in_picture"] = t["visible"] / n
     if t["visible"] > 0:
         summary["ball_position_rmse"] = math.sqrt(t["ball_sq"] / t["visible"])
     return summary
@@ -282,6 +303,9 @@ def run_rounds(
     metrics = run.last
     trainer = run.trainer
     for r in range(first, last + 1):
+        if run.out_of_time(r):
+            break
+        round_start = time.monotonic()
         start = time.perf_counter()
         beta = cfg.beta_of(r)
         arrays, stats = collector.rollout(
@@ -301,6 +325,7 @@ def run_rounds(
         if cfg.train_steps:
             metrics = run.fit(cfg.train_steps, f"dagger{r}")
         run.save(metrics, next_round=r + 1)
+        run.timed(time.monotonic() - round_start)
     return metrics
 
 

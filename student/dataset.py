@@ -23,14 +23,18 @@ import numpy as np
 from pentapede.provenance import sha256_file
 from teacher.checkpoint import atomic_write
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: the ball's truth unmasked and its pixels (the picture's labels)
 MANIFEST = "manifest.json"
 
 # Arrays of a shard: name -> (dtype, shape after the row axis). H and W come from the manifest.
 SHARD_FIELDS = {
     "images": np.uint8,  # [N, H, W, 3] hand-camera RGB
+    "ball_mask": np.uint8,  # [N, H, ceil(W / 8)] the ball's pixels in the frame, bits packed
     "state": np.float32,  # [N, 93] the student's proprio observation, obs["state"]
-    "ball": np.float32,  # [N, 7] obs["privileged"][:, :7]: alpha, ball-camera, ball-base
+    # [N, 7] student.ball_labels.BallPictures.ball_truth: the eq. 1 alpha (the teacher's),
+    # ball - camera, ball - base (base frame, m), never masked; obs["privileged"][:, :7] is
+    # it times alpha. The student's targets: ball_labels.picture_labels of it and the mask.
+    "ball": np.float32,
     "action": np.float32,  # [N, 18] the teacher's deterministic action (the label)
     "episode": np.int64,  # [N] episode id, unique over the dataset
     "step": np.int32,  # [N] control step within the episode
@@ -83,6 +87,11 @@ def read_manifest(directory: str | Path) -> dict:
         manifest = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as err:
         raise DatasetError(f"{path} is unreadable: {err}") from err
+    if manifest.get("format") == 1:
+        raise DatasetError(
+            f"{path}: format 1, collected before the student's labels came from its picture "
+            "(no ball_mask); collect it again with scripts/collect_images.py"
+        )
     if manifest.get("format") != FORMAT_VERSION:
         raise DatasetError(
             f"{path}: format {manifest.get('format')!r}, this code reads {FORMAT_VERSION}"

@@ -2,11 +2,13 @@
 
 A round is two jitted calls and no host work per step:
   collect  ``lax.scan`` over the control steps of a ``VecEnv``: the hand camera drawn by
-           ``pentapede.raycam`` (``render_batch``), the last frames of each env stacked in
-           the carry (``push_frames``), the student acting (the teacher's action instead
-           with probability beta, per env and step, as ``student.dagger`` does), the
-           teacher labelling (its action on ``obs["privileged"]``, and the 7 ball values
-           for the aux head) into a device ``RingBuffer``;
+           ``pentapede.raycam`` (``render_segment_batch``: the frames and what each pixel
+           shows, from one trace; with image randomization, each env's looks drawn when
+           its episode starts and kept in the carry), the last frames of each env stacked
+           in the carry (``push_frames``), the student acting (the teacher's action
+           instead with probability beta, per env and step, as ``student.dagger`` does),
+           the teacher labelling (its action on ``obs["privileged"]``; the ball's truth
+           and its pixels in the frame, for the aux head) into a device ``RingBuffer``;
   train    ``lax.scan`` over gradient steps: minibatch rows drawn on the device
            (``jax.random``), gathered from the buffer, and ``training.make_train_step``'s
            loss and Adam step (on a CPU one jitted step dispatched per gradient step:
@@ -29,8 +31,10 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from pentapede import image_randomization
 from pentapede.env import BALL_SIZE
 from student import networks, training
+from student.ball_labels import BallPictures
 from student.dagger import (
     DAGGER_EPISODE_OFFSET,
     DistillError,
@@ -41,7 +45,7 @@ from student.dagger import (
     summarize,
 )
 
-FIELDS = ("images", "state", "ball", "action")  # a training batch's arrays (training.losses)
+FIELDS = ("images", "ball_mask", "state", "ball", "action")  # a training batch's arrays
 FILL_CHUNK = 4096  # host samples copied into the buffer at once
 # dagger.step_stats's figures, summed over a round in the scan carry
 STATS = ("reward", "in_view", "done", "fell", "action_mse", "ball_sq", "teacher_driven", "visible")
@@ -51,12 +55,15 @@ STATS = ("reward", "in_view", "done", "fell", "action_mse", "ball_sq", "teacher_
 class RingBuffer:
     """Training samples on the device, oldest overwritten first: each field [C, ...].
 
-    ``images`` uint8 [C, H, W, 3k] (the stacked frames the student saw), ``state`` [C, 93]
-    (obs["state"]), ``ball`` [C, 7] (obs["privileged"][:7]), ``action`` [C, 18] (the
-    teacher's label); ``write`` the next row to fill, ``count`` the rows filled (int32 []).
+    ``images`` uint8 [C, H, W, 3k] (the stacked frames the student saw), ``ball_mask``
+    uint8 [C, H, ceil(W / 8)] (the ball's pixels in the newest frame, packed), ``state``
+    [C, 93] (obs["state"]), ``ball`` [C, 7] (the ball's truth,
+    ``ball_labels.BallPictures.ball_truth``), ``action`` [C, 18] (the teacher's label);
+    ``write`` the next row to fill, ``count`` the rows filled (int32 []).
     """
 
     images: jax.Array
+    ball_mask: jax.Array
     state: jax.Array
     ball: jax.Array
     action: jax.Array
@@ -97,6 +104,9 @@ def make_buffer(capacity: int, net_cfg: networks.NetworkConfig) -> RingBuffer:
         raise ValueError(f"make_buffer: capacity must be >= 1, got {capacity}")
     return RingBuffer(
         images=jnp.zeros((capacity, *net_cfg.image_shape), jnp.uint8),
+        ball_mask=jnp.zeros(
+            (capacity, net_cfg.image_height, -(-net_cfg.image_width // 8)), jnp.uint8
+        ),
         state=jnp.zeros((capacity, net_cfg.state_size), jnp.float32),
         ball=jnp.zeros((capacity, BALL_SIZE), jnp.float32),
         action=jnp.zeros((capacity, net_cfg.action_size), jnp.float32),
@@ -107,8 +117,11 @@ def make_buffer(capacity: int, net_cfg: networks.NetworkConfig) -> RingBuffer:
 
 def buffer_bytes(capacity: int, net_cfg: networks.NetworkConfig) -> int:
     """Device memory of a buffer of ``capacity`` samples, bytes."""
-    per_row = math.prod(net_cfg.image_shape) + 4 * (
-        net_cfg.state_size + BALL_SIZE + net_cfg.action_size
+    mask = net_cfg.image_height * -(-net_cfg.image_width // 8)
+    per_row = (
+        math.prod(net_cfg.image_shape)
+        + mask
+        + 4 * (net_cfg.state_size + BALL_SIZE + net_cfg.action_size)
     )
     return capacity * per_row
 
@@ -164,6 +177,7 @@ def make_collect_fn(
     num_envs: int,
     steps: int,
     record_every: int,
+    randomizer=None,
 ) -> Callable:
     """Jitted ``collect(params, normalizer, buffer, key, beta) -> (buffer, totals, meta)``.
 
@@ -174,6 +188,7 @@ def make_collect_fn(
     action_mse, ball_sq, teacher_driven, visible); ``meta``: int32 [steps, B] ``step``
     and ``local`` (episodes the env ended before), to name the recorded rows' episodes.
     ``camera``: a ``pentapede.raycam.RayCamera`` of the network's image size;
+    ``randomizer``: its ``ImageRandomizer`` (None: the model's looks);
     ``teacher_fn(obs) -> [B, 18]`` jittable (``TeacherPolicy.policy_fn``).
     """
     from pentapede import VecEnv
@@ -185,25 +200,36 @@ def make_collect_fn(
         )
     vec = VecEnv(env, num_envs)
     act = make_student_act(net_cfg)
+    pictures = BallPictures(env, camera)
     k, stride = net_cfg.frame_stack, net_cfg.frame_stride
     history_shape = ((k - 1) * stride + 1, num_envs, net_cfg.image_height, net_cfg.image_width, 3)
+    noisy_sensor = randomizer is not None and randomizer.ranges.noise > 0
 
     def collect(params, normalizer, buffer, key, beta):
         key_reset, key_mix = jax.random.split(key)
+        key_looks = jax.random.fold_in(key_reset, 1)  # the reset's own keys are left alone
         state = vec.reset(key_reset)
+        looks = None if randomizer is None else randomizer.draw(key_looks, num_envs)
 
         def body(carry, t):
-            state, history, buffer, local, totals = carry
-            frames = camera.render_batch(state.data)
-            history, images = push_frames(history, frames, state.info["step"] == 0, k, stride)
+            state, looks, history, buffer, local, totals = carry
+            new_episode = state.info["step"] == 0
+            key_t = jax.random.fold_in(key_mix, t)
+            if randomizer is not None:  # an env that starts an episode gets new looks
+                looks = randomizer.redraw(jax.random.fold_in(key_looks, t), looks, new_episode)
+            frame_keys = None
+            if noisy_sensor:
+                frame_keys = jax.random.split(jax.random.fold_in(key_t, 1), num_envs)
+            frames, seg = camera.render_segment_batch(state.data, looks, frame_keys)
+            history, images = push_frames(history, frames, new_episode, k, stride)
             student_action, ball = act(params, normalizer, images, state.obs)
             teacher_action = teacher_fn(state.obs)
-            key_t = jax.random.fold_in(key_mix, t)
             action, use_teacher = mix_actions(key_t, beta, teacher_action, student_action)
             rows = {
                 "images": images,
+                "ball_mask": pictures.mask(seg),
                 "state": state.obs["state"],
-                "ball": state.obs["privileged"][:, :BALL_SIZE],
+                "ball": pictures.truth(state.data),
                 "action": teacher_action,
             }
             buffer = buffer.add(rows, t % record_every == 0)
@@ -212,17 +238,18 @@ def make_collect_fn(
             stats = step_stats(nxt, student_action, ball, rows, use_teacher)
             totals = {name: totals[name] + jnp.sum(v) for name, v in stats.items()}
             local = local + nxt.done.astype(jnp.int32)
-            return (nxt, history, buffer, local, totals), meta
+            return (nxt, looks, history, buffer, local, totals), meta
 
         totals = {name: jnp.zeros(()) for name in STATS}
         init = (
             state,
+            looks,
             jnp.zeros(history_shape, jnp.uint8),
             buffer,
             jnp.zeros(num_envs, jnp.int32),
             totals,
         )
-        (_, _, buffer, _, totals), meta = jax.lax.scan(body, init, jnp.arange(steps))
+        (_, _, _, buffer, _, totals), meta = jax.lax.scan(body, init, jnp.arange(steps))
         return buffer, totals, meta
 
     return jax.jit(collect, donate_argnums=(2,))
@@ -274,11 +301,15 @@ def make_train_fn(
     return jax.jit(train, donate_argnums=(0, 1))
 
 
-def make_camera(env, net_cfg: networks.NetworkConfig):
-    """The student's hand camera in JAX, set up as the GL renderer sets up its model."""
-    from pentapede.raycam import RayRenderer
-
-    return RayRenderer(env, net_cfg.image_width, net_cfg.image_height).camera
+def make_camera(env, net_cfg: networks.NetworkConfig, randomization: str = "none"):
+    """(the student's hand camera in JAX, set up as the GL renderer sets up its model; its
+    ``ImageRandomizer`` of the ``randomization`` preset, or None)."""
+    ranges = image_randomization.preset(randomization)
+    h, w = net_cfg.image_height, net_cfg.image_width
+    if not ranges.enabled:
+        return BallPictures.for_env(env, h, w).camera, None
+    randomizer = image_randomization.make_randomizer(env.mj_model, h, w, ranges)
+    return randomizer.camera, randomizer
 
 
 def round_rows(n_steps: int, num_envs: int, record_every: int) -> int:
@@ -302,6 +333,7 @@ def round_arrays(
     episode = episode_base + env_ids * EPISODE_STRIDE + meta["local"].astype(np.int64)
     return {
         "images": rows["images"],
+        "ball_mask": rows["ball_mask"],
         "state": rows["state"],
         "ball": rows["ball"],
         "action": rows["action"],
@@ -333,15 +365,19 @@ def run_rounds(run, cfg, env, teacher_fn: Callable, first: int, last: int, seed:
         f"device DAgger: ring buffer of {capacity} frames "
         f"({buffer_bytes(capacity, net_cfg) / 2**30:.2f} GiB), {len(rows)} training samples in it",
     )
-    camera = make_camera(env, net_cfg)
+    camera, randomizer = make_camera(env, net_cfg, cfg.randomization)
     collect = make_collect_fn(
-        env, teacher_fn, camera, net_cfg, cfg.num_envs, cfg.steps_per_round, record_every
-    )
+        env, teacher_fn, camera, net_cfg, cfg.num_envs, cfg.steps_per_round, record_every,
+        randomizer,
+    )  # fmt: skip
     train = make_train_fn(net_cfg, train_cfg, cfg.train_steps) if cfg.train_steps else None
     (run.out / "dagger").mkdir(exist_ok=True)
     key = jax.random.fold_in(jax.random.PRNGKey(seed), 1)
     metrics = run.last
     for r in range(first, last + 1):
+        if run.out_of_time(r):
+            break
+        round_start = time.monotonic()
         beta = cfg.beta_of(r)
         start_row = int(buffer.write)
         t0 = time.perf_counter()
@@ -361,6 +397,7 @@ def run_rounds(run, cfg, env, teacher_fn: Callable, first: int, last: int, seed:
         if train is not None:
             metrics = _train(run, train, buffer, f"dagger{r}")
         run.save(metrics, next_round=r + 1)
+        run.timed(time.monotonic() - round_start)
     return metrics
 
 

@@ -25,8 +25,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pentapede.env import BALL_SIZE
 from student import networks
+from student.ball_labels import BIN_NAMES, DISTANCE_BINS, LABELS, BallPictures, picture_labels
 from teacher.checkpoint import CHECKPOINT as TEACHER_CHECKPOINT
 from teacher.checkpoint import (
     VARIANT_FIELDS,  # env fields that change what a policy sees or does
@@ -175,16 +175,37 @@ class StudentPolicy:
         """Which renderer draws its frames (``RENDERERS``): the one of its last DAgger rounds."""
         return self.config.get("renderer", "gl")
 
-    def make_renderer(self, env, workers: int = 1, renderer: str | None = None):
-        """Its hand camera at its image size, drawn by ``renderer`` (default: its own)."""
+    def make_renderer(
+        self,
+        env,
+        workers: int = 1,
+        renderer: str | None = None,
+        randomization: str = "none",
+        seed: int = 0,
+    ):
+        """Its hand camera at its image size, drawn by ``renderer`` (default: its own); with
+        image ``randomization`` (a ``pentapede.image_randomization`` preset; the ray camera's
+        only) drawn per env at each episode's start from ``seed``."""
+        from pentapede import image_randomization
+
         renderer = renderer or self.renderer
         net = self.network
+        ranges = image_randomization.preset(randomization)
         if renderer == "raycam":
             from pentapede.raycam import RayRenderer
 
-            return RayRenderer(env, net.image_width, net.image_height)
+            if not ranges.enabled:
+                return RayRenderer(env, net.image_width, net.image_height)
+            randomizer = image_randomization.make_randomizer(
+                env.mj_model, net.image_height, net.image_width, ranges
+            )
+            return RayRenderer(
+                env, net.image_width, net.image_height, randomizer=randomizer, seed=seed
+            )
         if renderer != "gl":
             raise StudentMismatchError(f"student renderer {renderer!r} is not one of {RENDERERS}")
+        if ranges.enabled:
+            raise ValueError(f"image randomization {randomization!r} needs the ray camera (raycam)")
         from pentapede.render import HandCameraRenderer
 
         return HandCameraRenderer(env, net.image_width, net.image_height, workers=workers)
@@ -340,30 +361,68 @@ class ClosedLoopStudent:
 
     ``__call__(state) -> action [B, 18]`` renders the hand camera of a batched
     ``State`` (the student's renderer, ``StudentPolicy.make_renderer``; ``frames`` keeps
-    them), stacks frames and runs the student; ``observe(state, alive)`` (called by
+    them), stacks frames and runs the student, and labels the state from its picture
+    (``ball_labels``: the ball's pixels in that frame, the ray camera's segmentation with
+    the frame's looks; ``labels`` keeps them); ``observe(state, alive)`` (called by
     ``pentapede.evaluation.evaluate`` after each act) compares the ball prediction of
-    that state with ``obs["privileged"][:, :7]``; ``summary()`` gives
-    ball_position_rmse (m, |predicted - true ball - base| over the steps where the
-    ball is visible and the episode alive), ball_camera_rmse and ball_alpha_accuracy.
+    that state with them; ``summary()`` gives ball_in_picture (share of alive steps with
+    the ball in the picture), ball_position_rmse (m, |predicted - true ball - base| over
+    the alive steps with the ball in the picture) and the same in camera-ball distance
+    bins (``ball_position_rmse_bins``: rmse and steps of each), ball_camera_rmse,
+    ball_alpha_accuracy (its alpha against in_picture), ball_visible_steps, and the
+    ``renderer`` and ``labels`` an evaluation file names (``pentapede.provenance``).
     """
 
-    def __init__(self, student: StudentPolicy, env, workers: int = 1, renderer=None):
+    def __init__(
+        self,
+        student: StudentPolicy,
+        env,
+        workers: int = 1,
+        renderer=None,
+        randomization: str = "none",
+        seed: int = 0,
+    ):
+        from pentapede import gl
+        from pentapede.raycam import RayRenderer
+
         self.student = student
         self._own = renderer is None
-        self.renderer = renderer or student.make_renderer(env, workers)
+        self.renderer = renderer or student.make_renderer(
+            env, workers, randomization=randomization, seed=seed
+        )
+        net = student.network
+        self._ray = isinstance(self.renderer, RayRenderer)
+        if self._ray:
+            pictures = BallPictures(env, self.renderer.camera)
+            self.renderer_name = f"raycam (image randomization: {randomization})"
+        else:
+            pictures = BallPictures.for_env(env, net.image_height, net.image_width)
+            self.renderer_name = f"gl ({gl.describe()}; {workers} render worker(s))"
+        self._ball_geom = pictures.ball_geom
+        self._truth = jax.jit(pictures.truth)
+        self._pixels = jax.jit(
+            lambda d: jnp.sum(pictures.camera.segment_batch(d) == pictures.ball_geom, axis=(1, 2))
+        )
         self._stacker: FrameStacker | None = None
         self._ball: np.ndarray | None = None
         self.frames: np.ndarray | None = None  # the last frames drawn, [B, H, W, 3]
-        self._sums = {
-            "sq_base": 0.0,
-            "sq_camera": 0.0,
-            "visible": 0.0,
-            "correct": 0.0,
-            "steps": 0.0,
-        }
+        self.labels: np.ndarray | None = None  # their picture labels [B, 7]
+        self._distance: np.ndarray | None = None  # camera to ball, m [B]
+        names = ("sq_base", "sq_camera", "visible", "correct", "steps")
+        self._sums = {name: 0.0 for name in names}
+        self._bins = {name: [0.0, 0.0] for name in BIN_NAMES}  # squared error sum, steps
 
     def __call__(self, state) -> jax.Array:
-        self.frames = frames = self.renderer.render(state)
+        if self._ray:
+            frames, seg = self.renderer.render_segment(state)
+            pixels = np.sum(seg == self._ball_geom, axis=(1, 2))
+        else:
+            frames = self.renderer.render(state)
+            pixels = np.asarray(self._pixels(state.data))
+        self.frames = frames
+        truth = np.asarray(self._truth(state.data))
+        self.labels = np.asarray(picture_labels(jnp.asarray(truth), jnp.asarray(pixels)))
+        self._distance = np.linalg.norm(truth[:, 1:4], axis=-1)
         if self._stacker is None:
             self._stacker = self.student.make_stacker(frames.shape[0])
         new = np.asarray(state.info["step"]) == 0
@@ -378,25 +437,39 @@ class ClosedLoopStudent:
         return self._ball
 
     def observe(self, state, alive) -> None:
-        truth = np.asarray(state.obs["privileged"][:, :BALL_SIZE], np.float64)
+        truth = self.labels.astype(np.float64)
         alive = np.asarray(alive, np.float64)
         pred = self._ball
         visible = alive * (truth[:, 0] > 0.5)
+        sq_base = np.sum((pred[:, 4:7] - truth[:, 4:7]) ** 2, -1)
         s = self._sums
         s["sq_camera"] += float((visible * np.sum((pred[:, 1:4] - truth[:, 1:4]) ** 2, -1)).sum())
-        s["sq_base"] += float((visible * np.sum((pred[:, 4:7] - truth[:, 4:7]) ** 2, -1)).sum())
+        s["sq_base"] += float((visible * sq_base).sum())
         s["visible"] += float(visible.sum())
         s["correct"] += float((alive * ((pred[:, 0] > 0.5) == (truth[:, 0] > 0.5))).sum())
         s["steps"] += float(alive.sum())
+        which = np.digitize(self._distance, DISTANCE_BINS)
+        for i, name in enumerate(BIN_NAMES):
+            here = visible * (which == i)
+            self._bins[name][0] += float((here * sq_base).sum())
+            self._bins[name][1] += float(here.sum())
 
     def summary(self) -> dict:
         s = self._sums
         n = s["visible"]
-        return {  # the RMSEs are None (JSON null) when the ball was never visible
+        bins = {
+            name: {"rmse": float(np.sqrt(sq / steps)) if steps else None, "steps": int(steps)}
+            for name, (sq, steps) in self._bins.items()
+        }
+        return {  # the RMSEs are None (JSON null) when the ball was never in the picture
+            "ball_in_picture": float(n / max(s["steps"], 1.0)),
             "ball_position_rmse": float(np.sqrt(s["sq_base"] / n)) if n else None,
+            "ball_position_rmse_bins": bins,
             "ball_camera_rmse": float(np.sqrt(s["sq_camera"] / n)) if n else None,
             "ball_alpha_accuracy": float(s["correct"] / max(s["steps"], 1.0)),
-            "ball_visible_steps": int(s["visible"]),
+            "ball_visible_steps": int(n),
+            "renderer": self.renderer_name,
+            "labels": dict(LABELS),
         }
 
     def close(self) -> None:

@@ -64,6 +64,7 @@ class Samples:
         a = self.arrays
         return {
             "images": gather_images(a["images"], self.index[rows]),
+            "ball_mask": a["ball_mask"][rows],  # of the newest frame: the labels' picture
             "state": a["state"][rows],
             "ball": a["ball"][rows],
             "action": a["action"][rows],

@@ -10,6 +10,7 @@ round. The names callers use from those modules are re-exported here.
 from __future__ import annotations
 
 import dataclasses
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -20,6 +21,7 @@ import numpy as np
 from pentapede.env import config_dict
 from student import dataset as dataset_lib
 from student import networks, policy
+from student.ball_labels import LABELS
 from student.dagger import (
     DAGGER_EPISODE_OFFSET,
     DaggerCollector,
@@ -184,6 +186,7 @@ def _checkpoint_config(inputs: _Inputs, train_cfg, dagger_cfg, dataset_dir, init
         },
         "init_from": str(init_from) if init_from is not None else None,
         "renderer": _renderer(dagger_cfg, inputs.initial),
+        "labels": dict(LABELS),  # what its ball head was taught (in_picture, ball error)
     }
 
 
@@ -211,6 +214,24 @@ class Run:
     counters: dict
     last_round: int = 0  # the number of the run's last DAgger round
     last: dict = dataclasses.field(default_factory=dict)
+    next_round: int = 1  # the round a resume would start with
+    deadline: float | None = None  # time.monotonic() after which no DAgger round starts
+    longest_round: float = 0.0  # s, the longest round so far: what the next one may take
+
+    def out_of_time(self, r: int) -> bool:
+        """Whether round ``r`` would end past the deadline (then it is left for a resume,
+        and a line says so)."""
+        if self.deadline is None or time.monotonic() + self.longest_round <= self.deadline:
+            return False
+        self.trainer.log(
+            {"phase": "stop", "next_round": r},
+            f"stopping before DAgger round {r}: the time given is spent (a round takes "
+            f"{self.longest_round:.0f} s); go on with --resume {self.out}",
+        )
+        return True
+
+    def timed(self, seconds: float) -> None:
+        self.longest_round = max(self.longest_round, seconds)
 
     def aggregate(self, arrays: dict[str, np.ndarray]) -> None:
         """DAgger frames join the samples, all for training."""
@@ -223,7 +244,7 @@ class Run:
     def save(self, last: dict, next_round: int) -> None:
         """The checkpoint, with what `distill(resume=True)` goes on from: the next round, the
         optimiser state and keys (``training``)."""
-        self.last = last
+        self.last, self.next_round = last, next_round
         self.counters["gradient_steps"] = self.trainer.steps_done
         config = {
             **self.checkpoint_config,
@@ -247,6 +268,7 @@ def distill(
     renderer=None,
     init_from: str | Path | None = None,
     resume: bool = False,
+    max_minutes: float | None = None,
 ) -> dict:
     """Behaviour cloning on ``dataset_dir``, then ``dagger_cfg.rounds`` DAgger rounds with the
     teacher in ``teacher_dir``; checkpoints in ``out_dir`` after BC and each round.
@@ -261,10 +283,15 @@ def distill(
     checkpoint, as `resume_distill` does: its DAgger rounds, optimiser state, keys and
     metrics.jsonl lines are taken up, so the rounds left run as they would have.
 
+    ``max_minutes``: no DAgger round starts that would end (at the longest round's pace)
+    more than this after the call began; the run is saved after its last round, and a
+    resume goes on from there (chunked GPU runs).
+
     Raises ``student.dataset.DatasetError`` (missing / empty / corrupt dataset) or
     ``DistillError`` / ``teacher.CheckpointError`` (teacher missing, mismatched).
     Returns a summary dict (final metrics, counters).
     """
+    start = time.monotonic()
     train_cfg = train_cfg or TrainConfig()
     dagger_cfg = dagger_cfg or DaggerConfig()
     out = Path(out_dir)
@@ -301,6 +328,7 @@ def distill(
         checkpoint_config=_checkpoint_config(inputs, train_cfg, dagger_cfg, dataset_dir, init_from),
         dagger_data=[],
         counters={"bc_steps": 0, "dagger_rounds": 0, "dagger_frames": 0, "gradient_steps": 0},
+        deadline=None if max_minutes is None else start + 60.0 * max_minutes,
     )
     prior_rounds = 0
     if initial is not None:
@@ -327,6 +355,7 @@ def distill(
     else:
         run.counters.update(saved["counters"])
         first, run.last_round = saved["next_round"], saved["last_round"]
+        run.next_round = first
         run.last = last = dict(initial.config.get("last_metrics", {}))
         if log_fn:
             todo = f"DAgger rounds {first}..{run.last_round} to go"
@@ -362,7 +391,12 @@ def distill(
         finally:
             if own:
                 renderer.close()
-    return {"counters": dict(run.counters), "last_metrics": last, "out_dir": str(out)}
+    return {
+        "counters": dict(run.counters),
+        "last_metrics": last,
+        "out_dir": str(out),
+        "finished": run.next_round > run.last_round,  # False: stopped by max_minutes
+    }
 
 
 def _resume_state(student: policy.StudentPolicy, out: Path) -> dict:
@@ -382,9 +416,11 @@ def resume_distill(
     log_fn: Callable[[str], None] | None = print,
     renderer=None,
     workers: int | None = None,
+    max_minutes: float | None = None,
 ) -> dict:
     """Go on with the distillation saved in ``out_dir`` after a stop or a kill, with the
-    dataset, teacher and settings of its config.json (``workers`` may change)."""
+    dataset, teacher and settings of its config.json (``workers`` and ``max_minutes`` may
+    change)."""
     config = policy.load_student(out_dir).config
     dagger = dict(config["dagger"], **({} if workers is None else {"workers": workers}))
     return distill(
@@ -398,4 +434,5 @@ def resume_distill(
         log_fn=log_fn,
         renderer=renderer,
         resume=True,
+        max_minutes=max_minutes,
     )

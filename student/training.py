@@ -1,10 +1,12 @@
 """Behaviour cloning of the student: the loss, the jitted training step, validation.
 
-MSE to the teacher's actions plus the auxiliary ball loss (BCE on alpha,
-alpha-weighted MSE on the six displacements), Adam on minibatches, optional image
+MSE to the teacher's actions plus the auxiliary ball loss (BCE on in_picture,
+in_picture-weighted MSE on the six displacements), Adam on minibatches, optional image
 augmentation (brightness and colour jitter, random shifts; pure ``jnp`` in the
-jitted step). ``Trainer`` holds the params and optimiser state and fits them to
-``samples.Samples`` (also inside DAgger rounds).
+jitted step). The ball targets are the picture's (``ball_labels.picture_labels``): of
+a shifted frame, from its shifted ball mask, the displacements re-aimed
+(``ball_labels.ShiftedLabels``). ``Trainer`` holds the params and optimiser state and
+fits them to ``samples.Samples`` (also inside DAgger rounds).
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ import optax
 from pentapede.config import requirement
 from pentapede.env import BALL_SIZE, privileged_slices
 from student import networks
-from student.ball_labels import ShiftedLabels
+from student.ball_labels import ShiftedLabels, mask_pixels, picture_labels, unpack_mask
 from student.samples import Samples
 from teacher.checkpoint import restore_into
 
@@ -61,7 +63,8 @@ class TrainConfig:
     shift_labels: bool = True
     """Re-aim the ball labels with each frame's shift (``student.ball_labels``), so that they
     say where the shifted image shows the ball; False keeps them as drawn (each shift is
-    then label noise: 0.2 m at 2 m for 4 px of a 64 px frame)."""
+    then label noise: 0.2 m at 2 m for 4 px of a 64 px frame). Either way the ball's
+    visibility is counted in the shifted frame."""
     prev_action_dropout: float = 0.0
     """Share of training samples whose ``prev_action`` input is blanked (set to its running
     mean, 0 after normalisation), so that the student cannot copy the teacher's last
@@ -106,16 +109,39 @@ def augment_images(key: jax.Array, x: jax.Array, cfg: TrainConfig) -> tuple[jax.
     rgb = 1.0 + jax.random.uniform(key_color, (b, 1, 1, 3), minval=-1, maxval=1) * cfg.color
     x = jnp.clip(x * gain * jnp.tile(rgb, (1, 1, 1, c // 3)), 0.0, 1.0)
     s = cfg.max_shift
-    offsets = jnp.full((b, 2), s, jnp.int32)
+    shift = jnp.zeros((b, 2), jnp.int32)
     if s > 0:
-        padded = jnp.pad(x, ((0, 0), (s, s), (s, s), (0, 0)), mode="edge")
-        offsets = jax.random.randint(key_shift, (b, 2), 0, 2 * s + 1)
+        shift = jax.random.randint(key_shift, (b, 2), -s, s + 1)
+        x = translate(x, shift, s)
+    return x - 0.5, shift
 
-        def crop(img, off):
-            return jax.lax.dynamic_slice(img, (off[0], off[1], 0), (h, w, c))
 
-        x = jax.vmap(crop)(padded, offsets)
-    return x - 0.5, offsets - s
+def translate(x: jax.Array, shift: jax.Array, max_shift: int) -> jax.Array:
+    """Images [B, H, W, C] whose content moved by ``shift`` [B, 2] (rows, columns, each in
+    [-max_shift, max_shift]): the edge-padded crop, so pixel (r, c) of the result is pixel
+    (r + shift[0], c + shift[1]) of ``x``, clamped to its edges."""
+    b, h, w, c = x.shape
+    s = max_shift
+    padded = jnp.pad(x, ((0, 0), (s, s), (s, s), (0, 0)), mode="edge")
+
+    def crop(img, off):
+        return jax.lax.dynamic_slice(img, (off[0], off[1], 0), (h, w, c))
+
+    return jax.vmap(crop)(padded, shift + s)
+
+
+def ball_targets(batch: dict, width: int, shift=None, max_shift: int = 0, labels=None):
+    """The aux head's targets [B, 7] of a batch (``ball``: the truth, ``ball_mask``: the
+    ball's packed pixels): ``picture_labels`` of its frames, or of its frames translated by
+    ``shift`` (the mask moved as the images were; ``labels``, a ``ShiftedLabels``, re-aims
+    the displacements)."""
+    mask = unpack_mask(batch["ball_mask"], width)
+    ball = batch["ball"]
+    if shift is not None and max_shift > 0:
+        mask = translate(mask[..., None], shift, max_shift)[..., 0]
+        if labels is not None:
+            ball = labels(ball, batch["state"], shift)
+    return picture_labels(ball, mask_pixels(mask))
 
 
 def drop_prev_action(key: jax.Array, s: jax.Array, rate: float) -> jax.Array:
@@ -129,8 +155,9 @@ def drop_prev_action(key: jax.Array, s: jax.Array, rate: float) -> jax.Array:
 def losses(action, aux, batch) -> dict[str, jax.Array]:
     """Loss terms of one batch: action MSE, alpha BCE, alpha-weighted displacement MSE.
 
-    ``aux`` [B, 7] raw (alpha logit first). The displacements are 0 in the targets when
-    the ball is not visible, so only visible samples count for them:
+    ``aux`` [B, 7] raw (alpha logit first); ``batch["ball"]`` the targets (``ball_targets``:
+    alpha is in_picture). The displacements are 0 in the targets when the ball is not in
+    the picture, so only those samples count for them:
     ball_mse = sum(alpha * |d_pred - d|^2) / (6 * max(sum(alpha), 1)).
     """
     alpha = batch["ball"][:, 0]
@@ -163,10 +190,11 @@ def make_train_step(net_cfg: networks.NetworkConfig, cfg: TrainConfig):
 
     def loss_fn(params, normalizer, batch, key):
         x = networks.image_to_float(batch["images"])
+        shift = None
         if cfg.augment:
             x, shift = augment_images(key, x, cfg)
-            if labels is not None:
-                batch = {**batch, "ball": labels(batch["ball"], batch["state"], shift)}
+        targets = ball_targets(batch, net_cfg.image_width, shift, cfg.max_shift, labels)
+        batch = {**batch, "ball": targets}
         s = networks.normalize_state(normalizer, batch["state"], net_cfg.state_clip)
         if cfg.prev_action_dropout > 0:
             s = drop_prev_action(jax.random.fold_in(key, 1), s, cfg.prev_action_dropout)
@@ -201,7 +229,7 @@ def make_eval_fn(net_cfg: networks.NetworkConfig):
         x = networks.image_to_float(batch["images"])
         s = networks.normalize_state(normalizer, batch["state"], net_cfg.state_clip)
         action, aux = net.apply(params, x, s)
-        return losses(action, aux, batch)
+        return losses(action, aux, {**batch, "ball": ball_targets(batch, net_cfg.image_width)})
 
     return jax.jit(evaluate)
 
@@ -216,7 +244,8 @@ def validate(
     prefix: str = "val",
 ) -> dict:
     """``{prefix}/`` metrics over ``rows``, without augmentation: action_mse, alpha_bce,
-    alpha_accuracy and ball_position_rmse (m, ball - base, visible rows only)."""
+    alpha_accuracy and ball_position_rmse (m, ball - base, rows with the ball in the
+    picture only)."""
     if len(rows) == 0:
         return {}
     sums = {"action_se": 0.0, "bce": 0.0, "correct": 0.0, "base_sq": 0.0, "visible": 0.0}

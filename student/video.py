@@ -73,9 +73,10 @@ class StudentView:
         truth = cam_mat.T @ (np.asarray(d.mocap_pos[0, self._ball_mocap], np.float64) - cam_pos)
         alpha = self.ball[0]
         inset = self.draw(self.frame, truth, predicted if alpha > 0.5 else None)
-        lines = [f"student alpha {alpha:.2f}"]
-        if alpha > 0.5 and float(state.obs["privileged"][0, 0]) > 0.5:
-            error = np.linalg.norm(self.ball[1:4] - np.asarray(state.obs["privileged"][0, 1:4]))
+        labels = self.actor.labels[0]  # the frame's own: in_picture, ball - camera, ball - base
+        lines = [f"student alpha {alpha:.2f} (in the picture: {labels[0]:.0f})"]
+        if alpha > 0.5 and labels[0] > 0.5:
+            error = np.linalg.norm(self.ball[1:4] - labels[1:4])
             lines.append(f"student ball error {error:.2f} m")
         return action, inset, lines
 

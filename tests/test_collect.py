@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 import pentapede
+from pentapede import render
 from pentapede.config import parse_overrides
 from student import collect as collect_lib
 from student import dataset
@@ -30,7 +31,7 @@ CONFIG = collect_lib.CollectConfig(
     action_noise=0.2,
     width=32,
     height=32,
-    seed=7,
+    seed=2,  # the ball in view in some frames (86 ball pixels in all)
     workers=1,
 )
 
@@ -72,11 +73,20 @@ def test_round_trip(collected):
     assert data["images"].shape == (12, 32, 32, 3) and data["images"].dtype == np.uint8
     assert data["state"].shape == (12, 93) and data["ball"].shape == (12, 7)
     assert data["action"].shape == (12, 18)
+    assert data["ball_mask"].shape == (12, 32, 4) and data["ball_mask"].dtype == np.uint8
     # The label is the teacher's clean action on the stored observation.
     np.testing.assert_allclose(
         data["action"], np.tanh(0.1 * data["state"][:, :18]), rtol=1e-5, atol=1e-6
     )
     assert set(np.unique(data["ball"][:, 0])) <= {0.0, 1.0}
+    # The ball's truth is never masked: ball - base is its distance even where alpha is 0.
+    assert np.all(np.linalg.norm(data["ball"][:, 4:7], axis=1) > 0.1)
+    # The ball mask is what the frame shows: the GL frame's red pixels lie on the ray
+    # camera's ball pixels (red_mask misses the ball's darkest side; edges differ by a pixel).
+    mask = np.unpackbits(data["ball_mask"], axis=-1)[..., :32].astype(bool)
+    red = render.red_mask(data["images"])
+    assert mask.sum() >= 40, "the seed shows too little of the ball"
+    assert np.sum(red & ~mask) <= 0.05 * red.sum() and red.sum() >= 0.5 * mask.sum()
     # Frames at steps 0 and 2 of each env; episode ids unique per (shard, env) here.
     np.testing.assert_array_equal(data["step"][:6], [0, 0, 0, 2, 2, 2])
     assert len(np.unique(data["episode"])) == 6
@@ -105,6 +115,15 @@ def test_corrupt_shard_is_named(collected, tmp_path):
     (out / dataset.shard_name(0)).unlink()
     with pytest.raises(dataset.DatasetError, match=r"shard_00000\.npz .* missing"):
         dataset.verify(out)
+
+
+def test_a_dataset_of_format_1_is_refused(collected, tmp_path):
+    """Collected before the student's labels came from its picture: no ball masks."""
+    out = _copy(collected[0], tmp_path / "old")
+    manifest = json.loads((out / dataset.MANIFEST).read_text())
+    dataset.write_manifest(out, {**manifest, "format": 1})
+    with pytest.raises(dataset.DatasetError, match="format 1.*no ball_mask.*collect it again"):
+        dataset.load_dataset(out)
 
 
 def test_empty_dataset_is_an_error(tmp_path):
@@ -162,6 +181,12 @@ def test_checkpoint_hash(tmp_path):
 def test_config_is_validated_and_overrides_parse():
     with pytest.raises(ValueError, match="multiple of render_every"):
         collect_lib.CollectConfig(steps_per_shard=7, render_every=5)
+    with pytest.raises(ValueError, match="renderer must be one of"):
+        collect_lib.CollectConfig(renderer="vulkan")
+    with pytest.raises(ValueError, match="give renderer raycam"):
+        collect_lib.CollectConfig(randomization="training")
+    with pytest.raises(ValueError, match="randomization must be one of"):
+        collect_lib.CollectConfig(renderer="raycam", randomization="wild")
     assert parse_overrides(["obstacles=false", "ball_speed=1.0", "reward=eq3"]) == {
         "obstacles": False,
         "ball_speed": 1.0,

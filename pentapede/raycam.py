@@ -1180,7 +1180,7 @@ class RayRenderer:
 
     def render(self, state) -> np.ndarray:
         data = getattr(state, "data", state)
-        single = np.ndim(data.qpos) == 1
+        single = np.ndim(data.geom_xpos) == 2  # one env's [ngeom, 3]
         if self.randomizer is None:
             return np.asarray((self._single if single else self._batch)(data))
         return self.render_segment(state)[0]
@@ -1188,11 +1188,11 @@ class RayRenderer:
     def render_segment(self, state) -> tuple[np.ndarray, np.ndarray]:
         """(frames uint8 [B, H, W, 3], geom ids int32 [B, H, W]; unbatched for one env's)."""
         data = getattr(state, "data", state)
-        single = np.ndim(data.qpos) == 1
+        single = np.ndim(data.geom_xpos) == 2  # one env's [ngeom, 3]
         if single:
             data = jax.tree.map(lambda x: x[None], data)
             state = jax.tree.map(lambda x: x[None], state)
-        looks, noise = self._next_looks(state, data.qpos.shape[0])
+        looks, noise = self._next_looks(state, data.geom_xpos.shape[0])
         frames, seg = map(np.asarray, self._both(data, looks, noise))
         return (frames[0], seg[0]) if single else (frames, seg)
 

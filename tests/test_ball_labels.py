@@ -1,9 +1,11 @@
-"""Shifted ball labels (student/ball_labels.py) against what a shifted frame shows.
+"""The student's ball labels (student/ball_labels.py) against what its frames show.
 
 Random arm poses and base orientations are posed with C MuJoCo, the ball put in the
 camera's view, the frame drawn by the ray camera and shifted by ``augment_images``; the
 re-aimed label, projected through the simulation's own camera pose, must land on the
-shifted frame's red pixels. No physics is compiled.
+shifted frame's red pixels, and a ball shifted out of the frame loses its label. The
+picture labels (ball pixels in the ray camera's segmentation) agree with MuJoCo's OpenGL
+segmentation on random states. No physics is compiled.
 """
 
 from __future__ import annotations
@@ -15,8 +17,8 @@ import numpy as np
 import pytest
 
 import pentapede
-from pentapede import model as pmodel
 from pentapede import camera_setup, raycam, raycheck, render
+from pentapede import model as pmodel
 from pentapede.env import BALL_SIZE, PRIVILEGED_SIZE
 from student import ball_labels, training
 
@@ -30,44 +32,55 @@ def scenes():
     m = camera_setup.render_model(env.mj_model, SIZE, SIZE)
     camera = raycam.RayCamera(m, SIZE, SIZE)
     render_fn = jax.jit(camera.render)
+    seg_fn = jax.jit(camera.segment)
+    masks = []
     rng = np.random.default_rng(3)
     d = mujoco.MjData(m)
     cam = m.camera(raycam.HAND_CAMERA).id
     base = m.body("base").id
     ball = int(m.body_mocapid[m.body(pmodel.BALL).id])
-    lo, hi = m.jnt_range[13:19, 0], m.jnt_range[13:19, 1]  # the arm's hinges (0: free, legs)
-    limited = m.jnt_limited[13:19].astype(bool)
+    arm_ids = [m.joint(j).id for j in pmodel.ARM_JOINTS]
+    arm, joints = pmodel.qpos_indices(m, pmodel.ARM_JOINTS), pmodel.qpos_indices(m)
+    lo, hi = m.jnt_range[arm_ids, 0], m.jnt_range[arm_ids, 1]
+    limited = m.jnt_limited[arm_ids].astype(bool)
+    root = m.jnt_qposadr[m.body("base").jntadr[0]]  # the free joint: x y z, then w x y z
+    quat = slice(root + 3, root + 7)
     frames, labels, states, datas = [], [], [], []
-    while len(frames) < 6:
+    while len(frames) < 7:
         mujoco.mj_resetDataKeyframe(m, d, m.keyframe(pmodel.HOME_KEY).id)
         qpos = d.qpos.copy()
-        qpos[19:25] = qpos[19:25] + rng.uniform(-0.6, 0.6, 6)
-        qpos[19:25] = np.where(limited, np.clip(qpos[19:25], lo, hi), qpos[19:25])
+        qpos[arm] = qpos[arm] + rng.uniform(-0.6, 0.6, 6)
+        qpos[arm] = np.where(limited, np.clip(qpos[arm], lo, hi), qpos[arm])
         yaw, tilt = rng.uniform(-np.pi, np.pi), rng.uniform(-0.2, 0.2)
-        qpos[3:7] = [np.cos(yaw / 2), tilt, 0.0, np.sin(yaw / 2)]
-        qpos[3:7] /= np.linalg.norm(qpos[3:7])
+        qpos[quat] = [np.cos(yaw / 2), tilt, 0.0, np.sin(yaw / 2)]
+        qpos[quat] /= np.linalg.norm(qpos[quat])
         raycheck.pose(m, d, qpos, d.mocap_pos.copy())
         eye, rot = d.cam_xpos[cam].copy(), d.cam_xmat[cam].reshape(3, 3).copy()
         aim = np.array([rng.uniform(-0.25, 0.25), rng.uniform(-0.25, 0.25), -1.0])
+        if len(frames) == 6:  # the last: its centre past the frame's left edge, a sliver in
+            aim[0] = -1.08 * np.tan(np.radians(m.cam_fovy[cam]) / 2)
         mocap = d.mocap_pos.copy()
         distance = rng.uniform(0.8, 1.4)
         mocap[ball] = eye + rot @ (aim / np.linalg.norm(aim)) * distance
         frame = np.asarray(render_fn(raycam.poses_of(raycheck.pose(m, d, qpos, mocap))))
         focal = SIZE / 2 / np.tan(np.radians(m.cam_fovy[cam]) / 2)
         disc = np.pi * (focal * pmodel.BALL_RADIUS / distance) ** 2
-        if render.red_mask(frame).sum() < 0.8 * disc:  # partly hidden by the robot's hand
-            continue
+        if render.red_mask(frame).sum() < (0.1 if len(frames) == 6 else 0.8) * disc:
+            continue  # partly hidden by the robot's hand
         to_base = d.xmat[base].reshape(3, 3).T
         label = np.concatenate(
             [[1.0], to_base @ (mocap[ball] - eye), to_base @ (mocap[ball] - d.xpos[base])]
         )
         state = np.zeros(PRIVILEGED_SIZE - BALL_SIZE, np.float32)
-        state[ball_labels.JOINT_POS] = qpos[7:25]
+        state[ball_labels.JOINT_POS] = qpos[joints]
         frames.append(frame)
         labels.append(label)
         states.append(state)
         datas.append((d.cam_xmat[cam].reshape(3, 3).copy(), d.xmat[base].reshape(3, 3).copy()))
-    return np.stack(frames), np.stack(labels).astype(np.float32), np.stack(states), datas
+        masks.append(np.asarray(seg_fn(raycam.poses_of(d))) == m.geom(pmodel.BALL).id)
+    masks = np.asarray(ball_labels.pack_mask(jnp.asarray(np.stack(masks))))
+    labels = np.stack(labels).astype(np.float32)
+    return np.stack(frames), labels, np.stack(states), datas, masks
 
 
 def _pixel(from_camera_base, cam_rot, base_rot, focal):
@@ -83,7 +96,7 @@ def _centroid(frame):
 
 
 def test_shifted_labels_land_on_the_shifted_ball(scenes):
-    frames, labels, states, poses = scenes
+    frames, labels, states, poses, _ = (x[:6] for x in scenes)  # the balls well inside
     labeller = ball_labels.ShiftedLabels(SIZE)
     cfg = training.TrainConfig(brightness=0.0, color=0.0, max_shift=4)
     x = jnp.asarray(frames.astype(np.float32) / 255.0 - 0.5)
@@ -109,11 +122,72 @@ def test_shifted_labels_land_on_the_shifted_ball(scenes):
         )
 
 
-def test_unseen_balls_and_zero_shifts_keep_their_labels(scenes):
-    _, labels, states, _ = scenes
+def test_a_ball_shifted_out_of_the_frame_loses_its_label(scenes):
+    """The training targets of a shifted frame count the ball in the shifted frame: the ball
+    half out at the left edge leaves the frame when the content moves left (its re-aimed
+    label would point out of the frame), and stays, re-aimed, when it moves right."""
+    frames, labels, states, _, masks = scenes
+    edge = 6
+    seen = np.unpackbits(masks[edge], axis=-1)[:, :SIZE].astype(bool)
+    assert seen.sum() >= ball_labels.MIN_BALL_PIXELS and not seen[:, 4:].any(), seen.sum(0)
+    batch = {
+        "ball": jnp.asarray(labels[[edge, edge]]),
+        "ball_mask": jnp.asarray(masks[[edge, edge]]),
+        "state": jnp.asarray(states[[edge, edge]]),
+    }
+    shift = jnp.array([[0, 4], [0, -4]], jnp.int32)  # content 4 px left, 4 px right
+    labeller = ball_labels.ShiftedLabels(SIZE)
+    targets = np.asarray(training.ball_targets(batch, SIZE, shift, 4, labeller))
+    re_aimed = np.asarray(labeller(batch["ball"], batch["state"], shift))
+    np.testing.assert_array_equal(targets[0], np.zeros(7))  # gone: no label, no displacement
+    assert np.linalg.norm(re_aimed[0, 1:4]) > 0.5  # the re-aimed label alone would say one
+    assert targets[1, 0] == 1.0
+    np.testing.assert_allclose(targets[1, 1:], re_aimed[1, 1:], atol=1e-6)
+    # Unshifted, every scene's ball is in the picture, its displacements as drawn.
+    plain = np.asarray(training.ball_targets({**batch, "ball": jnp.asarray(labels),
+                                              "ball_mask": jnp.asarray(masks)}, SIZE))  # fmt: skip
+    np.testing.assert_array_equal(plain, labels)
+
+
+def test_zero_shifts_keep_the_labels(scenes):
+    _, labels, states, _, _ = scenes
     labeller = ball_labels.ShiftedLabels(SIZE)
     zero = jnp.zeros((len(labels), 2), jnp.int32)
     np.testing.assert_allclose(labeller(labels, states, zero), labels, atol=1e-5)
-    unseen = np.zeros_like(labels)
-    shift = jnp.full((len(labels), 2), 3, jnp.int32)
-    np.testing.assert_array_equal(labeller(jnp.asarray(unseen), states, shift), unseen)
+
+
+def test_masks_pack_as_numpy_does():
+    rng = np.random.default_rng(0)
+    for width in (32, 30):
+        mask = rng.random((3, 5, width)) < 0.3
+        packed = np.asarray(ball_labels.pack_mask(jnp.asarray(mask)))
+        np.testing.assert_array_equal(packed, np.packbits(mask, axis=-1))
+        unpacked = ball_labels.unpack_mask(jnp.asarray(packed), width)
+        np.testing.assert_array_equal(np.asarray(unpacked), mask)
+        np.testing.assert_array_equal(ball_labels.mask_pixels(unpacked), mask.sum((1, 2)))
+    ball = jnp.ones((3, 7))
+    pixels = jnp.array([0, ball_labels.MIN_BALL_PIXELS - 1, ball_labels.MIN_BALL_PIXELS])
+    np.testing.assert_array_equal(
+        ball_labels.picture_labels(ball, pixels), [[0.0] * 7, [0.0] * 7, [1.0] * 7]
+    )
+
+
+def test_picture_labels_agree_with_gl_segmentation():
+    """The in_picture label counted in the ray camera's segmentation and in MuJoCo's OpenGL
+    segmentation of the same random states (trees, occlusion on): the same label in all but
+    2 % of the states that show the ball, the counts a few edge pixels apart."""
+    env = pentapede.make_env(obstacles=True, occlusion=True)
+    m = camera_setup.render_model(env.mj_model, SIZE, SIZE)
+    camera = raycam.RayCamera(m, SIZE, SIZE)
+    states = raycheck.random_states(env.mj_model, np.random.default_rng(11), 80)
+    result = raycheck.compare(env, camera, states)
+    ours, gl = result["ball_pixels"], result["gl_ball_pixels"]
+    shown = (ours > 0) | (gl > 0)
+    assert shown.sum() >= 25, shown.sum()
+    n = ball_labels.MIN_BALL_PIXELS
+    assert np.sum((ours >= n) != (gl >= n)) <= 0.02 * shown.sum() + 0.5
+    assert np.abs(ours - gl).max() <= 6 and np.abs(ours - gl)[shown].mean() < 1.5
+    # Where eq. 1 and the picture differ, the geometry says why: never a disagreement.
+    assert "disagree" not in result["ball_counts"], result["ball_counts"]
+    in_picture = ours >= n
+    assert np.any(in_picture & (result["alpha"] == 0)), "no frame corner or rim among them"

@@ -16,8 +16,8 @@ import pytest
 from mujoco import mjx
 
 import pentapede
+from pentapede import camera_setup, image_randomization, raycam, raycheck, render
 from pentapede import model as pmodel
-from pentapede import camera_setup, raycam, raycheck, render
 
 SIZE = 64
 
@@ -215,3 +215,175 @@ def test_unsupported_visible_geom_raises():
     xml = GENERIC_XML.replace('group="3"', "")
     with pytest.raises(ValueError, match="hidden.*CYLINDER"):
         raycam.RayCamera(mujoco.MjModel.from_xml_string(xml), 8, 8, camera="eye")
+
+
+# ------------------------------------------------------------- image randomization
+@pytest.fixture(scope="module")
+def ahead(ref_model):
+    """Poses [16] of the home stand with the ball 1.5 m straight ahead of the camera."""
+    m = ref_model
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, m.keyframe(pmodel.HOME_KEY).id)
+    raycheck.pose(m, d, d.qpos.copy(), d.mocap_pos.copy())
+    cam = m.camera(raycam.HAND_CAMERA).id
+    eye, axis = d.cam_xpos[cam].copy(), -d.cam_xmat[cam].reshape(3, 3)[:, 2]
+    mocap = d.mocap_pos.copy()
+    mocap[int(m.body_mocapid[m.body(pmodel.BALL).id])] = eye + 1.5 * axis
+    return raycam.stack_poses([raycam.poses_of(raycheck.pose(m, d, d.qpos.copy(), mocap))] * 16)
+
+
+def _hue_deg(rgb):
+    """Hue (deg, -180..180, red 0) of colours [..., 3]."""
+    h, _, _ = image_randomization._rgb_to_hsv(jnp.asarray(rgb, jnp.float32))
+    return (np.asarray(h) + 0.5) % 1.0 * 360.0 - 180.0
+
+
+def test_zero_ranges_and_nominal_looks_give_todays_frames(env, ref_model, camera):
+    """Randomization off (zero ranges: every Looks field None) and the randomized path with
+    the model's own values in every field both draw today's frames, bit for bit."""
+    states = raycheck.random_states(env.mj_model, np.random.default_rng(9), 6)
+    stacked = raycam.stack_poses(_poses(ref_model, states))
+    plain = np.asarray(jax.jit(camera.render_batch)(stacked))
+    off = image_randomization.ImageRandomizer(camera, image_randomization.NONE, env.mj_model)
+    looks = off.draw(jax.random.PRNGKey(0), 6)
+    assert all(field is None for field in looks)
+    drawn = jax.jit(lambda p, lk: camera.render_segment_batch(p, lk))(stacked, looks)
+    np.testing.assert_array_equal(np.asarray(drawn[0]), plain)
+    np.testing.assert_array_equal(np.asarray(drawn[1]), jax.jit(camera.segment_batch)(stacked))
+    nominal = camera.nominal_looks()._replace(noise=None)  # noise 0 would still need a key
+    nominal = jax.tree.map(lambda x: jnp.broadcast_to(jnp.asarray(x), (6, *np.shape(x))), nominal)
+    assert all(field is not None for field in nominal[:-2])
+    filled = jax.jit(lambda p, lk: camera.render_batch(p, looks=lk))(stacked, nominal)
+    np.testing.assert_array_equal(np.asarray(filled), plain)
+
+
+def test_draws_stay_in_their_ranges_and_differ_per_env_and_reset(env):
+    m = env.mj_model
+    r = image_randomization.TRAINING
+    randomizer = image_randomization.make_randomizer(m, SIZE, SIZE, r)
+    camera, n = randomizer.camera, 64
+    looks = jax.tree.map(np.asarray, randomizer.draw(jax.random.PRNGKey(1), n))
+    nominal = camera.nominal_looks()
+    for name, value in looks._asdict().items():  # every quantity drawn, per env
+        assert value is not None and value.shape[0] == n, name
+        assert np.ptp(value.reshape(n, -1), axis=0).max() > 0, f"{name} the same in every env"
+    assert np.abs(looks.mount_pos).max() <= r.mount_m + 1e-7
+    turn = np.degrees(
+        np.arccos(np.clip((np.trace(looks.mount_rot, axis1=1, axis2=2) - 1) / 2, -1, 1))
+    )
+    assert turn.max() <= r.mount_deg + 1e-3
+    fovy = 2 * np.degrees(np.arctan(looks.ray_scale * camera.tan_y))
+    assert np.abs(fovy - float(m.cam_fovy[camera.camera_id])).max() <= r.fov_deg + 1e-3
+    for name, scale in (("exposure", r.exposure), ("gamma", r.gamma)):
+        assert np.abs(getattr(looks, name) - 1).max() <= scale + 1e-6, name
+    assert 0 <= looks.noise.min() and looks.noise.max() <= r.noise
+    classes = randomizer._classes
+    ball = classes == image_randomization.CLASSES.index("ball")
+    lit = (nominal.rgb > 0.05) & ~ball[:, None]
+    ratio = looks.rgb[:, lit] / nominal.rgb[lit]
+    assert ratio.min() >= 1 - r.colour - 1e-6 and ratio.max() <= 1 + r.colour + 1e-6
+    # one gain per class and channel: the ten trees share theirs
+    trees = np.nonzero(classes == image_randomization.CLASSES.index("trees"))[0]
+    np.testing.assert_allclose(looks.rgb[:, trees], looks.rgb[:, trees[:1]].repeat(10, 1))
+    hue = _hue_deg(looks.rgb[:, ball])
+    assert np.abs(hue).max() <= r.ball_hue_deg + 1e-3 and np.abs(hue).max() > 0.5 * r.ball_hue_deg
+    tilt = camera.light_directional & ~camera.light_headlight
+    cos = np.sum(looks.light_dir * nominal.light_dir, -1) / np.linalg.norm(looks.light_dir, axis=-1)
+    cos /= np.linalg.norm(nominal.light_dir, axis=-1)
+    assert np.degrees(np.arccos(np.clip(cos[:, tilt], -1, 1))).max() <= r.light_angle_deg + 1e-3
+    np.testing.assert_allclose(
+        looks.light_dir[:, ~tilt], np.broadcast_to(nominal.light_dir[~tilt], (n, (~tilt).sum(), 3))
+    )
+    gain = looks.light_diffuse / nominal.light_diffuse
+    assert np.abs(gain - 1).max() <= (1 + r.light_intensity) * (1 + r.light_colour) - 1 + 1e-6
+    textured = camera.textured
+    assert textured.any()
+    scale = looks.texture[:, textured, 0] / nominal.texture[textured, 0]
+    assert np.abs(scale - 1).max() <= r.texture_scale + 1e-6
+    assert (
+        np.abs(looks.texture[:, textured, 2:] - nominal.texture[textured, 2:]).max()
+        <= r.texture_offset + 1e-6
+    )
+    np.testing.assert_array_equal(
+        looks.texture[:, ~textured],
+        np.broadcast_to(nominal.texture[~textured], looks.texture[:, ~textured].shape),
+    )
+    # A new key draws anew; a redraw changes the envs that start an episode, and only them.
+    other = randomizer.draw(jax.random.PRNGKey(2), n)
+    assert not np.allclose(np.asarray(other.mount_pos), looks.mount_pos)
+    new = np.arange(n) % 3 == 0
+    redrawn = randomizer.redraw(
+        jax.random.PRNGKey(3), jax.tree.map(jnp.asarray, looks), jnp.asarray(new)
+    )
+    for a, b in zip(jax.tree.leaves(redrawn), jax.tree.leaves(looks), strict=True):
+        a = np.asarray(a).reshape(n, -1)
+        np.testing.assert_array_equal(a[~new], b.reshape(n, -1)[~new])
+        assert np.all(np.any(a[new] != b.reshape(n, -1)[new], axis=1))
+
+
+def test_visual_shift_draws_lie_outside_the_training_ranges(env):
+    r = image_randomization.TRAINING
+    randomizer = image_randomization.make_randomizer(
+        env.mj_model, SIZE, SIZE, image_randomization.VISUAL_SHIFT
+    )
+    looks = jax.tree.map(np.asarray, randomizer.draw(jax.random.PRNGKey(4), 64))
+    assert np.abs(looks.mount_pos).min() >= r.mount_m - 1e-7
+    assert np.abs(looks.exposure - 1).min() >= r.exposure - 1e-6
+    assert np.abs(looks.gamma - 1).min() >= r.gamma - 1e-6
+    assert looks.noise.min() >= r.noise - 1e-7
+    ball = randomizer._classes == image_randomization.CLASSES.index("ball")
+    hue = np.abs(_hue_deg(looks.rgb[:, ball]))
+    assert (
+        hue.min() >= r.ball_hue_deg - 1e-3 and hue.max() <= image_randomization.BALL_HUE_BAND + 1e-3
+    )
+
+
+def test_randomized_frames_keep_the_ball_red_and_compile_once(env, ahead):
+    """Every draw (training and visual-shift) changes the picture and keeps the ball red:
+    the mean colour of its pixels, as lit and exposed, within 15 deg (training) or 30 deg
+    (visual shift) of red's hue. A new draw is new arrays, not a new compile."""
+    ball_geom = env.mj_model.geom(pmodel.BALL).id
+    for ranges, band in (
+        (image_randomization.TRAINING, 15.0),
+        (image_randomization.VISUAL_SHIFT, 30.0),
+    ):
+        randomizer = image_randomization.make_randomizer(env.mj_model, SIZE, SIZE, ranges)
+        draw = jax.jit(randomizer.camera.render_segment_batch)
+        plain = np.asarray(jax.jit(randomizer.camera.render_batch)(ahead))
+        for seed in range(2):
+            looks = randomizer.draw(jax.random.PRNGKey(seed), 16)
+            keys = jax.random.split(jax.random.PRNGKey(10 + seed), 16)
+            rgb, seg = map(np.asarray, draw(ahead, looks, keys))
+            assert np.abs(rgb.astype(int) - plain).mean(axis=(1, 2, 3)).min() > 1.0
+            pixels = seg == ball_geom
+            assert pixels.sum(axis=(1, 2)).min() >= 10
+            mean = np.stack([rgb[i][pixels[i]].mean(0) / 255 for i in range(16)])
+            assert np.abs(_hue_deg(mean)).max() <= band, _hue_deg(mean)
+        assert draw._cache_size() == 1
+
+
+def test_ray_renderer_draws_looks_at_each_episode_start(env, ahead):
+    """RayRenderer with a randomizer: an env's looks are drawn when its episode starts
+    (info["step"] 0) and kept while it runs; the sensor noise is new in every frame."""
+    from pentapede.env import State
+
+    randomizer = image_randomization.make_randomizer(
+        env.mj_model, SIZE, SIZE, image_randomization.TRAINING
+    )
+    renderer = raycam.RayRenderer(env, SIZE, SIZE, randomizer=randomizer, seed=3)
+
+    def state(steps):  # what RayRenderer reads of a State: its data's poses, info["step"]
+        return State(ahead, {}, None, None, {}, {"step": jnp.asarray(steps)})
+
+    first = renderer.render(state(np.zeros(16, np.int32)))
+    looks = jax.tree.map(np.asarray, renderer.looks)
+    second = renderer.render(state(np.full(16, 5, np.int32)))
+    for a, b in zip(jax.tree.leaves(renderer.looks), jax.tree.leaves(looks), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), b)
+    assert np.any(first != second)  # noise, frame by frame
+    assert np.abs(first.astype(int) - second).mean() < 3.0
+    restart = np.arange(16) < 4
+    renderer.render(state(np.where(restart, 0, 6).astype(np.int32)))
+    mount = np.asarray(renderer.looks.mount_pos)
+    assert np.all(np.any(mount[restart] != looks.mount_pos[restart], axis=1))
+    np.testing.assert_array_equal(mount[~restart], looks.mount_pos[~restart])

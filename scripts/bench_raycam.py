@@ -18,11 +18,14 @@ jitted function compile; the third is the first timed):
 for each image size and, for the ray camera, each variant: ``tiled`` (the default:
 geoms culled per 8 x 8 tile), ``tiled-big`` (4x the default chunk of envs drawn at
 once), ``tiled-reduce`` (each type's tests as a reduction, not a chain of minimums),
-``dense`` (every geom tested at every pixel). ``overflow`` is the fraction of
-chunks that fell back from tiles to all geoms. Rows run in order of need: per size
-the first variant (with the fused row) and EGL, then the other variants; none starts
-after ``--budget-s``. The JSON (``--json``, default ``$OUT/bench_raycam.json`` if
-``OUT`` is set) is rewritten after every row.
+``dense`` (every geom tested at every pixel), ``randomized`` (``tiled`` with student
+v2's image randomization, ``pentapede.image_randomization.TRAINING``: each call redraws
+the looks of the envs that start an episode and draws a new sensor noise, as the
+device DAgger rollout does; beside ``tiled`` it is randomization's cost; it has a fused
+row too). ``overflow`` is the fraction of chunks that fell back from tiles to all geoms.
+Rows run in order of need: per size the first variant (with the fused row) and EGL, then
+the other variants; none starts after ``--budget-s``. The JSON (``--json``, default
+``$OUT/bench_raycam.json`` if ``OUT`` is set) is rewritten after every row.
 """
 
 from __future__ import annotations
@@ -37,7 +40,7 @@ import time
 from pentapede import cli
 
 PROG = "bench_raycam.py"
-VARIANTS = ("tiled", "tiled-big", "tiled-reduce", "dense")
+VARIANTS = ("tiled", "tiled-big", "tiled-reduce", "dense", "randomized")
 DEFAULT_VARIANTS = ("tiled", "tiled-big", "dense")
 
 
@@ -104,10 +107,40 @@ def _raycam_row(raycam, env, vec, actions, step_fn, box, fixed, size, variant, a
         kw["max_per_tile"] = {k: 1 << 20 for k in raycam.DEFAULT_MAX_PER_TILE}
     if variant == "tiled-reduce":
         kw["unroll"] = False
+    randomizer = None
+    if variant == "randomized":
+        from pentapede import image_randomization as ir
+
+        kw["near_margin"] = ir.TRAINING.near_margin()
     camera = raycam.RayCamera(env.mj_model, size, size, **kw)
     if variant == "tiled-big":
         camera.chunk *= 4
-    render_fn = jax.jit(lambda data: camera.render_batch(data, return_overflow=True))
+    if variant == "randomized":
+        randomizer = ir.ImageRandomizer(camera, ir.TRAINING, env.mj_model)
+        box["looks"] = jax.jit(randomizer.draw, static_argnums=1)(jax.random.PRNGKey(2), n)
+        box["key"] = jax.random.PRNGKey(3)
+
+    def looked(data, step, looks, key):
+        """(looks redrawn where an episode starts, this frame's noise keys)."""
+        key_looks, key_noise = jax.random.split(key)
+        looks = randomizer.redraw(key_looks, looks, step == 0)
+        return looks, jax.random.split(key_noise, n)
+
+    def render(data, step, looks, key):
+        if randomizer is None:
+            return camera.render_batch(data, return_overflow=True), looks
+        looks, keys = looked(data, step, looks, key)
+        return camera.render_batch(data, return_overflow=True, looks=looks, key=keys), looks
+
+    jitted = jax.jit(render)
+
+    def render_fn(data):  # the looks and the key move on with every call
+        box["key"], key = jax.random.split(box["key"]) if "key" in box else (None, None)
+        (frames, overflow), box["looks"] = jitted(
+            data, box["state"].info["step"], box.get("looks"), key
+        )
+        return frames, overflow
+
     t0 = time.perf_counter()
     for _ in range(2):
         frames, overflow = jax.block_until_ready(render_fn(fixed.data))
@@ -140,26 +173,33 @@ def _raycam_row(raycam, env, vec, actions, step_fn, box, fixed, size, variant, a
         "overflow_chunks": overflow,
     }
     fused_txt = f"{'':>13} {'':>6}"
-    if not args.no_fused and variant == args.variants.split(",")[0]:
+    if not args.no_fused and variant in (args.variants.split(",")[0], "randomized"):
 
-        def fused_step(s):
+        def fused_step(s, looks, key):
             s = vec.step(s, actions)
-            return s, camera.render_batch(s.data)
+            (frames, _), looks = render(s.data, s.info["step"], looks, key)
+            return s, frames, looks
 
-        fused_fn = jax.jit(fused_step)
-        t0 = time.perf_counter()
-        for _ in range(3):
-            box["state"], box["frames"] = jax.block_until_ready(fused_fn(box["state"]))
-        row["fused_compile_s"] = time.perf_counter() - t0
+        fused_jit = jax.jit(fused_step)
 
         def fused():
-            box["state"], box["frames"] = fused_fn(box["state"])
+            box["key"], key = jax.random.split(box["key"]) if "key" in box else (None, None)
+            box["state"], box["frames"], box["looks"] = fused_jit(
+                box["state"], box.get("looks"), key
+            )
+
+        t0 = time.perf_counter()
+        for _ in range(3):
+            fused()
+            jax.block_until_ready(box["frames"])
+        row["fused_compile_s"] = time.perf_counter() - t0
 
         t_fused = _timed(fused, calls, lambda: jax.block_until_ready(box["frames"]))
         row["fused_steps_per_s"] = n / t_fused
         row["fused_ratio"] = t_fused / t_state
         fused_txt = f"{n / t_fused:>13,.0f} {t_fused / t_state:>6.2f}"
-    box.pop("frames", None)
+    for name in ("frames", "looks", "key"):
+        box.pop(name, None)
     line = (
         f"{size:>4}x{size:<3} {'raycam ' + variant:>20} {compile_s:>9.1f} "
         f"{n / t_render:>11,.0f} {n / t_pix:>13,.0f} {t_pix / t_state:>6.2f} "

@@ -21,6 +21,7 @@ def _rows(start: int, n: int) -> dict:
         "images": jnp.asarray(
             np.broadcast_to(v[:, None, None, None] % 256, (n, 8, 8, 3)), jnp.uint8
         ),
+        "ball_mask": jnp.asarray(np.broadcast_to(v[:, None, None] % 256, (n, 8, 1)), jnp.uint8),
         "state": jnp.asarray(np.repeat(v[:, None], 93, 1)),
         "ball": jnp.asarray(np.repeat(v[:, None], 7, 1)),
         "action": jnp.asarray(np.repeat(v[:, None], 18, 1)),
@@ -36,6 +37,7 @@ def test_ring_buffer_wraps_and_masks():
     assert (int(buffer.write), int(buffer.count)) == (1, 5)
     np.testing.assert_array_equal(np.asarray(buffer.state[:, 0]), [13, 1, 2, 10, 12])
     np.testing.assert_array_equal(np.asarray(buffer.images[:, 0, 0, 0]), [13, 1, 2, 10, 12])
+    np.testing.assert_array_equal(np.asarray(buffer.ball_mask[:, 0, 0]), [13, 1, 2, 10, 12])
     buffer = buffer.add(_rows(20, 2), False)  # a step that records nothing
     assert (int(buffer.write), int(buffer.count)) == (1, 5)
     # minibatches come from the filled rows only

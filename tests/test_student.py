@@ -30,7 +30,7 @@ import teacher as teacher_lib
 from pentapede import evaluation
 from pentapede.raycam import RayRenderer
 from pentapede.render import HandCameraRenderer, red_mask
-from student import collect, dagger, dataset, device_dagger, networks, policy, video
+from student import ball_labels, collect, dagger, dataset, device_dagger, networks, policy, video
 from student import train as train_lib
 from teacher import checkpoint, ppo
 
@@ -47,6 +47,7 @@ NET = {
 STRIDE = 2  # the dataset keeps every 2nd control step
 NUM_ENVS = 4
 DEVICE_STEPS = 8  # control steps of a device DAgger round (the collect compiled once)
+EVAL_SEED = 29  # the closed-loop episodes: two of the six start with the ball in the picture
 
 
 def write_teacher(directory: Path, seed: int) -> Path:
@@ -156,23 +157,30 @@ def distilled(dataset_dir, teacher_dirs, renderer, tmp_path_factory):
 
 
 def teacher_label(teacher, ball, state):
-    """The teacher's action on the privileged obs rebuilt from the 7 ball values + state."""
-    privileged = np.concatenate([ball, state], axis=1)
+    """The teacher's action on the privileged obs rebuilt from the ball's truth + state: the
+    env's ball values are the truth's displacements times its (eq. 1) alpha."""
+    alpha = ball[:, :1]
+    privileged = np.concatenate([alpha, alpha * ball[:, 1:], state], axis=1)
     return np.asarray(teacher.policy_fn({"privileged": jnp.asarray(privileged)}))
 
 
 def test_dataset_labels_are_the_teachers_on_the_rendered_state(dataset_dir, teacher):
     data = dataset.load_dataset(dataset_dir)
     assert data["images"].shape == (256, SIZE, SIZE, 3) and data["state"].shape == (256, 93)
-    # ball == obs["privileged"][:, :7] of the same state: with it, the teacher's label is
-    # reproduced exactly (a random-weight teacher reads every input).
+    # ball is the truth of the same state (obs["privileged"][:, :7] = alpha x it): with it,
+    # the teacher's label is reproduced exactly (a random-weight teacher reads every input).
     np.testing.assert_allclose(
         teacher_label(teacher, data["ball"], data["state"]), data["action"], atol=1e-5
     )
     assert data["action"].std() > 0.2  # labels span the action range, not ~0
     alpha = data["ball"][:, 0]
     assert set(np.unique(alpha)) <= {0.0, 1.0}
-    np.testing.assert_array_equal(data["ball"][alpha == 0, 1:], 0.0)
+    assert np.all(np.linalg.norm(data["ball"][:, 4:7], axis=1) > 0.1)  # never masked
+    # The ball's pixels are the GL frames' red ones (red_mask misses its darkest side).
+    mask = np.unpackbits(data["ball_mask"], axis=-1)[..., :SIZE].astype(bool)
+    red = red_mask(data["images"])
+    assert red.sum() >= 20, "the dataset shows too little of the ball"
+    assert np.sum(red & ~mask) <= 0.05 * red.sum() and red.sum() >= 0.5 * mask.sum()
     # Within an episode the kept states are STRIDE control steps apart (frame stacking).
     for e in np.unique(data["episode"]):
         steps = np.sort(data["step"][data["episode"] == e])
@@ -187,18 +195,25 @@ def test_ball_values_match_the_env_and_the_image(env, renderer):
     base, rot = np.asarray(d.xpos[:, env._base]), np.asarray(d.xmat[:, env._base]).reshape(-1, 3, 3)
     cam = np.asarray(d.cam_xpos[:, env._cam])
     axis = -np.asarray(d.cam_xmat[:, env._cam]).reshape(-1, 3, 3)[:, :, 2]
-    ball = np.asarray(d.mocap_pos[:, env._ball_mocap])
-    to_ball = (ball - cam) / np.linalg.norm(ball - cam, axis=1, keepdims=True)
+    ball_pos = np.asarray(d.mocap_pos[:, env._ball_mocap])
+    to_ball = (ball_pos - cam) / np.linalg.norm(ball_pos - cam, axis=1, keepdims=True)
     alpha = (np.sum(axis * to_ball, 1) >= np.cos(np.radians(env.config.fov_deg) / 2)).astype(float)
     truth = np.asarray(state.obs["privileged"][:, :7])
     np.testing.assert_array_equal(truth[:, 0], alpha)
     in_base = lambda v: np.einsum("bij,bi->bj", rot, v)  # R^T v
-    np.testing.assert_allclose(truth[:, 1:4], alpha[:, None] * in_base(ball - cam), atol=1e-5)
-    np.testing.assert_allclose(truth[:, 4:7], alpha[:, None] * in_base(ball - base), atol=1e-5)
+    np.testing.assert_allclose(truth[:, 1:4], alpha[:, None] * in_base(ball_pos - cam), atol=1e-5)
+    np.testing.assert_allclose(truth[:, 4:7], alpha[:, None] * in_base(ball_pos - base), atol=1e-5)
     # The frames: a ball in the cone shows red pixels.
     red = red_mask(renderer.render(state)).sum(axis=(1, 2))
     assert alpha.sum() >= 2, "seed gives too few visible balls"
     assert np.all(red[alpha == 1] > 0)
+    # The student's truth: the same displacements, never masked; its alpha is eq. 1's.
+    pictures = ball_labels.BallPictures.for_env(env, SIZE, SIZE)
+    ball = np.asarray(jax.jit(pictures.truth)(d))
+    np.testing.assert_array_equal(ball[:, 0], alpha)
+    np.testing.assert_allclose(ball[:, 1:4], in_base(ball_pos - cam), atol=1e-5)
+    np.testing.assert_allclose(ball[:, 4:7], in_base(ball_pos - base), atol=1e-5)
+    np.testing.assert_array_equal(alpha[:, None] * ball[:, 1:], truth[:, 1:])
 
 
 def test_bc_loss_falls(distilled):
@@ -290,27 +305,37 @@ def test_closed_loop_evaluation(distilled, renderer):
 
     class Recording(policy.ClosedLoopStudent):
         def observe(self, state, alive):
-            truth = np.asarray(state.obs["privileged"][:, :7])
-            seen.append((self._ball.copy(), truth, np.asarray(alive)))
+            seen.append((self._ball.copy(), self.labels.copy(), np.asarray(alive)))
+            seen[-1] += (self._distance.copy(),)
             super().observe(state, alive)
 
     actor = Recording(student, env, renderer=renderer)
     with pytest.raises(ValueError, match="observer needs the Python loop"):
         evaluation.evaluate(env, actor, 2, seed=5, observer=actor)
     # 6 episodes: the batch of tests/test_evaluation.py's loop path, so its compiled step.
-    metrics = evaluation.evaluate(env, actor, 6, seed=5, jittable=False, observer=actor)
-    for key in ("return", "in_view", "xy_distance", "direction_error", "fall_rate"):
+    metrics = evaluation.evaluate(env, actor, 6, seed=EVAL_SEED, jittable=False, observer=actor)
+    for key in ("return", "in_view", "direction_error", "fall_rate", "settled_share"):
         assert np.isfinite(metrics[key])
+    assert metrics["xy_distance"] is None or np.isfinite(metrics["xy_distance"])
     assert 0.0 <= metrics["ball_alpha_accuracy"] <= 1.0
-    # ball_position_rmse by hand: |predicted - true ball - base| on visible, alive steps.
-    pred, truth, alive = (np.stack(x) for x in zip(*seen, strict=True))
+    # ball_position_rmse by hand: |predicted - true ball - base| on the alive steps with the
+    # ball in the picture (its labels: the frame's ball pixels), and per distance bin.
+    pred, truth, alive, distance = (np.stack(x) for x in zip(*seen, strict=True))
     visible = (alive > 0) & (truth[..., 0] == 1)
+    assert visible.any(), "the seed never shows the ball"
     assert metrics["ball_visible_steps"] == visible.sum()
-    if visible.any():
-        err = np.sum((pred[..., 4:7] - truth[..., 4:7]) ** 2, axis=-1)[visible]
-        assert metrics["ball_position_rmse"] == pytest.approx(np.sqrt(err.mean()), rel=1e-5)
-    else:
-        assert metrics["ball_position_rmse"] is None
+    assert metrics["ball_in_picture"] == pytest.approx(visible.sum() / (alive > 0).sum())
+    err = np.sum((pred[..., 4:7] - truth[..., 4:7]) ** 2, axis=-1)
+    assert metrics["ball_position_rmse"] == pytest.approx(np.sqrt(err[visible].mean()), rel=1e-5)
+    bins = metrics["ball_position_rmse_bins"]
+    assert sum(b["steps"] for b in bins.values()) == visible.sum()
+    which = np.digitize(distance, ball_labels.DISTANCE_BINS)
+    for i, name in enumerate(ball_labels.BIN_NAMES):  # each bin's rmse by hand (None: empty)
+        here = visible & (which == i)
+        assert bins[name]["steps"] == here.sum()
+        want = np.sqrt(err[here].mean()) if here.any() else None
+        assert bins[name]["rmse"] == (pytest.approx(want, rel=1e-5) if here.any() else None)
+    assert metrics["renderer"].startswith("gl") and "in_picture" in metrics["labels"]
 
 
 def _script(name):
@@ -363,6 +388,63 @@ def test_export_and_evaluate_scripts(distilled, tmp_path, capsys):
     argv = [str(distilled["out"]), "--env", "fixed_camera=true"]
     assert _script("evaluate").main(argv) == 1
     assert "student does not fit the env: env.fixed_camera" in _one_error_line(capsys)
+
+
+def test_missing_export_modules_and_video_folders_are_refused(
+    distilled, tmp_path, monkeypatch, capsys
+):
+    """export_onnx.py without onnx (or onnxruntime) names the install command; eval_video.py
+    refuses an --out in a folder that does not exist: one line each, nothing written."""
+    export = _script("export_onnx")
+    real = export.importlib.util.find_spec
+    monkeypatch.setattr(
+        export.importlib.util, "find_spec", lambda name: None if name == "onnx" else real(name)
+    )
+    out = tmp_path / "student.onnx"
+    assert export.main([str(distilled["out"]), "--out", str(out)]) == 1
+    line = _one_error_line(capsys)
+    assert "onnx not installed" in line and 'pip install -e ".[export]"' in line, line
+    assert not out.exists()
+    monkeypatch.undo()
+    missing = tmp_path / "missing" / "folder" / "x.mp4"
+    with pytest.raises(SystemExit) as stop:
+        _script("eval_video").main([str(distilled["out"]), "--out", str(missing)])
+    assert stop.value.code == 2
+    line = _one_error_line(capsys)
+    assert "does not exist" in line and str(missing.parent) in line, line
+    assert not missing.parent.exists()
+
+
+def test_the_student_v2_recipe(teacher_dirs, tmp_path, capsys):
+    """--preset: student v2's recipe (occlusion on, the ray camera with training image
+    randomization for the images and the device DAgger rounds, labels from the picture);
+    its settings are its own, and an output directory of another recipe is refused."""
+    from student import recipes
+
+    for name in recipes.RECIPES:
+        r = recipes.recipe(name)
+        assert r.env == {"occlusion": True}
+        assert (r.collect.renderer, r.collect.randomization) == ("raycam", "training")
+        assert (r.dagger.backend, r.dagger.randomization) == ("device", "training")
+        assert r.dagger.rounds >= 1 and r.train.bc_steps >= 1
+    main = _script("distill_student").main
+    out = str(tmp_path / "v2")
+    teacher = str(teacher_dirs[0])
+    for argv, says in (
+        (["--preset", "student-v3", "--teacher", teacher, "--out", out], "must be one of"),
+        (["--preset", "student-v2", "--out", out], "needs --teacher"),
+        (["--preset", "student-v2", "--teacher", teacher, "--out", out, "--bc-steps", "3"],
+         "leave out bc_steps"),
+        (["--preset", "student-v2", "--teacher", teacher, "--out", out, "--max-minutes", "0"],
+         "--max-minutes must be > 0"),
+    ):  # fmt: skip
+        with pytest.raises(SystemExit) as stop:
+            main(argv)
+        assert stop.value.code == 2 and says in _one_error_line(capsys), argv
+    (tmp_path / "v2").mkdir()
+    (tmp_path / "v2" / recipes.RECIPE).write_text('{"recipe": "student-v2-tiny"}')
+    assert main(["--preset", "student-v2", "--teacher", teacher, "--out", out]) == 1
+    assert "holds recipe 'student-v2-tiny'" in _one_error_line(capsys)
 
 
 def test_a_distillation_killed_in_a_dagger_round_resumes(dataset_dir, teacher_dirs, tmp_path):
@@ -418,22 +500,30 @@ def device_distilled(distilled, dataset_dir, teacher_dirs, tmp_path_factory):
     """One device DAgger round (round 2) on from the distilled student (round 1 aggregated)."""
     train = {"bc_steps": 0, "log_every": 10}
     dagger = {"steps_per_round": DEVICE_STEPS, "train_steps": 20, "backend": "device"}
+    dagger["randomization"] = "training"  # the round's frames randomized per episode
     out = tmp_path_factory.mktemp("device_student")
     return run_distill(dataset_dir, out, teacher_dirs[0], train, dagger, init_from=distilled["out"])
 
 
-def test_device_collect_is_the_host_rollout(dataset_dir, teacher, env, net_cfg):
-    """With beta = 1 (the teacher drives) and the dataset's key, the device round visits
-    the dataset's states (DaggerCollector's): the same labels, steps and episodes; its
-    ray-cast frames are the GL frames but for edges and shading."""
-    camera = device_dagger.make_camera(env, net_cfg)
+@pytest.fixture(scope="session")
+def device_collect(teacher, env, net_cfg):
+    """(the device round's jitted collect of the test env, student params, normaliser)."""
+    camera, _ = device_dagger.make_camera(env, net_cfg)
     collect = device_dagger.make_collect_fn(
         env, teacher.policy_fn, camera, net_cfg, NUM_ENVS, DEVICE_STEPS, STRIDE
     )
-    buffer = device_dagger.make_buffer(20, net_cfg)
-    buffer = buffer.replace(write=jnp.int32(8))  # 16 rows from row 8: the ring wraps
     params = networks.init_params(net_cfg, jax.random.PRNGKey(0))
     norm = {k: jnp.asarray(v) for k, v in networks.identity_normalizer().items()}
+    return collect, params, norm
+
+
+def test_device_collect_is_the_host_rollout(dataset_dir, teacher, env, net_cfg, device_collect):
+    """With beta = 1 (the teacher drives) and the dataset's key, the device round visits
+    the dataset's states (DaggerCollector's): the same labels, steps and episodes; its
+    ray-cast frames are the GL frames but for edges and shading."""
+    collect, params, norm = device_collect
+    buffer = device_dagger.make_buffer(20, net_cfg)
+    buffer = buffer.replace(write=jnp.int32(8))  # 16 rows from row 8: the ring wraps
     buffer, totals, meta = collect(params, norm, buffer, jax.random.PRNGKey(3), 1.0)
     assert (int(buffer.write), int(buffer.count)) == (4, 16)
     got = device_dagger.round_arrays(buffer, 8, meta, STRIDE, episode_base=0)
@@ -443,11 +533,15 @@ def test_device_collect_is_the_host_rollout(dataset_dir, teacher, env, net_cfg):
     # agree to 1e-5, after 6 steps the joint velocities (up to 19 rad/s) differ by 0.04
     # and the teacher's actions by 0.004 (measured).
     first = got["step"] == 0
-    for k, later in (("state", 0.1), ("ball", 1e-5), ("action", 0.01)):
+    for k, later in (("state", 0.1), ("ball", 1e-3), ("action", 0.01)):
         np.testing.assert_allclose(got[k][first], want[k][first], atol=1e-5, err_msg=k)
         np.testing.assert_allclose(got[k], want[k], atol=later, err_msg=k)
     for k in ("step", "episode"):
         np.testing.assert_array_equal(got[k], want[k], err_msg=k)
+    # The ball's pixels: the same segmentation of the same states (the first exactly).
+    np.testing.assert_array_equal(got["ball_mask"][first], want["ball_mask"][first])
+    mask_diff = np.unpackbits(got["ball_mask"] ^ want["ball_mask"], axis=-1)
+    assert mask_diff.sum() <= 8, mask_diff.sum()
     diff = np.abs(got["images"].astype(int) - want["images"].astype(int))
     assert diff.mean() < 2.0 and np.mean(diff.max(-1) > 32) < 0.02
     stats = dagger.summarize(jax.device_get(totals), DEVICE_STEPS * NUM_ENVS, 16)
@@ -474,7 +568,8 @@ def test_device_dagger_round(device_distilled, distilled, teacher):
     assert trained[-1]["train_steps_per_s"] > 0 and np.isfinite(trained[-1]["loss/total"])
     assert "val/action_mse" in trained[-1]
     student = policy.load_student(out)
-    assert student.renderer == "raycam"
+    assert student.renderer == "raycam" and student.config["dagger"]["randomization"] == "training"
+    assert student.config["labels"] == ball_labels.LABELS
     c = student.config["counters"]
     assert c == {"bc_steps": 0, "dagger_rounds": 1, "dagger_frames": 16, "gradient_steps": 20}
     assert [Path(e["path"]).name for e in student.config["dagger_data"]] == [
@@ -483,13 +578,59 @@ def test_device_dagger_round(device_distilled, distilled, teacher):
     ]
 
 
+BUMP = jnp.array([1.0, 0.5, -2.0, 3.0, -1.0, 2.0, -3.0])  # added to obs["privileged"][:7]
+
+
+class BumpedBall:
+    """The env with its ball values obs["privileged"][:7] bumped by BUMP: what the teacher
+    reads and the student must never see."""
+
+    def __init__(self, env):
+        self._env = env
+
+    def __getattr__(self, name):
+        return getattr(self._env, name)
+
+    def _bumped(self, state):
+        privileged = state.obs["privileged"].at[:7].add(BUMP)
+        return state.replace(obs={**state.obs, "privileged": privileged})
+
+    def reset(self, key):
+        return self._bumped(self._env.reset(key))
+
+    def step(self, state, action):
+        return self._bumped(self._env.step(state, action))
+
+
+def test_the_device_collect_never_shows_the_student_the_ball_values(
+    teacher, env, net_cfg, device_collect
+):
+    """The whole device collect, the student driving (beta 0), in the env and in one whose
+    obs["privileged"][:7] is bumped: the same states, frames, ball masks and truth; only the
+    teacher's labels move."""
+    collect, params, norm = device_collect
+    camera, _ = device_dagger.make_camera(env, net_cfg)
+    bumped = device_dagger.make_collect_fn(
+        BumpedBall(env), teacher.policy_fn, camera, net_cfg, NUM_ENVS, DEVICE_STEPS, STRIDE
+    )
+    rows = []
+    for fn in (collect, bumped):
+        buffer = device_dagger.make_buffer(20, net_cfg)
+        buffer, totals, _ = fn(params, norm, buffer, jax.random.PRNGKey(6), 0.0)
+        rows.append(jax.device_get(buffer.take(jnp.arange(16))))
+        assert float(totals["teacher_driven"]) == 0.0
+    for k in ("images", "ball_mask", "state", "ball"):
+        np.testing.assert_array_equal(rows[0][k], rows[1][k], err_msg=k)
+    assert np.abs(rows[0]["action"] - rows[1]["action"]).max() > 1e-3
+
+
 def test_student_action_ignores_the_ball_values(distilled, teacher, env, renderer):
     """obs["privileged"][:7] (alpha, ball - camera, ball - base) perturbed: the student's
-    action, in the device round and in closed loop, does not move; the teacher's does."""
+    action, in the device round, in closed loop and in its video (``StudentView``: action,
+    inset and lines) does not move; the teacher's does."""
     student = policy.load_student(distilled["out"])
     state = jax.jit(pentapede.VecEnv(env, 2).reset)(jax.random.PRNGKey(4))
-    bump = jnp.array([1.0, 0.5, -2.0, 3.0, -1.0, 2.0, -3.0])
-    privileged = state.obs["privileged"].at[:, :7].add(bump)
+    privileged = state.obs["privileged"].at[:, :7].add(BUMP)
     perturbed = state.replace(obs={**state.obs, "privileged": privileged})
     act = device_dagger.make_student_act(student.network)
     images = jnp.asarray(renderer.render(state))
@@ -504,6 +645,13 @@ def test_student_action_ignores_the_ball_values(distilled, teacher, env, rendere
         policy.ClosedLoopStudent(student, env, renderer=renderer)(s) for s in (state, perturbed)
     ]
     np.testing.assert_array_equal(np.asarray(closed[0]), np.asarray(closed[1]))
+    view = video.StudentView(student, env, 3 * SIZE)
+    one = jax.tree.map(lambda x: x[:1], state)
+    seen = [view(s) for s in (one, one.replace(obs=jax.tree.map(lambda x: x[:1], perturbed.obs)))]
+    view.close()
+    np.testing.assert_array_equal(np.asarray(seen[0][0]), np.asarray(seen[1][0]))
+    np.testing.assert_array_equal(seen[0][1], seen[1][1])
+    assert seen[0][2] == seen[1][2]
     assert np.abs(teacher.policy_fn(state.obs) - teacher.policy_fn(perturbed.obs)).max() > 1e-3
 
 

@@ -13,15 +13,24 @@ of steps with every leg joint within ANYdrive's 7.5 rad/s), torque_limit_share (
 substeps at the motor's torque bound), mechanical_power (W, legs), action_rate.
 
 A student directory (it holds student.msgpack) is evaluated in closed loop: the hand
-camera is rendered every step (--workers processes), the student acts on the pixels
-and obs["state"], and ball_position_rmse (m, its image-predicted ball - base against
-the truth, on steps where the ball is visible) joins the metrics.
+camera is rendered every step (--workers processes; --renderer gl or raycam, default the
+student's own; --image-randomization training or visual-shift: the ray camera's looks
+drawn per episode from --seed, visual-shift outside the training ranges), the student acts
+on the pixels and obs["state"], and its ball head is scored against its own picture
+(student/ball_labels.py): ball_in_picture (share of steps whose frame shows the ball),
+ball_position_rmse (m, its image-predicted ball - base against the truth, on steps with
+the ball in the picture; also in camera-ball distance bins < 1 m, 1-2 m, > 2 m) and
+ball_alpha_accuracy. in_view stays eq. 1 (the teacher's alpha). Every JSON carries a
+provenance block: commit, model hash, renderer, checkpoint sha256, label definitions.
 
 Reference figures of a shipped policy (what CI checks it against, tests/test_shipped.py):
 
   python scripts/evaluate.py data/teacher --episodes 4 --seed 7 --env episode_seconds=10 \\
       --reference          # writes data/teacher/reference.json
   python scripts/evaluate.py data/teacher --check-reference   # exit 1 if it fell below
+
+A reference records the model hash of the robot it was measured on; --check-reference
+refuses one recorded on another model before it runs anything.
 
 --reference also runs --spread-episodes more episodes (other seeds) and sets each
 tolerance to 3 standard deviations of an N-episode mean (the per-episode spread over
@@ -249,7 +258,7 @@ def provenance_of(loaded: tuple, metrics: dict) -> dict:
     student's renderer and picture labels from its metrics (``ClosedLoopStudent.summary``)."""
     from pentapede import provenance
 
-    policy_dir, kind, _, env = loaded
+    policy_dir, _, _, env = loaded
     renderer = metrics.pop("renderer", None)
     labels = metrics.pop("labels", None)
     return provenance.describe(env.mj_model, checkpoint_sha256(policy_dir), renderer, labels)

@@ -619,9 +619,15 @@ def test_the_device_collect_never_shows_the_student_the_ball_values(
         buffer, totals, _ = fn(params, norm, buffer, jax.random.PRNGKey(6), 0.0)
         rows.append(jax.device_get(buffer.take(jnp.arange(16))))
         assert float(totals["teacher_driven"]) == 0.0
-    for k in ("images", "ball_mask", "state", "ball"):
-        np.testing.assert_array_equal(rows[0][k], rows[1][k], err_msg=k)
-    assert np.abs(rows[0]["action"] - rows[1]["action"]).max() > 1e-3
+    # Two XLA programs (the bumped env adds an op) round a shading sum differently on a pixel
+    # or two, one level (tests/test_raycam.py), and the student's action by as little: the
+    # states agree to 1e-4; the teacher's labels move by the bump.
+    diff = np.abs(rows[0]["images"].astype(int) - rows[1]["images"])
+    assert diff.max() <= 1 and np.mean(diff > 0) < 1e-3
+    np.testing.assert_array_equal(rows[0]["ball_mask"], rows[1]["ball_mask"])
+    for k in ("state", "ball"):
+        np.testing.assert_allclose(rows[0][k], rows[1][k], atol=1e-4, err_msg=k)
+    assert np.abs(rows[0]["action"] - rows[1]["action"]).max() > 0.1
 
 
 def test_student_action_ignores_the_ball_values(distilled, teacher, env, renderer):

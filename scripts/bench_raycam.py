@@ -134,8 +134,14 @@ def _raycam_row(raycam, env, vec, actions, step_fn, box, fixed, size, variant, a
 
     jitted = jax.jit(render)
 
-    def render_fn(data):  # the looks and the key move on with every call
-        box["key"], key = jax.random.split(box["key"]) if "key" in box else (None, None)
+    def next_key():  # the randomized variant's key moves on with every call
+        if randomizer is None:
+            return None
+        box["key"], key = jax.random.split(box["key"])
+        return key
+
+    def render_fn(data):
+        key = next_key()
         (frames, overflow), box["looks"] = jitted(
             data, box["state"].info["step"], box.get("looks"), key
         )
@@ -183,7 +189,7 @@ def _raycam_row(raycam, env, vec, actions, step_fn, box, fixed, size, variant, a
         fused_jit = jax.jit(fused_step)
 
         def fused():
-            box["key"], key = jax.random.split(box["key"]) if "key" in box else (None, None)
+            key = next_key()
             box["state"], box["frames"], box["looks"] = fused_jit(
                 box["state"], box.get("looks"), key
             )

@@ -41,7 +41,7 @@ from pentapede import cli
 
 PROG = "bench_raycam.py"
 VARIANTS = ("tiled", "tiled-big", "tiled-reduce", "dense", "randomized")
-DEFAULT_VARIANTS = ("tiled", "tiled-big", "dense")
+DEFAULT_VARIANTS = ("tiled", "randomized", "tiled-big", "dense")
 
 
 def parse_args(argv=None) -> argparse.Namespace:

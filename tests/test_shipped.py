@@ -69,3 +69,24 @@ def test_shipped_policy_keeps_its_reference(kind, capsys):
     spec.loader.exec_module(evaluate)
     status = evaluate.check_reference(directory, log_fn=lambda line: None)
     assert status == 0, capsys.readouterr().err
+
+
+def test_a_reference_of_another_robot_model_is_refused(tmp_path, capsys):
+    """--check-reference compares the model hash a reference was recorded on with the current
+    model's, and refuses another robot's before anything runs, naming the command that
+    records it again."""
+    spec = importlib.util.spec_from_file_location("evaluate", ROOT / "scripts" / "evaluate.py")
+    evaluate = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(evaluate)
+    directory = tmp_path / "teacher"
+    directory.mkdir()
+    for f in (DATA / "teacher").iterdir():
+        (directory / f.name).write_bytes(f.read_bytes())
+    reference = json.loads((directory / evaluate.REFERENCE).read_text())
+    assert len(reference["model_hash"]) == 64
+    assert reference["provenance"]["model_hash"] == reference["model_hash"]
+    reference["model_hash"] = "0" * 64
+    (directory / evaluate.REFERENCE).write_text(json.dumps(reference))
+    assert evaluate.check_reference(directory, log_fn=lambda line: None) == 1
+    line = capsys.readouterr().err.strip()
+    assert "recorded on another robot model" in line and "--reference" in line, line

@@ -190,7 +190,7 @@ def main(argv=None) -> int:
     buffer = device_dagger.fill(device_dagger.make_buffer(capacity, net), data, rows)
     buffer = jax.block_until_ready(buffer)
     fill_s = time.perf_counter() - t0
-    camera = device_dagger.make_camera(env, net)
+    camera, _ = device_dagger.make_camera(env, net)
     collect = device_dagger.make_collect_fn(env, teacher.policy_fn, camera, net, n, steps, every)
     loop = args.train_loop or ("dispatch" if jax.default_backend() == "cpu" else "scan")
     train = device_dagger.make_train_fn(net, train_cfg, args.train_steps, loop)

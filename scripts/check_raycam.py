@@ -6,8 +6,12 @@ For each state (random heading and arm joints, a random forest, the ball in or n
 the view, a tree across the line of sight in every other state) it draws the hand
 camera with ``pentapede.raycam.RayCamera`` and with ``mujoco.Renderer`` (EGL or
 OSMesa, the project's render flags) and reports: the fraction of pixels whose geom
-id agrees with MuJoCo's segmentation image, the mean |RGB difference| (0-255), and
-whether the ball's visible pixels agree with the env's ``alpha`` (occlusion on).
+id agrees with MuJoCo's segmentation image, the mean |RGB difference| (0-255),
+whether the ball's visible pixels agree with the env's ``alpha`` (occlusion on; where
+they differ, why: ``raycheck.ball_agrees``), and whether the student's picture label
+(at least ``student.ball_labels.MIN_BALL_PIXELS`` ball pixels) is the same counted in
+either segmentation. Exit status 1 if a ball verdict is "disagree", the mean agreement
+is below 98 %, or the picture labels differ in more than 2 % of the states showing the ball.
 """
 
 from __future__ import annotations
@@ -41,6 +45,7 @@ def main(argv=None) -> int:
 
     import pentapede
     from pentapede import camera_setup, gl, raycam, raycheck
+    from student.ball_labels import MIN_BALL_PIXELS
 
     env = pentapede.make_env(obstacles=True, occlusion=True)
     ref_model = camera_setup.render_model(env.mj_model, args.size, args.size)
@@ -58,6 +63,15 @@ def main(argv=None) -> int:
     )
     print(f"mean |RGB difference|: {result['colour_diff_mean']:.2f} / 255")
     print(f"ball pixels vs alpha: {result['ball_counts']}")
+    ours, theirs = result["ball_pixels"], result["gl_ball_pixels"]
+    shown = (ours > 0) | (theirs > 0)
+    differ = int(np.sum((ours >= MIN_BALL_PIXELS) != (theirs >= MIN_BALL_PIXELS)))
+    gap = np.abs(ours - theirs)
+    print(
+        f"picture labels (>= {MIN_BALL_PIXELS} ball pixels), ray camera vs GL: differ in {differ} "
+        f"of {int(shown.sum())} states showing the ball; ball pixel counts differ by up to "
+        f"{int(gap.max())} px ({gap[shown].mean() if shown.any() else 0:.2f} on average)"
+    )
     if args.json:
         out = {
             "states": args.states,
@@ -78,7 +92,8 @@ def main(argv=None) -> int:
         }
         with open(args.json, "w") as f:
             json.dump(out, f, indent=1)
-    return 0 if "disagree" not in result["ball_counts"] and agreement.mean() >= 0.98 else 1
+    ok = "disagree" not in result["ball_counts"] and agreement.mean() >= 0.98
+    return 0 if ok and differ <= 0.02 * max(int(shown.sum()), 1) else 1
 
 
 if __name__ == "__main__":

@@ -3,9 +3,16 @@
   python scripts/collect_images.py runs/teacher --out data/images --num-shards 8 \\
       --num-envs 256 --steps-per-shard 1000 --render-every 5 --action-noise 0.1
 
-Re-running the same command resumes: finished shards (checked by sha256) are kept,
-the rest are collected again from their own seeds; a larger --num-shards extends
-the dataset. ``--verify DIR`` only checks an existing dataset.
+  python scripts/collect_images.py runs/teacher --out data/images_v2 --renderer raycam \\
+      --randomization training --env occlusion=true      # student v2's frames
+
+Each frame keeps the ball's pixels in it (the ray camera's segmentation of the same state):
+the student's labels come from its picture (student/ball_labels.py). --renderer gl (the
+default) draws the frames with MuJoCo's OpenGL renderer on the host; raycam with the ray
+camera inside the jitted rollout, with --randomization (pentapede/image_randomization.py)
+drawn per env at each episode's start. Re-running the same command resumes: finished
+shards (checked by sha256) are kept, the rest are collected again from their own seeds;
+a larger --num-shards extends the dataset. ``--verify DIR`` only checks an existing dataset.
 """
 
 from __future__ import annotations
@@ -40,6 +47,13 @@ def parse_args(argv=None) -> argparse.Namespace:
         type=int,
         default=d.workers,
         help="render processes (0: 1 on a GPU host, all cores on a CPU)",
+    )
+    p.add_argument("--renderer", choices=("gl", "raycam"), default=d.renderer)
+    p.add_argument(
+        "--randomization",
+        choices=("none", "training", "visual-shift"),
+        default=d.randomization,
+        help="raycam: image randomization (default none)",
     )
     p.add_argument(
         "--env",
@@ -88,6 +102,8 @@ def main(argv=None) -> int:
             height=args.height,
             seed=args.seed,
             workers=args.workers,
+            renderer=args.renderer,
+            randomization=args.randomization,
         )
         overrides = check_env_overrides(args.policy_dir, parse_overrides(args.env))
         cli.check_output_dir(args.out)

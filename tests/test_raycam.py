@@ -136,10 +136,11 @@ def test_ids_and_depths_match_mjx_ray(env):
     reference = jax.jit(reference)
     ours = jax.jit(lambda dx: (camera.segment(dx), camera.depth(dx)))
     rng = np.random.default_rng(0)
-    home_arm = m.keyframe(pmodel.HOME_KEY).qpos[19:25]
+    arm = pmodel.qpos_indices(m, pmodel.ARM_JOINTS)
+    home_arm = m.keyframe(pmodel.HOME_KEY).qpos[arm]
     compared = 0
     for qpos, mocap in raycheck.random_states(m, rng, 8)[::2]:  # no tree put by the camera
-        qpos[19:25] = home_arm + rng.uniform(-0.3, 0.3, 6)  # the hand clear of the body
+        qpos[arm] = home_arm + rng.uniform(-0.3, 0.3, 6)  # the hand clear of the body
         d = raycheck.pose(m, mujoco.MjData(m), qpos, mocap)
         dx = mjx.put_data(m, d)
         dist, gid = map(np.asarray, reference(dx))

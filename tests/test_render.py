@@ -45,7 +45,10 @@ class Poser:
         trees = range(pmodel.NUM_TREES) if env.config.obstacles else ()
         self.tree_mocap = [int(m.body_mocapid[m.body(f"tree_{i}").id]) for i in trees]
         self.tree_geoms = {m.geom(f"tree_{i}").id for i in trees}
-        self.arm_ranges = m.jnt_range[[m.joint(j).id for j in pmodel.JOINTS[12:]]]
+        self.arm_ranges = m.jnt_range[[m.joint(j).id for j in pmodel.ARM_JOINTS]]
+        self.arm = pmodel.qpos_indices(m, pmodel.ARM_JOINTS)  # their qpos addresses
+        root = m.jnt_qposadr[m.body("base").jntadr[0]]  # the free joint: x y z, then w x y z
+        self.quat = slice(root + 3, root + 7)
 
         def view(cam_xpos, cam_xmat, mocap_pos):
             data = types.SimpleNamespace(cam_xpos=cam_xpos, cam_xmat=cam_xmat, mocap_pos=mocap_pos)
@@ -139,8 +142,8 @@ def test_no_red_without_ball(clear_setup):
     mocap[poser.ball_mocap] = [100.0, 100.0, -50.0]
     for _ in range(10):
         qpos = poser.home_qpos.copy()
-        qpos[3:7] = _yaw_quat(rng.uniform(-math.pi, math.pi))
-        qpos[19:25] = rng.uniform(poser.arm_ranges[:, 0], poser.arm_ranges[:, 1])
+        qpos[poser.quat] = _yaw_quat(rng.uniform(-math.pi, math.pi))
+        qpos[poser.arm] = rng.uniform(poser.arm_ranges[:, 0], poser.arm_ranges[:, 1])
         poser.pose(qpos, mocap)
         assert not render.red_mask(_frame(poser, renderer, qpos, mocap)).any()
 
@@ -150,8 +153,8 @@ def _agreement(poser, renderer, rng, n, place_tree=False):
     rows = []
     while len(rows) < n:
         qpos = poser.home_qpos.copy()
-        qpos[3:7] = _yaw_quat(rng.uniform(-math.pi, math.pi))
-        qpos[19:25] = rng.uniform(poser.arm_ranges[:, 0], poser.arm_ranges[:, 1])
+        qpos[poser.quat] = _yaw_quat(rng.uniform(-math.pi, math.pi))
+        qpos[poser.arm] = rng.uniform(poser.arm_ranges[:, 0], poser.arm_ranges[:, 1])
         mocap = poser.home_mocap.copy()
         if poser.env.config.obstacles:  # a random forest around the robot
             for k in poser.tree_mocap:

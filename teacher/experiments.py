@@ -16,22 +16,19 @@ A run's state: pending (nothing yet), training (a checkpoint short of the budget
 `run_table` trains what is missing in populations of up to K seeds of one cell
 (teacher/population.py), each population resumed from its checkpoints where the last call
 stopped, then evaluates and ships every trained run, within a wall-clock budget: a GPU
-call of under 10 minutes does a share and the next goes on. `pack`/`unpack` carry the
-state between machines in a few files.
+call of under 10 minutes does a share and the next goes on. The cells file is read by
+teacher/experiment_table.py; teacher/experiment_pack.py carries the state between machines
+in a few files.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import io
 import json
 import math
 import os
-import re
 import shutil
-import tarfile
 import time
-import tomllib
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -40,18 +37,9 @@ import numpy as np
 
 from teacher import checkpoint, population, report
 from teacher import config as config_lib
+from teacher.experiment_table import Cell, ExperimentError, Table, cell_config, env_steps_per_run
 
-METRICS = (
-    "in_view",
-    "xy_distance",
-    "direction_error",
-    "fall_rate",
-    "tree_collision_rate",
-    "return",
-)
-BETTER = ("higher", "lower")
 STATES = ("done", "trained", "training", "pending", "diverged")
-TABLE_FIELDS = ("train.total_steps", "train.phase1_steps", "train.seed")
 CURVE_KEYS = (
     "train/in_view",
     "train/xy_distance",
@@ -66,58 +54,6 @@ CURVE_POINTS = 200
 DIVERGED = "diverged.json"
 CALLS = "calls.jsonl"
 SHIPPED = ("checkpoint.msgpack", "config.json", "eval.json", "run.json", "curve.json")
-_NAME = re.compile(r"^[a-z0-9][a-z0-9-]*$")
-
-
-class ExperimentError(ValueError):
-    """A bad cells file, or a run directory that the cells file no longer describes."""
-
-
-@dataclasses.dataclass(frozen=True)
-class Cell:
-    """One row of the table: a preset and its overrides; `phase1_share` of the budget is phase 1."""
-
-    name: str
-    title: str
-    group: str
-    preset: str
-    phase1_share: float
-    overrides: tuple[str, ...]
-
-
-@dataclasses.dataclass(frozen=True)
-class Hypothesis:
-    """mean(cell) against (1 +- margin) mean(versus) on `metric`, `better` higher or lower."""
-
-    name: str
-    claim: str
-    cell: str
-    versus: str
-    metric: str
-    better: str
-    margin: float = 0.0
-
-
-@dataclasses.dataclass(frozen=True)
-class Table:
-    """The cells file, resolved."""
-
-    total_steps: int
-    seeds: tuple[int, ...]
-    eval_seed: int
-    eval_episodes: int
-    in_view_level: float
-    smooth_iterations: int
-    overrides: tuple[str, ...]
-    cells: tuple[Cell, ...]
-    hypotheses: tuple[Hypothesis, ...]
-    source: str
-
-    def cell(self, name: str) -> Cell:
-        for c in self.cells:
-            if c.name == name:
-                return c
-        raise ExperimentError(f"no cell {name!r} in {self.source}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -138,158 +74,6 @@ class Layout:
 
     def ship_dir(self, cell: str, seed: int) -> Path:
         return self.data / cell / str(seed)
-
-
-# ------------------------------------------------------------------------- the table
-def _need(ok: bool, where: str, message: str) -> None:
-    if not ok:
-        raise ExperimentError(f"{where}: {message}")
-
-
-def load_table(
-    path: str | Path,
-    total_steps: int | None = None,
-    seeds: Sequence[int] | None = None,
-    eval_episodes: int | None = None,
-) -> Table:
-    """Read and check a cells file; the keyword arguments override its [table] values."""
-    path = Path(path)
-    try:
-        raw = tomllib.loads(path.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as e:
-        raise ExperimentError(f"{path}: {e}") from None
-    where = str(path)
-    t = dict(raw.get("table", {}))
-    known = {
-        "total_steps",
-        "seeds",
-        "eval_seed",
-        "eval_episodes",
-        "in_view_level",
-        "smooth_iterations",
-        "overrides",
-    }
-    _need(not set(t) - known, where, f"unknown [table] keys {sorted(set(t) - known)}")
-    table = Table(
-        total_steps=int(total_steps if total_steps is not None else t.get("total_steps", 0)),
-        seeds=tuple(int(s) for s in (seeds if seeds is not None else t.get("seeds", ()))),
-        eval_seed=int(t.get("eval_seed", 1000)),
-        eval_episodes=int(
-            eval_episodes if eval_episodes is not None else t.get("eval_episodes", 256)
-        ),
-        in_view_level=float(t.get("in_view_level", 0.9)),
-        smooth_iterations=int(t.get("smooth_iterations", 10)),
-        overrides=tuple(t.get("overrides", ())),
-        cells=tuple(_cell(c, where) for c in raw.get("cell", ())),
-        hypotheses=tuple(_hypothesis(h, where) for h in raw.get("hypothesis", ())),
-        source=where,
-    )
-    _need(table.total_steps > 0, where, "table.total_steps must be > 0")
-    _need(len(table.seeds) > 0, where, "table.seeds must list at least one seed")
-    _need(len(set(table.seeds)) == len(table.seeds), where, "table.seeds must be distinct")
-    _need(
-        all(0 <= s < 1000 for s in table.seeds),
-        where,
-        "training seeds lie in [0, 1000): seeds >= 1000 are held out for evaluation",
-    )
-    _need(table.eval_seed >= 1000, where, "table.eval_seed must be a held-out seed (>= 1000)")
-    _need(table.eval_episodes > 0, where, "table.eval_episodes must be > 0")
-    _need(0 < table.in_view_level <= 1, where, "table.in_view_level must lie in (0, 1]")
-    _need(table.smooth_iterations >= 1, where, "table.smooth_iterations must be >= 1")
-    names = [c.name for c in table.cells]
-    _need(len(names) > 0, where, "no [[cell]]")
-    _need(len(set(names)) == len(names), where, f"cell names must be distinct: {names}")
-    for h in table.hypotheses:
-        for name in (h.cell, h.versus):
-            _need(name in names, where, f"hypothesis {h.name!r} names no cell {name!r}")
-    return table
-
-
-def _cell(raw: dict, where: str) -> Cell:
-    known = {"name", "title", "group", "preset", "phase1_share", "overrides"}
-    name = str(raw.get("name", ""))
-    _need(bool(_NAME.match(name)), where, f"cell name {name!r}: lowercase letters, digits, '-'")
-    _need(not set(raw) - known, where, f"cell {name}: unknown keys {sorted(set(raw) - known)}")
-    _need(
-        raw.get("preset") in config_lib.PRESETS,
-        where,
-        f"cell {name}: preset must be one of {sorted(config_lib.PRESETS)}",
-    )
-    share = float(raw.get("phase1_share", 0.0))
-    _need(0.0 <= share < 1.0, where, f"cell {name}: phase1_share must lie in [0, 1)")
-    overrides = tuple(str(o) for o in raw.get("overrides", ()))
-    for o in overrides:
-        key = o.split("=", 1)[0].strip()
-        _need(key not in TABLE_FIELDS, where, f"cell {name}: {key} is set by the table")
-    return Cell(
-        name=name,
-        title=str(raw.get("title", name)),
-        group=str(raw.get("group", "")),
-        preset=raw["preset"],
-        phase1_share=share,
-        overrides=overrides,
-    )
-
-
-def _hypothesis(raw: dict, where: str) -> Hypothesis:
-    known = {"name", "claim", "cell", "versus", "metric", "better", "margin"}
-    name = str(raw.get("name", ""))
-    _need(
-        not set(raw) - known, where, f"hypothesis {name}: unknown keys {sorted(set(raw) - known)}"
-    )
-    _need(
-        raw.get("metric") in METRICS, where, f"hypothesis {name}: metric must be one of {METRICS}"
-    )
-    _need(raw.get("better") in BETTER, where, f"hypothesis {name}: better must be one of {BETTER}")
-    margin = float(raw.get("margin", 0.0))
-    _need(0.0 <= margin < 1.0, where, f"hypothesis {name}: margin must lie in [0, 1)")
-    return Hypothesis(
-        name=name,
-        claim=str(raw.get("claim", name)),
-        cell=str(raw.get("cell")),
-        versus=str(raw.get("versus")),
-        metric=raw["metric"],
-        better=raw["better"],
-        margin=margin,
-    )
-
-
-def cell_config(table: Table, cell: Cell, seed: int) -> config_lib.Config:
-    """The run's resolved Config: preset, the cell's overrides, the table's, then budget,
-    phase 1 (phase1_share of the budget in whole iterations) and seed."""
-    try:
-        cfg = config_lib.make_config(cell.preset, list(cell.overrides) + list(table.overrides))
-        batch = cfg.train.num_envs * cfg.train.horizon
-        phase1 = round(cell.phase1_share * table.total_steps / batch) * batch
-        fields = (table.total_steps, phase1, seed)
-        return config_lib.apply_overrides(
-            cfg, [f"{k}={v}" for k, v in zip(TABLE_FIELDS, fields, strict=True)]
-        )
-    except (config_lib.ConfigError, ValueError) as e:
-        raise ExperimentError(f"{table.source}: cell {cell.name}: {e}") from None
-
-
-def check_cell(table: Table, cell: Cell) -> config_lib.Config:
-    """Resolve every seed's config, check that they train together and that the env makes
-    what the networks read (it builds the env); returns the first seed's config."""
-    import pentapede
-    from teacher import ppo, trainer
-
-    cfgs = [cell_config(table, cell, s) for s in table.seeds]
-    try:
-        population.check_population(cfgs)
-        for phase in (1, 2):
-            env = pentapede.make_env(**trainer.phase_env_overrides(cfgs[0], phase))
-            ppo.env_spec(env, cfgs[0])
-    except (config_lib.ConfigError, ValueError) as e:
-        raise ExperimentError(f"{table.source}: cell {cell.name}: {e}") from None
-    return cfgs[0]
-
-
-def env_steps_per_run(table: Table, cell: Cell) -> int:
-    """The env steps a run really takes: whole iterations up to the budget."""
-    cfg = cell_config(table, cell, table.seeds[0])
-    return config_lib.iterations(cfg) * cfg.train.num_envs * cfg.train.horizon
 
 
 # ------------------------------------------------------------------------ run states
@@ -330,8 +114,25 @@ def _config_diff(a: config_lib.Config, b: config_lib.Config) -> str:
     return ", ".join(f"{k}: {fa.get(k)!r} there, {fb.get(k)!r} now" for k in keys)
 
 
+def read_json(path: Path, then: str) -> Any:
+    """A JSON file of a run; ExperimentError naming it and what to do (`then`) if corrupt."""
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ExperimentError(f"{path} is unreadable ({e}); {then}") from None
+
+
+def _move_away(directory: Path) -> str:
+    return f"move {directory} away (its run then starts again) or restore it from a pack"
+
+
 def _check_same_config(directory: Path, expected: config_lib.Config, table: Table) -> None:
-    saved = checkpoint.read_config(directory)
+    try:
+        saved = checkpoint.read_config(directory)
+    except (checkpoint.CheckpointError, ValueError, TypeError, KeyError, AttributeError) as e:
+        raise ExperimentError(
+            f"{directory / checkpoint.CONFIG} is unreadable ({e}); {_move_away(directory)}"
+        ) from None
     if saved != expected:
         raise ExperimentError(
             f"{directory} was trained with another config than {table.source} gives now "
@@ -348,11 +149,17 @@ def run_state(table: Table, layout: Layout, cell: Cell, seed: int) -> RunState:
         _check_same_config(ship, cfg, table)
         return RunState(cell.name, seed, "done", total_it, total_it)
     if (run / DIVERGED).is_file():
-        note = json.loads((run / DIVERGED).read_text()).get("message", "")
-        return RunState(cell.name, seed, "diverged", note=note)
+        then = f"delete it to train the run on from its last checkpoint, or {_move_away(run)}"
+        marker = read_json(run / DIVERGED, then)
+        if not isinstance(marker, dict) or not isinstance(marker.get("message"), str):
+            raise ExperimentError(f"{run / DIVERGED} holds no message; {then}")
+        return RunState(cell.name, seed, "diverged", note=marker["message"])
     if (run / checkpoint.CHECKPOINT).is_file():
         _check_same_config(run, cfg, table)
-        counters = checkpoint.load_checkpoint(run).counters
+        try:
+            counters = checkpoint.load_checkpoint(run).counters
+        except checkpoint.CheckpointError as e:
+            raise ExperimentError(f"{e}; {_move_away(run)}") from None
         state = "trained" if counters["env_steps"] >= cfg.train.total_steps else "training"
         return RunState(cell.name, seed, state, counters["iteration"], total_it)
     return RunState(cell.name, seed, "pending", 0, total_it)
@@ -394,25 +201,48 @@ def status_text(table: Table, layout: Layout) -> str:
 
 
 # ------------------------------------------------------------------ curves and timing
-def cumulative_times(records: Sequence[dict]) -> list[float]:
+def _stretches(records: Sequence[dict], calls: Sequence[dict]) -> list[tuple[int, int, float]]:
+    """The records cut into the calls that logged them: (first index, end index, the call's
+    wall seconds). A record belongs to the call of calls.jsonl whose (from_iteration,
+    to_iteration] holds its iteration; records no call line covers (a call killed before it
+    wrote its line) form stretches of their own, cut where trainer.train's clock `time_s`
+    restarts, each lasting its last `time_s`."""
+    out: list[list] = []
+    last_t, last_call = math.inf, None
+    for i, r in enumerate(records):
+        it, t = int(r["iteration"]), float(r.get("time_s", 0.0))
+        call = next((c for c in calls if c["from_iteration"] < it <= c["to_iteration"]), None)
+        if not out or call is not last_call or (call is None and t < last_t):
+            out.append([i, i + 1, 0.0])
+        out[-1][1] = i + 1
+        out[-1][2] = float(call["wall_s"]) if call is not None else t
+        last_t, last_call = t, call
+    return [tuple(x) for x in out]
+
+
+def cumulative_times(records: Sequence[dict], calls: Sequence[dict] = ()) -> list[float]:
     """Wall seconds since the run's start at each record, across resumed calls: `time_s`
-    restarts at each call (trainer.train's clock), so each restart adds the last time."""
-    out, offset, last = [], 0.0, 0.0
-    for r in records:
-        t = float(r.get("time_s", 0.0))
-        if t < last:
-            offset += last
-        last = t
-        out.append(offset + t)
+    (since its call began) plus the wall time of the calls before it, from calls.jsonl."""
+    out, offset = [], 0.0
+    for lo, hi, wall in _stretches(records, calls):
+        out += [offset + float(r.get("time_s", 0.0)) for r in records[lo:hi]]
+        offset += wall
     return out
 
 
+def run_wall_s(records: Sequence[dict], calls: Sequence[dict]) -> float:
+    """The run's wall time: every call's wall_s in calls.jsonl (compiles, saves and the
+    population's shared iterations included), and the last time_s of any stretch of records
+    that no call line covers."""
+    return sum(wall for _, _, wall in _stretches(records, calls))
+
+
 def time_to_level(
-    records: Sequence[dict], key: str, level: float, window: int
+    records: Sequence[dict], key: str, level: float, window: int, calls: Sequence[dict] = ()
 ) -> tuple[int | None, float | None]:
     """(env steps, wall s) at the first record where the running mean of `key` over the
     last `window` records reaches `level`; (None, None) if it never does."""
-    times = cumulative_times(records)
+    times = cumulative_times(records, calls)
     values: list[float] = []
     for r, t in zip(records, times, strict=True):
         v = r.get(key)
@@ -423,10 +253,12 @@ def time_to_level(
     return None, None
 
 
-def downsample_curve(records: Sequence[dict], points: int = CURVE_POINTS) -> dict:
+def downsample_curve(
+    records: Sequence[dict], points: int = CURVE_POINTS, calls: Sequence[dict] = ()
+) -> dict:
     """The learning curve in at most `points` bins of whole iterations: each key's mean
     over the bin (None where it has no value), env steps and wall time at the bin's end."""
-    times = cumulative_times(records)
+    times = cumulative_times(records, calls)
     n = len(records)
     edges = np.linspace(0, n, min(points, n) + 1).round().astype(int)
     out: dict[str, list] = {"env_steps": [], "time_s": [], "phase": []}
@@ -456,12 +288,12 @@ def device_line() -> dict:
     }
 
 
-def record_call(run_dir: Path, size: int, start_iteration: int, result: Any, wall_s: float):
+def record_call(run_dir: Path, size: int, start_iteration: int, end_iteration: int, wall_s: float):
     """One line of calls.jsonl: who trained which iterations of this run, on what."""
     line = {
         "population": size,
         "from_iteration": start_iteration,
-        "to_iteration": int(result.counters["iteration"]),
+        "to_iteration": end_iteration,
         "wall_s": round(wall_s, 3),
         **device_line(),
     }
@@ -510,22 +342,22 @@ def ship_run(table: Table, layout: Layout, cell: Cell, seed: int, metrics: dict)
         "obs_stats": {"actor": state["obs_stats"]["actor"]},
     }
     records = report.read_metrics(run / checkpoint.METRICS)
+    calls = report.read_metrics(run / CALLS)
     steps, wall = time_to_level(
-        records, "train/in_view", table.in_view_level, table.smooth_iterations
+        records, "train/in_view", table.in_view_level, table.smooth_iterations, calls
     )
-    times = cumulative_times(records)
     summary = {
         "cell": cell.name,
         "seed": seed,
         "iterations": ckpt.counters["iteration"],
         "env_steps": ckpt.counters["env_steps"],
         "total_steps": ckpt.config.train.total_steps,
-        "wall_s": times[-1] if times else None,
+        "wall_s": round(run_wall_s(records, calls), 3),
         "in_view_level": table.in_view_level,
         "smooth_iterations": table.smooth_iterations,
         "steps_to_in_view": steps,
         "wall_to_in_view": wall,
-        "calls": report.read_metrics(run / CALLS),
+        "calls": calls,
         "evaluated_on": device_line(),
     }
     tmp = ship.with_name(f".{ship.name}.tmp")
@@ -535,7 +367,7 @@ def ship_run(table: Table, layout: Layout, cell: Cell, seed: int, metrics: dict)
     for name, payload in (
         ("eval.json", metrics),
         ("run.json", summary),
-        ("curve.json", downsample_curve(records)),
+        ("curve.json", downsample_curve(records, calls=calls)),
     ):
         checkpoint.atomic_write(tmp / name, json.dumps(payload, indent=1).encode())
     if ship.exists():
@@ -612,14 +444,20 @@ def _train_cell(table, layout, cell, size, budget, max_iterations, log_fn) -> bo
                     log_fn=log_fn,
                 )
             except population.PopulationDiverged as e:
-                for k in e.members:
-                    _mark_diverged(dirs[k], str(e))
-                break  # the others stopped with a checkpoint: regroup them
+                wall = time.monotonic() - t0
+                for k, d in enumerate(dirs):  # the others stopped with a checkpoint
+                    if k in e.members:
+                        _mark_diverged(d, str(e))
+                    else:
+                        end = checkpoint.load_checkpoint(d).counters["iteration"]
+                        record_call(d, len(group), group[0].iteration, end, wall)
+                break  # regroup the others
             except trainer.TrainingDiverged as e:
                 _mark_diverged(dirs[0], str(e))
                 break
             for d, r in zip(dirs, results, strict=True):
-                record_call(d, len(group), group[0].iteration, r, time.monotonic() - t0)
+                end = int(r.counters["iteration"])
+                record_call(d, len(group), group[0].iteration, end, time.monotonic() - t0)
             if results[0].stopped_early and max_iterations is None:
                 return False  # out of time
         else:
@@ -639,9 +477,11 @@ def _ship_cell(table, layout, cell, budget, evaluate, log_fn) -> bool:
         ship = ship_run(table, layout, cell, seed, metrics)
         if log_fn:
             m = metrics
+            xy = "none lasted 5 s" if m["xy_distance"] is None else f"{m['xy_distance']:.3f} m"
             log_fn(
-                f"{cell.name}/{seed}: in_view {m['in_view']:.3f} xy {m['xy_distance']:.3f} m "
-                f"return {m['return']:.1f} ({budget.eval_s:.0f} s) -> {ship}"
+                f"{cell.name}/{seed}: in_view {m['in_view']:.3f} xy {xy} (settled "
+                f"{m['settled_share']:.2f}) return {m['return']:.1f} ({budget.eval_s:.0f} s) "
+                f"-> {ship}"
             )
     return True
 
@@ -684,104 +524,3 @@ def run_table(
                 log_fn("out of time for this call: the next one goes on from here")
             break
     return table_states(table, layout)
-
-
-# --------------------------------------------------------------------- pack / unpack
-PACK = "experiments.tgz"
-PART_BYTES = 15 * 2**20
-DOC_FILES = ("EXPERIMENTS.md", "experiments.json", "experiments.png")
-
-
-def _pack_bytes(table: Table, layout: Layout, with_env_state: bool) -> bytes:
-    buf = io.BytesIO()
-    with tarfile.open(fileobj=buf, mode="w:gz", compresslevel=6) as tar:
-        for s in table_states(table, layout):
-            if s.state in ("training", "trained", "diverged"):
-                run = layout.run_dir(s.cell, s.seed)
-                for f in sorted(run.iterdir()):
-                    env = f.name == checkpoint.ENV_STATE
-                    keep_env = with_env_state and s.state == "training"
-                    if f.is_file() and f.name != checkpoint.CURVES and (keep_env or not env):
-                        tar.add(f, arcname=f"runs/{s.cell}/{s.seed}/{f.name}")
-        if layout.data.is_dir():
-            tar.add(layout.data, arcname="data", filter=_no_temporaries)
-        for name in DOC_FILES:
-            if (layout.docs / name).is_file():
-                tar.add(layout.docs / name, arcname=f"docs/{name}")
-    return buf.getvalue()
-
-
-def _no_temporaries(info: tarfile.TarInfo) -> tarfile.TarInfo | None:
-    return None if ".tmp" in info.name else info
-
-
-def pack(
-    table: Table,
-    layout: Layout,
-    out_dir: str | Path,
-    limit_mb: float = 60.0,
-    log_fn: Callable[[str], None] | None = print,
-) -> list[Path]:
-    """The unfinished runs (env states included while the whole fits in `limit_mb`),
-    the shipped runs and the docs as experiments.tgz.NN parts of at most 15 MiB."""
-    limit = limit_mb * 2**20
-    env_files = [
-        layout.run_dir(s.cell, s.seed) / checkpoint.ENV_STATE
-        for s in table_states(table, layout)
-        if s.state == "training"
-    ]
-    env_bytes = sum(f.stat().st_size for f in env_files if f.is_file())
-    # an env state gzips to about 1/8 (12 % measured on 64 envs after 20 steps): a try
-    # with them is hopeless beyond 4 x the limit (memory cells: 22 kB an env)
-    hopeful = env_bytes < 4 * limit
-    data = _pack_bytes(table, layout, with_env_state=hopeful)
-    if not hopeful or len(data) > limit:
-        if log_fn:
-            log_fn(
-                f"pack: the env states ({env_bytes / 2**20:.0f} MiB unpacked) do not fit in "
-                f"{limit_mb} MiB: packing without them (those runs' resumes restart their envs)"
-            )
-        if hopeful:
-            data = _pack_bytes(table, layout, with_env_state=False)
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    parts = []
-    for i in range(0, max(len(data), 1), PART_BYTES):
-        path = out_dir / f"{PACK}.{i // PART_BYTES:02d}"
-        checkpoint.atomic_write(path, data[i : i + PART_BYTES])
-        parts.append(path)
-    for old in out_dir.glob(f"{PACK}.*"):
-        if old not in parts:
-            old.unlink()
-    if log_fn:
-        log_fn(f"pack: {len(data) / 2**20:.1f} MiB in {len(parts)} part(s) in {out_dir}")
-    return parts
-
-
-def unpack(parts: Sequence[str | Path], layout: Layout, log_fn=print) -> None:
-    """Replace the layout's runs, shipped runs and docs by those of a pack's parts."""
-    parts = sorted(Path(p) for p in parts)
-    data = b"".join(p.read_bytes() for p in parts)
-    with tarfile.open(fileobj=io.BytesIO(data), mode="r:gz") as tar:
-        members = tar.getmembers()
-        for m in members:
-            top = m.name.split("/", 1)[0]
-            if top not in ("runs", "data", "docs") or ".." in m.name.split("/"):
-                raise ExperimentError(f"{parts[0]}: unexpected member {m.name!r}")
-            if not (m.isfile() or m.isdir()):
-                raise ExperimentError(f"{parts[0]}: {m.name!r} is not a file or a folder")
-        roots = {"runs": layout.runs, "data": layout.data, "docs": layout.docs}
-        for top in ("runs", "data"):
-            if roots[top].exists():
-                shutil.rmtree(roots[top])
-            roots[top].mkdir(parents=True)
-        layout.docs.mkdir(parents=True, exist_ok=True)
-        for m in members:
-            if not m.isfile():
-                continue
-            top, rest = m.name.split("/", 1)
-            dest = roots[top] / rest
-            dest.parent.mkdir(parents=True, exist_ok=True)
-            checkpoint.atomic_write(dest, tar.extractfile(m).read())
-    if log_fn:
-        log_fn(f"unpacked {len(parts)} part(s) into {layout.runs}, {layout.data}, {layout.docs}")

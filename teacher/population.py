@@ -37,7 +37,8 @@ from jax.sharding import PartitionSpec as P
 from pentapede.vec_env import from_integration_state, integration_state
 from teacher import checkpoint, ppo, report, trainer
 from teacher import config as config_lib
-from teacher.schedules import mixing_beta
+from teacher.normalizer import rebase
+from teacher.schedules import mixing_beta, penalty_weight
 
 
 class PopulationDiverged(trainer.TrainingDiverged):
@@ -105,11 +106,15 @@ def make_population_reset(vec: Any, mesh: Mesh) -> Callable[[jax.Array], Any]:
 
 
 def make_population_epoch(cfg: config_lib.Config, spec: ppo.EnvSpec, vec: Any, mesh: Mesh):
-    """jitted (training_state [K], env_state [K, B], beta) -> same + metrics [K]: the
-    trainer's iteration vmapped over the members (both states donated)."""
-    epoch = jax.vmap(ppo.make_epoch_fn(cfg, spec, vec, mesh.devices.size), in_axes=(0, 0, None))
+    """jitted (training_state [K], env_state [K, B], beta, penalty_weight) -> same + metrics
+    [K]: the trainer's iteration vmapped over the members (both states donated)."""
+    epoch = jax.vmap(
+        ppo.make_epoch_fn(cfg, spec, vec, mesh.devices.size), in_axes=(0, 0, None, None)
+    )
     specs = (P(), P(None, ppo.AXIS), P())
-    sharded = jax.shard_map(epoch, mesh=mesh, in_specs=specs, out_specs=specs, check_vma=False)
+    sharded = jax.shard_map(
+        epoch, mesh=mesh, in_specs=(*specs, P()), out_specs=specs, check_vma=False
+    )
     replicated = NamedSharding(mesh, P())
     return jax.jit(
         sharded,
@@ -346,8 +351,13 @@ class _Population:
         self.phase = self._phase(2)
         checkpoint.check_compatible(old_meta, self.phase.meta, "of phase 1 (for phase 2)")
         self.counters["phase"] = 2
+        self.counters["phase2_start"] = self.counters["env_steps"]
         self.recent = [[] for _ in self.cfgs]
         self.env_state = self._reset_all(2)
+        host = jax.device_get(self.ts)  # the return statistics weigh as one rollout
+        self.ts = ppo.replicate(
+            host.replace(value_stats=rebase(host.value_stats, self.batch)), self.mesh
+        )
         self._log(f"phase 2 (moving ball) from env step {self.counters['env_steps']:,}")
 
     def _records(self, metrics: dict, dt: float) -> tuple[list[dict], dict[int, str]]:
@@ -399,15 +409,19 @@ class _Population:
                 stopped_early = True
                 break
             if self.phase.number == 1 and trainer._phase1_done(cfg, self._member_counters(0)):
-                # a new phase compiles: stop first if that would overrun the budget
-                if self._out_of_time(max_minutes, iter_times, extra_s=iter_times[0]):
+                # a new phase compiles: stop first if that would overrun the budget (the
+                # first iteration of this call, a compile too, is the guess; a call resumed
+                # at the switch has timed none, and its budget is whole)
+                compile_s = iter_times[0] if iter_times else 0.0
+                if self._out_of_time(max_minutes, iter_times, extra_s=compile_s):
                     stopped_early = True
                     break
                 self._switch_to_phase2()
             beta = mixing_beta(self.counters["env_steps"], total, cfg.ppo.mix_ramp_fraction)
             t0 = time.monotonic()
+            weight = penalty_weight(cfg, self.counters)
             self.ts, self.env_state, metrics = self.phase.epoch_fn(
-                self.ts, self.env_state, jnp.float32(beta)
+                self.ts, self.env_state, jnp.float32(beta), jnp.float32(weight)
             )
             metrics = {n: np.asarray(v) for n, v in jax.device_get(metrics).items()}
             dt = time.monotonic() - t0

@@ -110,6 +110,8 @@ BAD_VALUES = [
     ("bench_student", ["--calls", "0", "--json", "{file}"], "--calls must be >= 1"),
     ("bench_kills", ["--max-delay", "0", "--work", "{out}"], "--max-delay must be > 0"),
     ("bench_env_costs", ["--repeats", "0", "--json", "{file}"], "--repeats must be >= 1"),
+    ("reward_terms", ["stand", "--num-envs", "0", "--json", "{file}"], "--num-envs must be >= 1"),
+    ("reward_terms", [str(TEACHER), "--env", "joint_speed_cap=0"], "joint_speed_cap must be > 0"),
     ("bench_raycam", ["--variants", "fast", "--json", "{file}"], "--variants must be of"),
     ("check_raycam", ["--states", "0", "--json", "{file}"], "--states must be >= 1"),
     ("bench_xla_cpu", ["--num-envs", "0", "--json", "{file}"], "--num-envs must be >= 1"),
@@ -117,6 +119,13 @@ BAD_VALUES = [
     ("bench_population", ["--iterations", "0", "--json", "{file}"], "--iterations must be"),
     ("experiments", ["--population", "0", "--pack", "{out}"], "--population must be >= 1"),
     ("experiments", ["--root", "{out}", "--steps", "0"], "--steps must be >= 1"),
+    ("experiments", ["--root", "{out}", "--seeds", "a,b"], "--seeds must be comma-separated"),
+    ("experiments", ["--root", "{out}", "--steps", "2048"], "is 0 of its 1 iterations"),
+    ("experiments", ["--root", "{out}", "--override", "train.total_steps=5"], "set by the table"),
+    ("experiments", ["--root", "{out}", "--override", "env.reward=eq3"], "would replace cell"),
+    ("experiments", ["--root", "{out}", "--only", "nowhere"], "--only nowhere: "),
+    ("experiments", ["--root", "{out}", "--unpack", "{file}"], "x.json: no such file"),
+    ("experiments", ["--root", "{out}", "--unpack", str(ROOT / "README.md")], "not a part of"),
 ]
 
 

@@ -94,11 +94,14 @@ def test_frames_identical_under_jit_and_vmap(env, ref_model, camera, batch):
     batched = np.asarray(jax.jit(camera.render_batch)(stacked))
     chunked = np.asarray(jax.jit(lambda p: camera.render_batch(p, chunk=3))(stacked))
     assert vmapped.shape == (batch, SIZE, SIZE, 3) and vmapped.dtype == np.uint8
+    seg = np.asarray(jax.jit(jax.vmap(camera.segment))(stacked))
+    single_seg = jax.jit(camera.segment)
     for i, pose_i in enumerate(poses):
+        # The ray hits are the same bit for bit; the shading within a level (assert_same_frames).
+        np.testing.assert_array_equal(np.asarray(single_seg(pose_i)), seg[i])
         assert_same_frames(np.asarray(single(pose_i)), vmapped[i])
     assert_same_frames(batched, vmapped)
     np.testing.assert_array_equal(chunked, batched)
-    seg = np.asarray(jax.jit(jax.vmap(camera.segment))(stacked))
     np.testing.assert_array_equal(np.asarray(jax.jit(camera.segment_batch)(stacked)), seg)
 
 

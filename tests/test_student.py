@@ -316,7 +316,10 @@ def test_closed_loop_evaluation(distilled, renderer):
     metrics = evaluation.evaluate(env, actor, 6, seed=EVAL_SEED, jittable=False, observer=actor)
     for key in ("return", "in_view", "direction_error", "fall_rate", "settled_share"):
         assert np.isfinite(metrics[key])
-    assert metrics["xy_distance"] is None or np.isfinite(metrics["xy_distance"])
+    # xy_distance is defined by the episodes that lasted 5 s (an untrained student may have none)
+    assert (metrics["xy_distance"] is None) == (metrics["settled_share"] == 0)
+    if metrics["xy_distance"] is not None:
+        assert np.isfinite(metrics["xy_distance"])
     assert 0.0 <= metrics["ball_alpha_accuracy"] <= 1.0
     # ball_position_rmse by hand: |predicted - true ball - base| on the alive steps with the
     # ball in the picture (its labels: the frame's ball pixels), and per distance bin.

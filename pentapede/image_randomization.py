@@ -151,6 +151,13 @@ def preset(name: str) -> ImageRandomization:
     return PRESETS[name]
 
 
+def check_choice(need, name: str, on_raycam: bool, give: str) -> None:
+    """A config's check of its ``randomization`` field with ``need(ok, message)``: a preset
+    name, and "none" unless the frames are the ray camera's (``give``: what makes them so)."""
+    need(name in PRESETS, f"randomization must be one of {sorted(PRESETS)}, got {name!r}")
+    need(name == "none" or on_raycam, f"image randomization is the ray camera's: give {give}")
+
+
 def make_randomizer(
     mj_model: mujoco.MjModel,
     height: int,

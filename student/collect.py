@@ -95,14 +95,8 @@ class CollectConfig:
             self.renderer in RENDERERS,
             f"renderer must be one of {RENDERERS}, got {self.renderer!r}",
         )
-        need(
-            self.randomization in image_randomization.PRESETS,
-            f"randomization must be one of {sorted(image_randomization.PRESETS)}, "
-            f"got {self.randomization!r}",
-        )
-        need(
-            self.randomization == "none" or self.renderer == "raycam",
-            "image randomization is the ray camera's: give renderer raycam",
+        image_randomization.check_choice(
+            need, self.randomization, self.renderer == "raycam", "renderer raycam"
         )
 
     @property

@@ -78,14 +78,8 @@ class DaggerConfig:
         need(self.workers >= 0, f"workers must be >= 0, got {self.workers}")
         need(self.backend in BACKENDS, f"backend must be one of {BACKENDS}, got {self.backend!r}")
         need(self.buffer_frames >= 0, f"buffer_frames must be >= 0, got {self.buffer_frames}")
-        need(
-            self.randomization in image_randomization.PRESETS,
-            f"randomization must be one of {sorted(image_randomization.PRESETS)}, "
-            f"got {self.randomization!r}",
-        )
-        need(
-            self.randomization == "none" or self.backend == "device",
-            "image randomization is the ray camera's: give backend device",
+        image_randomization.check_choice(
+            need, self.randomization, self.backend == "device", "backend device"
         )
 
     def beta_of(self, round_index: int) -> float:

@@ -54,20 +54,23 @@ def test_segmentation_and_ball_agree_with_gl(env, camera):
     assert counts.get("in", 0) >= 5 and counts.get("out", 0) >= 5, counts
 
 
-def test_ball_ahead_is_red_at_centre_and_behind_is_not_drawn(env, ref_model, camera):
-    m = ref_model
+def home_with_ball(m, ahead_m):
+    """MjData of the home stand with the ball ``ahead_m`` m along the camera's axis."""
     d = mujoco.MjData(m)
     mujoco.mj_resetDataKeyframe(m, d, m.keyframe(pmodel.HOME_KEY).id)
     raycheck.pose(m, d, d.qpos.copy(), d.mocap_pos.copy())
     cam = m.camera(raycam.HAND_CAMERA).id
     eye, axis = d.cam_xpos[cam].copy(), -d.cam_xmat[cam].reshape(3, 3)[:, 2]
-    ball = int(m.body_mocapid[m.body(pmodel.BALL).id])
+    mocap = d.mocap_pos.copy()
+    mocap[int(m.body_mocapid[m.body(pmodel.BALL).id])] = eye + ahead_m * axis
+    return raycheck.pose(m, d, d.qpos.copy(), mocap)
+
+
+def test_ball_ahead_is_red_at_centre_and_behind_is_not_drawn(env, ref_model, camera):
     render_fn = jax.jit(camera.render)
     c = SIZE // 2
     for sign, expect in ((1.0, True), (-1.0, False)):
-        mocap = d.mocap_pos.copy()
-        mocap[ball] = eye + sign * 1.5 * axis
-        frame = np.asarray(render_fn(raycam.poses_of(raycheck.pose(m, d, d.qpos.copy(), mocap))))
+        frame = np.asarray(render_fn(raycam.poses_of(home_with_ball(ref_model, sign * 1.5))))
         red = render.red_mask(frame)
         if expect:
             assert red[c - 2 : c + 2, c - 2 : c + 2].all(), "the ball straight ahead is not red"
@@ -225,15 +228,7 @@ def test_unsupported_visible_geom_raises():
 @pytest.fixture(scope="module")
 def ahead(ref_model):
     """Poses [16] of the home stand with the ball 1.5 m straight ahead of the camera."""
-    m = ref_model
-    d = mujoco.MjData(m)
-    mujoco.mj_resetDataKeyframe(m, d, m.keyframe(pmodel.HOME_KEY).id)
-    raycheck.pose(m, d, d.qpos.copy(), d.mocap_pos.copy())
-    cam = m.camera(raycam.HAND_CAMERA).id
-    eye, axis = d.cam_xpos[cam].copy(), -d.cam_xmat[cam].reshape(3, 3)[:, 2]
-    mocap = d.mocap_pos.copy()
-    mocap[int(m.body_mocapid[m.body(pmodel.BALL).id])] = eye + 1.5 * axis
-    return raycam.stack_poses([raycam.poses_of(raycheck.pose(m, d, d.qpos.copy(), mocap))] * 16)
+    return raycam.stack_poses([raycam.poses_of(home_with_ball(ref_model, 1.5))] * 16)
 
 
 def _hue_deg(rgb):

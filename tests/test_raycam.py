@@ -226,6 +226,20 @@ def test_unsupported_visible_geom_raises():
 
 # ------------------------------------------------------------- image randomization
 @pytest.fixture(scope="module")
+def randomizers(env, ref_model):
+    """{"training", "visual-shift"}: ImageRandomizers over one RayCamera (its near margin
+    the wider set's), so the tests below share its compiled programs."""
+    shift = image_randomization.VISUAL_SHIFT
+    camera = raycam.RayCamera(
+        ref_model, SIZE, SIZE, raycam.HAND_CAMERA, near_margin=shift.near_margin()
+    )
+    sets = {"training": image_randomization.TRAINING, "visual-shift": shift}
+    return {
+        k: image_randomization.ImageRandomizer(camera, r, env.mj_model) for k, r in sets.items()
+    }
+
+
+@pytest.fixture(scope="module")
 def ahead(ref_model):
     """Poses [16] of the home stand with the ball 1.5 m straight ahead of the camera."""
     return raycam.stack_poses([raycam.poses_of(home_with_ball(ref_model, 1.5))] * 16)
@@ -256,10 +270,10 @@ def test_zero_ranges_and_nominal_looks_give_todays_frames(env, ref_model, camera
     np.testing.assert_array_equal(np.asarray(filled), plain)
 
 
-def test_draws_stay_in_their_ranges_and_differ_per_env_and_reset(env):
+def test_draws_stay_in_their_ranges_and_differ_per_env_and_reset(env, randomizers):
     m = env.mj_model
     r = image_randomization.TRAINING
-    randomizer = image_randomization.make_randomizer(m, SIZE, SIZE, r)
+    randomizer = randomizers["training"]
     camera, n = randomizer.camera, 64
     looks = jax.tree.map(np.asarray, randomizer.draw(jax.random.PRNGKey(1), n))
     nominal = camera.nominal_looks()
@@ -320,11 +334,9 @@ def test_draws_stay_in_their_ranges_and_differ_per_env_and_reset(env):
         assert np.all(np.any(a[new] != b.reshape(n, -1)[new], axis=1))
 
 
-def test_visual_shift_draws_lie_outside_the_training_ranges(env):
+def test_visual_shift_draws_lie_outside_the_training_ranges(randomizers):
     r = image_randomization.TRAINING
-    randomizer = image_randomization.make_randomizer(
-        env.mj_model, SIZE, SIZE, image_randomization.VISUAL_SHIFT
-    )
+    randomizer = randomizers["visual-shift"]
     looks = jax.tree.map(np.asarray, randomizer.draw(jax.random.PRNGKey(4), 64))
     assert np.abs(looks.mount_pos).min() >= r.mount_m - 1e-7
     assert np.abs(looks.exposure - 1).min() >= r.exposure - 1e-6
@@ -337,18 +349,16 @@ def test_visual_shift_draws_lie_outside_the_training_ranges(env):
     )
 
 
-def test_randomized_frames_keep_the_ball_red_and_compile_once(env, ahead):
+def test_randomized_frames_keep_the_ball_red_and_compile_once(env, ahead, randomizers):
     """Every draw (training and visual-shift) changes the picture and keeps the ball red:
     the mean colour of its pixels, as lit and exposed, within 15 deg (training) or 30 deg
     (visual shift) of red's hue. A new draw is new arrays, not a new compile."""
     ball_geom = env.mj_model.geom(pmodel.BALL).id
-    for ranges, band in (
-        (image_randomization.TRAINING, 15.0),
-        (image_randomization.VISUAL_SHIFT, 30.0),
-    ):
-        randomizer = image_randomization.make_randomizer(env.mj_model, SIZE, SIZE, ranges)
-        draw = jax.jit(randomizer.camera.render_segment_batch)
-        plain = np.asarray(jax.jit(randomizer.camera.render_batch)(ahead))
+    camera = randomizers["training"].camera  # both sets' camera
+    draw = jax.jit(camera.render_segment_batch)
+    plain = np.asarray(jax.jit(camera.render_batch)(ahead))
+    for name, band in (("training", 15.0), ("visual-shift", 30.0)):
+        randomizer = randomizers[name]
         for seed in range(2):
             looks = randomizer.draw(jax.random.PRNGKey(seed), 16)
             keys = jax.random.split(jax.random.PRNGKey(10 + seed), 16)
@@ -358,18 +368,15 @@ def test_randomized_frames_keep_the_ball_red_and_compile_once(env, ahead):
             assert pixels.sum(axis=(1, 2)).min() >= 10
             mean = np.stack([rgb[i][pixels[i]].mean(0) / 255 for i in range(16)])
             assert np.abs(_hue_deg(mean)).max() <= band, _hue_deg(mean)
-        assert draw._cache_size() == 1
+    assert draw._cache_size() == 1  # one program for every draw of both sets
 
 
-def test_ray_renderer_draws_looks_at_each_episode_start(env, ahead):
+def test_ray_renderer_draws_looks_at_each_episode_start(env, ahead, randomizers):
     """RayRenderer with a randomizer: an env's looks are drawn when its episode starts
     (info["step"] 0) and kept while it runs; the sensor noise is new in every frame."""
     from pentapede.env import State
 
-    randomizer = image_randomization.make_randomizer(
-        env.mj_model, SIZE, SIZE, image_randomization.TRAINING
-    )
-    renderer = raycam.RayRenderer(env, SIZE, SIZE, randomizer=randomizer, seed=3)
+    renderer = raycam.RayRenderer(env, SIZE, SIZE, randomizer=randomizers["training"], seed=3)
 
     def state(steps):  # what RayRenderer reads of a State: its data's poses, info["step"]
         return State(ahead, {}, None, None, {}, {"step": jnp.asarray(steps)})

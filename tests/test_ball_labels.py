@@ -83,6 +83,14 @@ def scenes():
     return np.stack(frames), labels, np.stack(states), datas, masks
 
 
+@pytest.fixture(scope="module")
+def labeller():
+    """(ShiftedLabels, it jitted): mjx's kinematics run op by op take tens of seconds, one
+    compile a batch size a few."""
+    shifted = ball_labels.ShiftedLabels(SIZE)
+    return shifted, jax.jit(shifted)
+
+
 def _pixel(from_camera_base, cam_rot, base_rot, focal):
     """(row, column) of a base-frame ball - camera vector, through the simulation's camera."""
     local = cam_rot.T @ (base_rot @ from_camera_base)
@@ -95,15 +103,15 @@ def _centroid(frame):
     return rows.mean() + 0.5, cols.mean() + 0.5
 
 
-def test_shifted_labels_land_on_the_shifted_ball(scenes):
+def test_shifted_labels_land_on_the_shifted_ball(scenes, labeller):
     frames, labels, states, poses, _ = (x[:6] for x in scenes)  # the balls well inside
-    labeller = ball_labels.ShiftedLabels(SIZE)
+    labeller, relabel = labeller
     cfg = training.TrainConfig(brightness=0.0, color=0.0, max_shift=4)
     x = jnp.asarray(frames.astype(np.float32) / 255.0 - 0.5)
     shifted, shift = training.augment_images(jax.random.PRNGKey(7), x, cfg)
     shifted = np.asarray((shifted + 0.5) * 255.0).round().astype(np.uint8)
     assert np.abs(np.asarray(shift)).max() > 0
-    moved = np.asarray(labeller(jnp.asarray(labels), jnp.asarray(states), shift))
+    moved = np.asarray(relabel(jnp.asarray(labels), jnp.asarray(states), shift))
     for i, (cam_rot, base_rot) in enumerate(poses):
         # As drawn: the label projects onto the ball's pixels (the conventions agree).
         r, c = _pixel(labels[i, 1:4], cam_rot, base_rot, labeller.focal)
@@ -122,7 +130,7 @@ def test_shifted_labels_land_on_the_shifted_ball(scenes):
         )
 
 
-def test_a_ball_shifted_out_of_the_frame_loses_its_label(scenes):
+def test_a_ball_shifted_out_of_the_frame_loses_its_label(scenes, labeller):
     """The training targets of a shifted frame count the ball in the shifted frame: the ball
     half out at the left edge leaves the frame when the content moves left (its re-aimed
     label would point out of the frame), and stays, re-aimed, when it moves right."""
@@ -136,9 +144,9 @@ def test_a_ball_shifted_out_of_the_frame_loses_its_label(scenes):
         "state": jnp.asarray(states[[edge, edge]]),
     }
     shift = jnp.array([[0, 4], [0, -4]], jnp.int32)  # content 4 px left, 4 px right
-    labeller = ball_labels.ShiftedLabels(SIZE)
-    targets = np.asarray(training.ball_targets(batch, SIZE, shift, 4, labeller))
-    re_aimed = np.asarray(labeller(batch["ball"], batch["state"], shift))
+    _, relabel = labeller
+    targets = np.asarray(training.ball_targets(batch, SIZE, shift, 4, relabel))
+    re_aimed = np.asarray(relabel(batch["ball"], batch["state"], shift))
     np.testing.assert_array_equal(targets[0], np.zeros(7))  # gone: no label, no displacement
     assert np.linalg.norm(re_aimed[0, 1:4]) > 0.5  # the re-aimed label alone would say one
     assert targets[1, 0] == 1.0
@@ -149,11 +157,11 @@ def test_a_ball_shifted_out_of_the_frame_loses_its_label(scenes):
     np.testing.assert_array_equal(plain, labels)
 
 
-def test_zero_shifts_keep_the_labels(scenes):
-    _, labels, states, _, _ = scenes
-    labeller = ball_labels.ShiftedLabels(SIZE)
+def test_zero_shifts_keep_the_labels(scenes, labeller):
+    _, labels, states, _, _ = (x[:6] for x in scenes)  # the batch compiled above
+    _, relabel = labeller
     zero = jnp.zeros((len(labels), 2), jnp.int32)
-    np.testing.assert_allclose(labeller(labels, states, zero), labels, atol=1e-5)
+    np.testing.assert_allclose(relabel(labels, states, zero), labels, atol=1e-5)
 
 
 def test_masks_pack_as_numpy_does():

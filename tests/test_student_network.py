@@ -147,6 +147,7 @@ def test_prev_action_dropout_blanks_only_that_input():
         "images": jax.random.randint(keys[0], (8, 32, 32, 3), 0, 256).astype(jnp.uint8),
         "state": jax.random.normal(keys[1], (8, SMALL.state_size)),
         "ball": jnp.zeros((8, 7)),
+        "ball_mask": jnp.zeros((8, 32, 4), jnp.uint8),  # no ball pixels (32 x 32, packed)
         "action": jax.random.normal(keys[2], (8, SMALL.action_size)),
     }
     norm = {k: jnp.asarray(v) for k, v in networks.identity_normalizer().items()}

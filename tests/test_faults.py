@@ -101,7 +101,8 @@ BAD_VALUES = [
     ("evaluate", [str(TEACHER), "--json", "{file}", "--env", "fov_deg=0"], "fov_deg"),
     ("evaluate", [str(STUDENT), "--json", "{file}", "--env", "history_length=0"], "history_len"),
     ("evaluate", [str(TEACHER), "--json", "{file}", "--episodes", "0"], "--episodes must be"),
-    ("eval_video", [str(TEACHER), "--out", "{file}", "--env", "ctrl_dt=0"], "ctrl_dt must be"),
+    # eval_video refuses --out in a missing folder first: this row's video is beside {out}
+    ("eval_video", [str(TEACHER), "--out", "{out}.mp4", "--env", "ctrl_dt=0"], "ctrl_dt must be"),
     ("eval_video", [str(TEACHER), "--out", "{file}", "--seconds", "0"], "--seconds must be"),
     ("export_onnx", [str(STUDENT), "--out", "{file}", "--check-batch", "0"], "--check-batch"),
     ("bench_env", ["--steps", "0", "--json", "{file}"], "--steps must be >= 1"),

@@ -13,15 +13,24 @@ of steps with every leg joint within ANYdrive's 7.5 rad/s), torque_limit_share (
 substeps at the motor's torque bound), mechanical_power (W, legs), action_rate.
 
 A student directory (it holds student.msgpack) is evaluated in closed loop: the hand
-camera is rendered every step (--workers processes), the student acts on the pixels
-and obs["state"], and ball_position_rmse (m, its image-predicted ball - base against
-the truth, on steps where the ball is visible) joins the metrics.
+camera is rendered every step (--workers processes; --renderer gl or raycam, default the
+student's own; --image-randomization training or visual-shift: the ray camera's looks
+drawn per episode from --seed, visual-shift outside the training ranges), the student acts
+on the pixels and obs["state"], and its ball head is scored against its own picture
+(student/ball_labels.py): ball_in_picture (share of steps whose frame shows the ball),
+ball_position_rmse (m, its image-predicted ball - base against the truth, on steps with
+the ball in the picture; also in camera-ball distance bins < 1 m, 1-2 m, > 2 m) and
+ball_alpha_accuracy. in_view stays eq. 1 (the teacher's alpha). Every JSON carries a
+provenance block: commit, model hash, renderer, checkpoint sha256, label definitions.
 
 Reference figures of a shipped policy (what CI checks it against, tests/test_shipped.py):
 
   python scripts/evaluate.py data/teacher --episodes 4 --seed 7 --env episode_seconds=10 \\
       --reference          # writes data/teacher/reference.json
   python scripts/evaluate.py data/teacher --check-reference   # exit 1 if it fell below
+
+A reference records the model hash of the robot it was measured on; --check-reference
+refuses one recorded on another model before it runs anything.
 
 --reference also runs --spread-episodes more episodes (other seeds) and sets each
 tolerance to 3 standard deviations of an N-episode mean (the per-episode spread over
@@ -34,7 +43,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -46,7 +54,6 @@ REFERENCE = "reference.json"
 CHECKED = ("return", "in_view")  # the figures a reference holds a policy to
 SIGMAS = 3.0  # tolerance: this many standard deviations of the reference's episode mean
 FLOORS = {"return": 0.01, "in_view": 0.01}  # least tolerance: 1% of the return, 0.01 in view
-ROOT = Path(__file__).resolve().parents[1]
 
 TASK_KEYS = ("return", "in_view", "xy_distance", "direction_error")
 SAFETY_KEYS = ("fall_rate", "tree_collision_rate", "arm_hit_rate", "arm_hits_per_episode")
@@ -77,6 +84,18 @@ def parse_args(argv=None):
         type=int,
         default=0,
         help="student only: render processes (0: 1 on a GPU host, all cores on a CPU)",
+    )
+    p.add_argument(
+        "--renderer",
+        choices=("gl", "raycam"),
+        help="student only: what draws its frames (default: its config's)",
+    )
+    p.add_argument(
+        "--image-randomization",
+        default="none",
+        choices=("none", "training", "visual-shift"),
+        help="student on the ray camera only: looks drawn per episode from --seed "
+        "(pentapede/image_randomization.py; visual-shift: outside the training ranges)",
     )
     p.add_argument(
         "--reference", action="store_true", help=f"write POLICY_DIR/{REFERENCE} (see above)"
@@ -117,13 +136,20 @@ def main(argv=None) -> int:
         return cli.refuse(PROG, e)
     except RuntimeError as e:  # a missing, corrupt or mismatched checkpoint
         return cli.refuse(PROG, e, cli.FAILED)
-    metrics = run(loaded, args.episodes, args.seed, overrides, args.workers)
+    frames = {"renderer": args.renderer, "randomization": args.image_randomization}
+    if loaded[1] == "teacher" and (args.renderer or args.image_randomization != "none"):
+        return cli.refuse(PROG, "--renderer and --image-randomization are a student's options")
+    if args.image_randomization != "none" and (args.renderer or loaded[2].renderer) != "raycam":
+        return cli.refuse(PROG, "--image-randomization needs the ray camera: add --renderer raycam")
+    metrics = run(loaded, args.episodes, args.seed, overrides, args.workers, frames=frames)
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(metrics, indent=1))
         say(f"wrote {args.json}")
     if args.reference:
-        spread = run(loaded, args.spread_episodes, args.seed + 1, overrides, args.workers)
+        spread = run(
+            loaded, args.spread_episodes, args.seed + 1, overrides, args.workers, frames=frames
+        )
         path = write_reference(args.policy_dir, metrics, spread, args.episodes, argv)
         say(f"wrote {path}")
     return 0
@@ -152,8 +178,11 @@ def load(policy_dir, overrides: dict) -> tuple:
     return policy_dir, kind, policy, env
 
 
-def run(loaded: tuple, episodes: int, seed: int, overrides: dict, workers=0, log_fn=say) -> dict:
-    """The metrics of ``episodes`` seeded episodes of a `load`-ed policy, printed."""
+def run(
+    loaded: tuple, episodes: int, seed: int, overrides: dict, workers=0, log_fn=say, frames=None
+) -> dict:
+    """The metrics of ``episodes`` seeded episodes of a `load`-ed policy, printed; ``frames``:
+    a student's renderer and image randomization (``main``'s)."""
     from pentapede import evaluation
 
     policy_dir, kind, policy, env = loaded
@@ -164,13 +193,17 @@ def run(loaded: tuple, episodes: int, seed: int, overrides: dict, workers=0, log
         metrics = evaluation.evaluate(env, lambda s: policy(s.obs), episodes, seed)
         metrics["policy"] = "teacher"
     else:
-        metrics = _evaluate_student(policy, env, episodes, seed, workers, policy_dir, log_fn)
-        keys += ("ball_position_rmse", "ball_alpha_accuracy")
+        frames = frames or {}
+        metrics = _evaluate_student(
+            policy, env, episodes, seed, workers, policy_dir, log_fn, **frames
+        )
+        keys += ("ball_in_picture", "ball_position_rmse", "ball_alpha_accuracy")
     metrics.update(
         policy_dir=str(Path(policy_dir)),
         seed=seed,
         env=dict(policy.env_overrides, **overrides),
         wall_seconds=time.perf_counter() - t0,
+        provenance=provenance_of(loaded, metrics),
     )
     for key in keys:
         value = metrics[key]
@@ -178,7 +211,9 @@ def run(loaded: tuple, episodes: int, seed: int, overrides: dict, workers=0, log
     return metrics
 
 
-def _evaluate_student(student, env, episodes, seed, workers, policy_dir, log_fn) -> dict:
+def _evaluate_student(
+    student, env, episodes, seed, workers, policy_dir, log_fn, renderer=None, randomization="none"
+) -> dict:
     """Closed-loop evaluation of a vision student: render, act, score the ball head."""
     from pentapede import evaluation
     from pentapede.render import default_workers
@@ -197,24 +232,36 @@ def _evaluate_student(student, env, episodes, seed, workers, policy_dir, log_fn)
         if t % every == 0 or t == horizon:
             log_fn(f"  step {t}/{horizon} ({time.perf_counter() - t0:.0f} s)")
 
-    actor = student_policy.ClosedLoopStudent(student, env, workers=workers)
+    frames = student.make_renderer(env, workers, renderer, randomization, seed)
+    actor = student_policy.ClosedLoopStudent(student, env, workers, frames, randomization)
     try:
         metrics = evaluation.evaluate(
             env, actor, episodes, seed, jittable=False, progress_fn=progress, observer=actor
         )
     finally:
-        actor.close()
+        frames.close()
     metrics.update(policy="student", workers=workers)  # pixels differ by worker count, a little
     return metrics
 
 
 def checkpoint_sha256(policy_dir) -> str:
     """sha256 of the file that holds the policy's params (student.msgpack or checkpoint.msgpack)."""
-    from student import dataset
+    from pentapede import provenance
     from student import policy as student_policy
 
     name = "student.msgpack" if student_policy.is_student_dir(policy_dir) else "checkpoint.msgpack"
-    return dataset.sha256_file(Path(policy_dir) / name)
+    return provenance.sha256_file(Path(policy_dir) / name)
+
+
+def provenance_of(loaded: tuple, metrics: dict) -> dict:
+    """What an evaluation of a `load`-ed policy was measured on (``pentapede.provenance``): a
+    student's renderer and picture labels from its metrics (``ClosedLoopStudent.summary``)."""
+    from pentapede import provenance
+
+    policy_dir, _, _, env = loaded
+    renderer = metrics.pop("renderer", None)
+    labels = metrics.pop("labels", None)
+    return provenance.describe(env.mj_model, checkpoint_sha256(policy_dir), renderer, labels)
 
 
 def tolerances(spread: dict, episodes: int) -> dict:
@@ -236,6 +283,8 @@ def write_reference(policy_dir, metrics: dict, spread: dict, episodes: int, argv
     reference = {
         "policy": metrics["policy"],
         "checkpoint_sha256": checkpoint_sha256(policy_dir),
+        "model_hash": metrics["provenance"]["model_hash"],
+        "provenance": metrics["provenance"],
         "episodes": episodes,
         "seed": metrics["seed"],
         "workers": metrics.get("workers"),
@@ -258,7 +307,6 @@ def write_reference(policy_dir, metrics: dict, spread: dict, episodes: int, argv
             for k in ("xy_distance", "fall_rate", "tree_collision_rate", "episode_length")
         },
         "command": "python scripts/evaluate.py " + " ".join(argv),
-        "commit": _commit(),
         "machine": f"{cli.cpu_name()} ({os.cpu_count()} cores), {jax.devices()[0].device_kind}, "
         f"jax {jax.__version__}",
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
@@ -281,23 +329,6 @@ def _given_env(argv: list[str]) -> dict:
         elif taking:
             items.append(arg)
     return parse_overrides(items)
-
-
-CODE = ("pentapede", "teacher", "student", "scripts", "assets")  # what a figure depends on
-
-
-def _commit() -> str:
-    """The code's git commit (with ``-dirty`` if the code has changes; data/ does not count),
-    or ``unknown``."""
-    git = ["git", "-C", str(ROOT)]
-    try:
-        head = subprocess.run([*git, "rev-parse", "HEAD"], capture_output=True, text=True)
-        status = [*git, "status", "--porcelain", "--untracked-files=no", "--", *CODE]
-        dirty = subprocess.run(status, capture_output=True, text=True).stdout.strip()
-        head = head.stdout.strip()
-    except OSError:
-        return "unknown"
-    return (head + ("-dirty" if dirty else "")) or "unknown"
 
 
 def compare(reference: dict, metrics: dict) -> list[str]:
@@ -330,13 +361,25 @@ def read_reference(policy_dir) -> dict:
 
 def check_reference(policy_dir, workers: int = 0, log_fn=say) -> int:
     """Re-evaluate ``policy_dir`` as its reference.json says (its render workers too); 0 if
-    within tolerance, else 1 with one line that says what fell."""
+    within tolerance, else 1 with one line that says what fell. A reference recorded on
+    another robot model (its model hash) is refused before anything runs."""
+    from pentapede import provenance
+
     try:
         reference = read_reference(policy_dir)
         overrides = reference["env_overrides"]
         loaded = load(policy_dir, overrides)
     except (ValueError, KeyError, RuntimeError) as e:  # JSONDecodeError is a ValueError
         return cli.refuse(PROG, e, cli.FAILED)
+    now = provenance.model_hash(loaded[3].mj_model)
+    if reference.get("model_hash") != now:
+        return cli.refuse(
+            PROG,
+            f"{Path(policy_dir) / REFERENCE} was recorded on another robot model (model hash "
+            f"{str(reference.get('model_hash'))[:12]}..., now {now[:12]}...); record it again: "
+            f"{reference['command']}",
+            cli.FAILED,
+        )
     workers = reference.get("workers") or workers  # the reference's: pixels depend on it
     metrics = run(loaded, reference["episodes"], reference["seed"], overrides, workers, log_fn)
     problems = compare(reference, metrics)

@@ -115,6 +115,46 @@ class EnvConfig:
     max_joint_speed: float = 100.0
     """Any |qvel| above this (rad/s or m/s) counts as exploded physics: the env is reset."""
 
+    # Sim-to-real (pentapede.dynamics_randomization). Each range is (low, high), drawn
+    # uniformly per env at every reset and fixed for the episode; the defaults are zero-width
+    # at the model's own values.
+    randomize_dynamics: bool = False
+    """Draw the ranges below per env at each reset, apply them to the physics and write the
+    draws, normalised, in obs["extrinsics"]. False: the model's own dynamics, and every
+    range must keep its default."""
+    ground_friction: tuple[float, float] | None = None
+    """Foot-floor sliding friction coefficient; None: the model's own (0.9), fixed."""
+    base_payload: tuple[float, float] = (0.0, 0.0)
+    """Mass added to the base at its centre of mass, kg."""
+    base_com_shift: float = 0.0
+    """Largest shift of the base's centre of mass along each axis (uniform in +-), m."""
+    link_mass_scale: tuple[float, float] = (1.0, 1.0)
+    """Factor on each robot body's mass and inertia, drawn per body."""
+    kp_scale: tuple[float, float] = (1.0, 1.0)
+    """Factor on every motor's kp (one per env)."""
+    kd_scale: tuple[float, float] = (1.0, 1.0)
+    """Factor on every motor's kd, which is the joints' damping (they have no passive one)."""
+    torque_scale: tuple[float, float] = (1.0, 1.0)
+    """Factor on every motor's torque: its peak, its continuous limit and the ctrlrange."""
+    armature_scale: tuple[float, float] = (1.0, 1.0)
+    """Factor on the 18 joints' armature (reflected rotor inertia)."""
+    hand_payload: tuple[float, float] = (0.0, 0.0)
+    """Mass added to the gripper link at its centre of mass, kg."""
+    action_delay: tuple[float, float] = (0.0, 0.0)
+    """Delay before a new action's targets reach the motors, s, drawn in whole physics
+    substeps (at most one control period); until then the previous targets hold."""
+    push_speed: tuple[float, float] = (0.0, 0.0)
+    """Size of the horizontal base-velocity kicks, m/s (one size per episode, a random
+    direction per kick)."""
+    push_interval_seconds: float = 5.0
+    """Time between kicks, s (at 5 s, 10 s, ... of an episode)."""
+    observation_noise: float = 0.0
+    """Uniform noise on the proprioceptive observations, as a multiple of legged_gym's
+    scales (1.0: legged_gym's noise_level 1); the ball and tree blocks stay exact."""
+    proprio_history_length: int = 0
+    """Steps of proprioception (the last 63 privileged values: previous action, base
+    velocities, gravity, joints) in obs["proprio_history"], newest first (0: none)."""
+
     def __post_init__(self):
         need = requirement("EnvConfig")
         need(self.reward in REWARDS, f"reward must be one of {REWARDS}, got {self.reward!r}")
@@ -160,6 +200,7 @@ class EnvConfig:
             need(value >= 0, f"{name} must be >= 0 (it is a penalty), got {value}")
         need(self.soft_joint_speed > 0, "soft_joint_speed must be > 0 rad/s")
         need(self.base_height_target > 0, "base_height_target must be > 0 m")
+        _check_sim_to_real(self, need)
 
     @property
     def scales(self) -> tuple[float, float]:
@@ -173,6 +214,59 @@ class EnvConfig:
     @property
     def episode_steps(self) -> int:
         return int(round(self.episode_seconds / self.ctrl_dt))
+
+
+# The randomized ranges and their defaults (zero-width, the model's own dynamics).
+DYNAMICS_RANGES = {
+    "ground_friction": None,
+    "base_payload": (0.0, 0.0),
+    "base_com_shift": 0.0,
+    "link_mass_scale": (1.0, 1.0),
+    "kp_scale": (1.0, 1.0),
+    "kd_scale": (1.0, 1.0),
+    "torque_scale": (1.0, 1.0),
+    "armature_scale": (1.0, 1.0),
+    "hand_payload": (0.0, 0.0),
+    "action_delay": (0.0, 0.0),
+    "push_speed": (0.0, 0.0),
+}
+
+
+def _check_sim_to_real(cfg: EnvConfig, need: Callable[[bool, str], None]) -> None:
+    """The sim-to-real fields' checks (EnvConfig.__post_init__)."""
+    changed = [k for k, v in DYNAMICS_RANGES.items() if getattr(cfg, k) != v]
+    need(
+        cfg.randomize_dynamics or not changed,
+        f"{', '.join(changed)} set but randomize_dynamics is false; set it to true",
+    )
+    for name, default in DYNAMICS_RANGES.items():
+        value = getattr(cfg, name)
+        if not isinstance(default, tuple) and name != "ground_friction":
+            continue
+        if value is None:
+            continue
+        ok = len(value) == 2 and value[0] <= value[1]
+        need(ok, f"{name} must be (low, high) with low <= high, got {value}")
+        positive = name == "ground_friction" or name.endswith("_scale")
+        floor_ok = value[0] > 0 if positive else value[0] >= 0
+        need(floor_ok, f"{name} must be {'> 0' if positive else '>= 0'}, got {value}")
+    need(cfg.base_com_shift >= 0, f"base_com_shift must be >= 0 m, got {cfg.base_com_shift}")
+    need(
+        cfg.action_delay[1] <= cfg.ctrl_dt + 1e-9,
+        f"action_delay must be at most one control period ({cfg.ctrl_dt} s), got "
+        f"{cfg.action_delay}",
+    )
+    need(
+        cfg.push_interval_seconds > 0,
+        f"push_interval_seconds must be > 0 s, got {cfg.push_interval_seconds}",
+    )
+    need(
+        cfg.observation_noise >= 0, f"observation_noise must be >= 0, got {cfg.observation_noise}"
+    )
+    need(
+        cfg.proprio_history_length >= 0,
+        f"proprio_history_length must be >= 0, got {cfg.proprio_history_length}",
+    )
 
 
 def parse_overrides(items: list[str]) -> dict:
@@ -200,7 +294,10 @@ def parse_overrides(items: list[str]) -> dict:
             elif kind in ("float", "float | None"):
                 out[name] = None if low == "none" else float(text)
             elif kind.startswith("tuple"):
-                out[name] = tuple(float(x) for x in text.strip("()[] ").split(","))
+                if low == "none" and kind.endswith("None"):
+                    out[name] = None
+                else:
+                    out[name] = tuple(float(x) for x in text.strip("()[] ").split(","))
             else:
                 out[name] = text
         except ValueError:
@@ -214,6 +311,7 @@ def make_config(**overrides) -> EnvConfig:
     unknown = sorted(set(overrides) - fields)
     if unknown:
         raise ValueError(f"EnvConfig: unknown field(s) {unknown}; valid: {sorted(fields)}")
-    if "ball_z_range" in overrides:
-        overrides["ball_z_range"] = tuple(overrides["ball_z_range"])
+    for name in ("ball_z_range", *DYNAMICS_RANGES):
+        if isinstance(overrides.get(name), list):  # from a JSON config
+            overrides[name] = tuple(overrides[name])
     return EnvConfig(**overrides)

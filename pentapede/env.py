@@ -18,6 +18,7 @@ from flax import struct
 from mujoco import mjx
 
 from pentapede import actuators, geometry, model, rewards
+from pentapede import dynamics_randomization as dr
 from pentapede.collisions import GeometricContacts
 from pentapede.config import EnvConfig, make_config
 
@@ -36,6 +37,12 @@ PRIVILEGED_BLOCKS = (
 )
 PRIVILEGED_SIZE = sum(w for _, w in PRIVILEGED_BLOCKS)  # 100
 BALL_SIZE = 7  # alpha + the two ball displacements: what the student must see for itself
+# Proprioception: the last 63 privileged values (prev action, base velocities, gravity,
+# joints), what obs["proprio_history"] stacks.
+PROPRIO = slice(BALL_SIZE + 3 * model.NUM_TREES, PRIVILEGED_SIZE)
+# Salts of the sim-to-real keys, folded into keys the env already draws (so the other
+# draws stay as they were).
+DYNAMICS_SALT, NOISE_SALT, PUSH_SALT = 1, 2, 3
 
 # What PentapedeEnv.simulate reports of a control period's substeps.
 SIMULATION_SIGNALS = ("tree_contacts", "tree_touch", "arm_hit", "leg_power", "leg_saturation")
@@ -170,11 +177,21 @@ class PentapedeEnv:
         }
         if config.history_length > 1:
             self.observation_sizes["privileged_history"] = PRIVILEGED_SIZE * config.history_length
+        # Sim-to-real (pentapede.dynamics_randomization): None without randomized dynamics.
+        self.randomization = None
+        if config.randomize_dynamics:
+            self.randomization = dr.DynamicsRandomization.from_model(config, m, self.substeps)
+            self.observation_sizes["extrinsics"] = self.randomization.extrinsics_size
+        self._noise_scales = dr.noise_scales(PRIVILEGED_BLOCKS)
+        if config.proprio_history_length > 0:
+            width = PROPRIO.stop - PROPRIO.start
+            self.observation_sizes["proprio_history"] = width * config.proprio_history_length
 
     # ------------------------------------------------------------------ reset
     def reset(self, key: jax.Array) -> State:
         """A fresh episode: the robot at ``home``, a new ball, target and forest."""
         cfg = self.config
+        key_episode = key
         key, key_ball, key_target, key_trees = jax.random.split(key, 4)
         ball = geometry.sample_ball_position(key_ball, cfg.arena_half, cfg.ball_z_range)
         target = self._draw_target(key_target, ball)
@@ -188,6 +205,10 @@ class PentapedeEnv:
 
         prev_action = jnp.zeros(self.action_size)
         obs, aux = self._observe(data, prev_action)
+        dynamics = None
+        if self.randomization is not None:
+            dynamics = self.randomization.draw(jax.random.fold_in(key_episode, DYNAMICS_SALT))
+        obs = self._sim_to_real_obs(obs, jax.random.fold_in(key_episode, NOISE_SALT), dynamics)
         info = {
             "rng": key,
             "step": jnp.zeros((), jnp.int32),
@@ -199,6 +220,8 @@ class PentapedeEnv:
             "reward_arm": jnp.zeros(()),
             "final_obs": obs,
         }
+        if dynamics is not None:
+            info["dynamics"] = dynamics
         if cfg.history_length > 1:
             info["history"] = jnp.tile(obs["privileged"], (cfg.history_length, 1))
             obs = {**obs, "privileged_history": info["history"].reshape(-1)}
@@ -226,7 +249,13 @@ class PentapedeEnv:
         """Apply ``action`` [18] for ``ctrl_dt``, move the ball, observe and score."""
         cfg = self.config
         action = jnp.clip(action, -1.0, 1.0) * self.action_mask
-        data, sim = self.simulate(state.data, self.joint_targets(action))
+        key, key_target = jax.random.split(state.info["rng"])
+        dynamics = state.info.get("dynamics")
+        prev_targets = self.joint_targets(state.info["prev_action"])
+        data, sim = self.simulate(state.data, self.joint_targets(action), dynamics, prev_targets)
+        if dynamics is not None and self.randomization.pushes:
+            key_push = jax.random.fold_in(key_target, PUSH_SALT)
+            data = self.randomization.push(data, dynamics, state.info["step"] + 1, key_push)
 
         # Exploded physics: restart this env's robot from `home`; the episode ends.
         qpos, qvel = data.qpos, data.qvel
@@ -235,10 +264,11 @@ class PentapedeEnv:
         data = data.where(exploded, self._init_data.replace(mocap_pos=data.mocap_pos))
         sim = {k: jnp.where(exploded, 0.0, v) for k, v in sim.items()}
 
-        key, key_target = jax.random.split(state.info["rng"])
         data, target = self._move_ball(data, state.info["ball_target"], key_target)
 
         obs, aux = self._observe(data, action)
+        key_noise = jax.random.fold_in(key_target, NOISE_SALT)
+        obs = self._sim_to_real_obs(obs, key_noise, dynamics, state.obs)
         ground_hit = jnp.any(self.ground_clearance(data) < 0)
         tipped = aux["up_z"] < self._cos_max_tilt
         fell = (ground_hit | tipped) & ~exploded
@@ -296,8 +326,18 @@ class PentapedeEnv:
         metrics["episode/length"] = step.astype(jnp.float32)
         return State(data, obs, reward, done, metrics, info)
 
-    def simulate(self, data: mjx.Data, targets: jax.Array) -> tuple[mjx.Data, dict]:
+    def simulate(
+        self,
+        data: mjx.Data,
+        targets: jax.Array,
+        dynamics: dict | None = None,
+        prev_targets: jax.Array | None = None,
+    ) -> tuple[mjx.Data, dict]:
         """Run the substeps of one control period towards joint ``targets`` [18] (rad).
+
+        With ``dynamics`` (one env's draws, ``pentapede.dynamics_randomization``) the physics
+        runs on that env's model and motors, and ``prev_targets`` [18] hold for the first
+        ``dynamics["action_delay"]`` substeps.
 
         Before each substep the motors' clamped PD torque (``pentapede.actuators``) is set
         from that substep's joint state; after it, the contacts and the geometric tests of
@@ -308,11 +348,17 @@ class PentapedeEnv:
         leg_saturation (share of leg joints at the torque bound), means over the substeps.
         """
         m, motors, n = self.mjx_model, self.motors, self.substeps
+        if dynamics is not None:
+            m = self.randomization.model(m, dynamics)
+            motors = self.randomization.motors(motors, dynamics)
 
-        def substep(_, carry):
+        def substep(i, carry):
             d, acc = carry
             qd = d.qvel[6:24]
-            torque, saturated = actuators.pd_torque(motors, targets, d.qpos[7:25], qd)
+            aim = targets
+            if dynamics is not None:
+                aim = jnp.where(i < dynamics["action_delay"], prev_targets, targets)
+            torque, saturated = actuators.pd_torque(motors, aim, d.qpos[7:25], qd)
             d = mjx.step(m, d.replace(ctrl=torque))
             if self.config.fixed_camera:  # the arm welded at home: its joints frozen
                 d = d.replace(
@@ -338,6 +384,29 @@ class PentapedeEnv:
         return data, acc
 
     # ---------------------------------------------------------------- helpers
+    def _sim_to_real_obs(self, obs: dict, key: jax.Array, dynamics, previous=None) -> dict:
+        """``obs`` with what the sim-to-real fields add, each only where the config asks:
+        observation noise on the proprioceptive blocks, ``extrinsics`` (the normalised draws)
+        and ``proprio_history`` [L * 63] (the noisy proprioception, newest first;
+        ``previous``: the last step's obs, None at a reset)."""
+        cfg = self.config
+        obs = dict(obs)
+        if cfg.observation_noise > 0:
+            privileged = dr.add_noise(
+                key, obs["privileged"], self._noise_scales, cfg.observation_noise
+            )
+            obs.update(privileged=privileged, state=privileged[BALL_SIZE:])
+        if dynamics is not None:
+            obs["extrinsics"] = self.randomization.extrinsics(dynamics)
+        if cfg.proprio_history_length > 0:
+            now = obs["privileged"][PROPRIO]
+            if previous is None:
+                history = jnp.tile(now, cfg.proprio_history_length)
+            else:
+                history = jnp.concatenate([now, previous["proprio_history"][: -now.size]])
+            obs["proprio_history"] = history
+        return obs
+
     def _draw_target(self, key, ball):
         cfg = self.config
         target = geometry.sample_ball_position(key, cfg.arena_half, cfg.ball_z_range)

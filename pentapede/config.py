@@ -260,9 +260,7 @@ def _check_sim_to_real(cfg: EnvConfig, need: Callable[[bool, str], None]) -> Non
         cfg.push_interval_seconds > 0,
         f"push_interval_seconds must be > 0 s, got {cfg.push_interval_seconds}",
     )
-    need(
-        cfg.observation_noise >= 0, f"observation_noise must be >= 0, got {cfg.observation_noise}"
-    )
+    need(cfg.observation_noise >= 0, f"observation_noise must be >= 0, got {cfg.observation_noise}")
     need(
         cfg.proprio_history_length >= 0,
         f"proprio_history_length must be >= 0, got {cfg.proprio_history_length}",

@@ -42,7 +42,7 @@ HAND_BODY = "gripper_link"  # where the hand payload goes
 
 # Normalisation of each draw in obs["extrinsics"]: (value - nominal) / spread.
 SPREADS = {
-    "ground_friction": 0.5,
+    "ground_friction": 0.6,
     "base_payload": 10.0,  # kg
     "base_com_shift": 0.05,  # m
     "link_mass_scale": 0.1,

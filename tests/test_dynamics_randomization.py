@@ -1,0 +1,262 @@
+"""Randomized dynamics (pentapede.dynamics_randomization): the draws, their reach into the
+physics, and the zero-width default that leaves the env as it was.
+
+One 50-step rollout of 9 envs with chosen dynamics serves most tests: env 0 nominal, 1-4
+delayed by 1-4 substeps, 5 with a 10 kg base payload, 6-7 on low and high friction, both
+starting at 1 m/s forward, 8 kicked by the env with a 0.7 m/s draw at step 25. The plain
+env runs the same episodes.
+"""
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+import pentapede
+from pentapede import actuators
+from pentapede import dynamics_randomization as dr
+from pentapede.env import PRIVILEGED_BLOCKS, PROPRIO, privileged_slices
+from pentapede.model import FOOT_GEOMS
+
+# The issue's training ranges (teacher-roa's), on a tree-free env kicked every 0.5 s.
+RANGES = dict(
+    ground_friction=(0.3, 1.25),
+    base_payload=(0.0, 10.0),
+    base_com_shift=0.05,
+    link_mass_scale=(0.9, 1.1),
+    kp_scale=(0.8, 1.2),
+    kd_scale=(0.8, 1.2),
+    torque_scale=(0.85, 1.1),
+    armature_scale=(0.8, 1.2),
+    hand_payload=(0.0, 0.3),
+    action_delay=(0.0, 0.02),
+    push_speed=(0.0, 1.0),
+)
+BASE = dict(obstacles=False, action_mode="offset", episode_seconds=2.0)
+STEPS, PUSH_STEP = 50, 25
+CASES = 9
+
+
+@pytest.fixture(scope="module")
+def envs():
+    plain = pentapede.make_env(**BASE)
+    randomized = pentapede.make_env(
+        **BASE,
+        **RANGES,
+        randomize_dynamics=True,
+        push_interval_seconds=PUSH_STEP * 0.02,
+        proprio_history_length=3,
+    )
+    return plain, randomized
+
+
+def case_dynamics(env):
+    """The [9, ...] dynamics of the rollout's envs (see the module docstring)."""
+    rand = env.randomization
+    rows = [rand.nominal() for _ in range(CASES)]
+    for k in range(1, 5):
+        rows[k]["action_delay"] = jnp.asarray(k, jnp.int32)
+    rows[5]["base_payload"] = jnp.asarray(10.0)
+    rows[6]["ground_friction"] = jnp.asarray(0.3)
+    rows[7]["ground_friction"] = jnp.asarray(1.25)
+    rows[8]["push_speed"] = jnp.asarray(0.7)
+    return jax.tree.map(lambda *x: jnp.stack(x), *rows)
+
+
+def reset_keys():
+    keys = jax.random.split(jax.random.PRNGKey(3), CASES)
+    return keys.at[7].set(keys[6])  # 6 and 7: the same episode
+
+
+START_SPEED = np.zeros(CASES, np.float32)
+START_SPEED[6:8] = 1.0  # m/s forward at the start: the same shove on two frictions
+ACTION = 0.05 * np.cos(np.arange(18))  # a constant offset from the stand
+
+
+def run(env, dynamics=None):
+    """(first state, states [T, B]) of the cases' episodes under ACTION, no auto-reset."""
+    reset, step = jax.vmap(env.reset), jax.vmap(env.step)
+
+    @jax.jit
+    def rollout(keys, dynamics, start_speed):
+        state = reset(keys)
+        if dynamics is not None:
+            state = dr.fix_dynamics(state, env.randomization, dynamics)
+        state = state.replace(
+            data=state.data.replace(qvel=state.data.qvel.at[:, 0].add(start_speed))
+        )
+        actions = jnp.broadcast_to(jnp.asarray(ACTION, jnp.float32), (CASES, 18))
+
+        def body(s, _):
+            s = step(s, actions)
+            return s, s
+
+        return state, jax.lax.scan(body, state, None, length=STEPS)[1]
+
+    return rollout(reset_keys(), dynamics, START_SPEED)
+
+
+@pytest.fixture(scope="module")
+def rollouts(envs):
+    plain, randomized = envs
+    return run(plain), run(randomized, case_dynamics(randomized))
+
+
+def test_draws_lie_in_their_ranges_and_differ_per_env_and_reset(envs):
+    _, env = envs
+    draws = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), 64))
+    dyn = jax.tree.map(np.asarray, draws.info["dynamics"])
+    for name, (lo, hi) in env.randomization.ranges().items():
+        assert (dyn[name] >= lo).all() and (dyn[name] <= hi).all(), name
+        flat = dyn[name].reshape(64, -1)
+        assert len({tuple(r) for r in flat}) == 64, f"{name}: two resets drew the same"
+    assert np.abs(dyn["base_com_shift"]).max() <= 0.05
+    assert set(dyn["action_delay"].tolist()) == {0, 1, 2, 3, 4}  # 0-20 ms in 5 ms substeps
+    extrinsics = np.asarray(draws.obs["extrinsics"])
+    assert extrinsics.shape == (64, env.randomization.extrinsics_size)
+    assert np.allclose(extrinsics, jax.vmap(env.randomization.extrinsics)(draws.info["dynamics"]))
+    assert np.abs(extrinsics).max() <= 1.0 + 1e-6  # the issue's ranges sit within the spreads
+
+
+def test_dynamics_hold_for_the_episode(rollouts, envs):
+    _, (first, states) = rollouts
+    for name, value in first.info["dynamics"].items():
+        assert np.array_equal(
+            np.asarray(states.info["dynamics"][name]),
+            np.broadcast_to(value, states.info["dynamics"][name].shape),
+        ), name
+    assert np.array_equal(states.obs["extrinsics"][-1], first.obs["extrinsics"])
+
+
+def test_zero_width_ranges_draw_the_model_own_dynamics():
+    env = pentapede.make_env(**BASE, randomize_dynamics=True)
+    rand = env.randomization
+    draw = rand.draw(jax.random.PRNGKey(5))
+    nominal = rand.nominal()
+    for name in nominal:
+        assert np.array_equal(np.asarray(draw[name]), np.asarray(nominal[name])), name
+    assert not np.asarray(rand.extrinsics(draw)).any()
+
+
+def test_nominal_dynamics_reproduce_the_env_bit_for_bit(rollouts):
+    """Env 0 runs the randomized code path on the model's own values: every array equals the
+    plain env's (the other draws of the episode, ball and forest, are untouched too)."""
+    (plain_first, plain), (_, rand) = rollouts
+    for name in ("qpos", "qvel", "mocap_pos", "qacc_warmstart"):
+        a, b = getattr(plain.data, name)[:, 0], getattr(rand.data, name)[:, 0]
+        assert np.array_equal(np.asarray(a), np.asarray(b)), name
+    for tree_a, tree_b in ((plain.obs, rand.obs), (plain.metrics, rand.metrics)):
+        for key, a in tree_a.items():
+            assert np.array_equal(np.asarray(a[:, 0]), np.asarray(tree_b[key][:, 0])), key
+    assert np.array_equal(plain.reward[:, 0], rand.reward[:, 0])
+    assert np.array_equal(plain.info["rng"][:, 0], rand.info["rng"][:, 0])
+
+
+def _c_mujoco_step(env, delay: int) -> np.ndarray:
+    """qpos, qvel after one control step of C MuJoCo (float64) from home: the stand's targets
+    for ``delay`` substeps, then ACTION's (the env's motor law before every substep)."""
+    m = env.mj_model
+    d = mujoco.MjData(m)
+    mujoco.mj_resetDataKeyframe(m, d, m.keyframe("home").id)
+    mujoco.mj_forward(m, d)
+    motors, home = actuators.from_model(m), np.asarray(env.home_targets, np.float64)
+    new = np.asarray(env.joint_targets(jnp.asarray(ACTION, jnp.float32)), np.float64)
+    for i in range(env.substeps):
+        aim = home if i < delay else new
+        torque, _ = actuators.pd_torque(motors, aim, d.qpos[7:25], d.qvel[6:24])
+        d.ctrl[:] = np.asarray(torque)
+        mujoco.mj_step(m, d)
+    return np.concatenate([d.qpos, d.qvel])
+
+
+def test_a_delay_of_k_substeps_delays_the_torque_by_k(rollouts, envs):
+    """After the first step (the stand's targets before it), the env delayed by k substeps
+    matches C MuJoCo delayed by k, and no other k."""
+    _, env = envs
+    _, (_, states) = rollouts
+    mjx_state = np.concatenate([states.data.qpos[0], states.data.qvel[0]], axis=-1)  # [B, n]
+    reference = np.stack([_c_mujoco_step(env, k) for k in range(env.substeps + 1)])
+    for k in range(env.substeps + 1):
+        errors = np.abs(reference - mjx_state[k]).max(axis=1)
+        assert np.argmin(errors) == k, (k, errors)
+        assert errors[k] < 0.1 * np.delete(errors, k).min(), (k, errors)
+
+
+def test_a_push_changes_the_base_velocity_by_its_draw(rollouts):
+    """Env 8 is kicked by 0.7 m/s at step 25 (after its physics): until then it equals env 0,
+    then its horizontal velocity differs by exactly a 0.7 m/s vector."""
+    _, (_, states) = rollouts
+    qvel = np.asarray(states.data.qvel)
+    assert np.array_equal(qvel[: PUSH_STEP - 1, 8], qvel[: PUSH_STEP - 1, 0])
+    kick = qvel[PUSH_STEP - 1, 8] - qvel[PUSH_STEP - 1, 0]
+    assert abs(np.linalg.norm(kick[:2]) - 0.7) < 1e-5, kick
+    assert np.abs(kick[2:]).max() == 0.0
+    assert np.linalg.norm(
+        states.obs["privileged"][PUSH_STEP - 1, 8, privileged_slices()["base_linvel"]]
+        - states.obs["privileged"][PUSH_STEP - 1, 0, privileged_slices()["base_linvel"]]
+    ) == pytest.approx(0.7, abs=1e-5)
+
+
+def test_payload_and_friction_reach_the_physics(rollouts, envs):
+    """A 10 kg payload sinks the stand; on friction 0.3 the same shove slides the feet
+    further than on 1.25."""
+    _, env = envs
+    _, (_, states) = rollouts
+    z = np.asarray(states.data.qpos[:, :, 2])
+    settled = slice(STEPS - 10, STEPS)  # 0.8-1 s: C MuJoCo sinks 5 mm by then
+    sink = z[settled, 0].mean() - z[settled, 5].mean()
+    assert sink > 0.002, sink
+    feet = [mujoco.mj_name2id(env.mj_model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in FOOT_GEOMS]
+    xy = np.asarray(states.data.geom_xpos[:, :, feet, :2])  # [T, B, 4, 2]
+    slide = np.linalg.norm(xy[PUSH_STEP] - xy[0], axis=-1).mean(-1)  # mean over feet, m
+    assert slide[6] > 2 * slide[7], slide
+
+
+def test_proprio_history_stacks_the_noisy_proprioception_newest_first(rollouts):
+    _, (first, states) = rollouts
+    width = PROPRIO.stop - PROPRIO.start
+    history = np.asarray(states.obs["proprio_history"]).reshape(STEPS, CASES, 3, width)
+    now = np.asarray(states.obs["privileged"])[..., PROPRIO]
+    assert np.array_equal(history[:, :, 0], now)
+    assert np.array_equal(history[1:, :, 1], now[:-1])
+    assert np.array_equal(history[2:, :, 2], now[:-2])
+    start = np.asarray(first.obs["proprio_history"]).reshape(CASES, 3, width)
+    assert np.array_equal(start, np.repeat(start[:, :1], 3, axis=1))  # a reset repeats its first
+
+
+def test_observation_noise_touches_the_proprioception_only():
+    """legged_gym's noise: uniform within its scales on velocities, gravity and joints; the
+    ball, the trees and the previous action stay exact."""
+    keys = jax.random.split(jax.random.PRNGKey(1), 32)
+    clean = jax.jit(jax.vmap(pentapede.make_env(**BASE).reset))(keys).obs["privileged"]
+    noisy_env = pentapede.make_env(**BASE, observation_noise=1.0)
+    noisy = jax.jit(jax.vmap(noisy_env.reset))(keys).obs["privileged"]
+    diff = np.abs(np.asarray(noisy) - np.asarray(clean))
+    scales = dr.noise_scales(PRIVILEGED_BLOCKS)
+    assert (diff <= scales + 1e-6).all()
+    assert (diff[:, scales == 0] == 0).all()
+    for name, scale in dr.NOISE_SCALES.items():
+        assert diff[:, privileged_slices()[name]].max() > 0.5 * scale, name
+
+
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        ({"base_payload": (0.0, 5.0)}, "randomize_dynamics is false"),
+        ({"randomize_dynamics": True, "kp_scale": (1.2, 0.8)}, "low <= high"),
+        ({"randomize_dynamics": True, "ground_friction": (0.0, 1.0)}, "must be > 0"),
+        ({"randomize_dynamics": True, "action_delay": (0.0, 0.03)}, "one control period"),
+        ({"observation_noise": -1.0}, "observation_noise must be >= 0"),
+    ],
+)
+def test_bad_sim_to_real_config_is_rejected(overrides, message):
+    with pytest.raises(ValueError, match=message):
+        pentapede.make_config(**overrides)
+
+
+def test_sim_to_real_overrides_parse_from_the_command_line():
+    from pentapede.config import parse_overrides
+
+    assert parse_overrides(["ground_friction=0.3,1.25"]) == {"ground_friction": (0.3, 1.25)}
+    assert parse_overrides(["ground_friction=none"]) == {"ground_friction": None}

@@ -15,50 +15,14 @@ from pathlib import Path
 
 import numpy as np
 import onnx
-from onnx import TensorProto, helper, numpy_helper
+from onnx import TensorProto, helper
 
+from pentapede.onnx_graph import Graph, activation, dense, make_session
 from student.networks import NetworkConfig
 
-OPSET = 17
 INPUTS = ("image", "state")
 OUTPUTS = ("action", "ball", "alpha_logit")
-
-
-class _Graph:
-    """Accumulates nodes and initialisers with unique names."""
-
-    def __init__(self):
-        self.nodes: list = []
-        self.inits: list = []
-        self._count = 0
-
-    def name(self, hint: str) -> str:
-        self._count += 1
-        return f"{hint}_{self._count}"
-
-    def const(self, hint: str, value: np.ndarray) -> str:
-        name = self.name(hint)
-        self.inits.append(numpy_helper.from_array(np.asarray(value), name))
-        return name
-
-    def op(self, op_type: str, inputs: list[str], hint: str | None = None, out=None, **attrs):
-        out = out or self.name(hint or op_type.lower())
-        self.nodes.append(helper.make_node(op_type, inputs, [out], **attrs))
-        return out
-
-
-def _activation(g: _Graph, x: str, kind: str) -> str:
-    if kind == "elu":
-        return g.op("Elu", [x], alpha=1.0)
-    if kind == "relu":
-        return g.op("Relu", [x])
-    raise ValueError(f"export: unsupported activation {kind!r}")
-
-
-def _dense(g: _Graph, x: str, layer: dict, hint: str) -> str:
-    w = g.const(f"{hint}_kernel", np.asarray(layer["kernel"], np.float32))  # [in, out]
-    b = g.const(f"{hint}_bias", np.asarray(layer["bias"], np.float32))
-    return g.op("Gemm", [x, w, b], hint=hint)
+__all__ = ["build_model", "export_onnx", "make_session", "parity", "random_inputs"]
 
 
 def build_model(
@@ -68,7 +32,7 @@ def build_model(
     if image_dtype not in ("uint8", "float32"):
         raise ValueError(f"export: image_dtype must be uint8 or float32, got {image_dtype!r}")
     p = params["params"] if "params" in params else params
-    g = _Graph()
+    g = Graph()
     h, w, c = config.image_shape
     elem = TensorProto.UINT8 if image_dtype == "uint8" else TensorProto.FLOAT
     inputs = [
@@ -101,10 +65,10 @@ def build_model(
             strides=[2, 2],
             pads=[pad, pad, pad, pad],
         )
-        x = _activation(g, x, config.activation)
+        x = activation(g, x, config.activation)
     x = g.op("Transpose", [x], perm=[0, 2, 3, 1])  # back to NHWC: flatten as flax does
     x = g.op("Flatten", [x], axis=1)
-    latent = _activation(g, _dense(g, x, enc["latent"], "latent"), config.activation)
+    latent = activation(g, dense(g, x, enc["latent"], "latent"), config.activation)
 
     # State: (s - mean) / std, clipped.
     s = g.op("Sub", ["state", g.const("state_mean", np.asarray(normalizer["mean"], np.float32))])
@@ -115,7 +79,7 @@ def build_model(
     joint = g.op("Concat", [latent, s], axis=1)
     y = joint
     for i in range(len(config.policy_hidden)):
-        y = _activation(g, _dense(g, y, p[f"policy_{i}"], f"policy_{i}"), config.activation)
+        y = activation(g, dense(g, y, p[f"policy_{i}"], f"policy_{i}"), config.activation)
     g.nodes.append(
         helper.make_node(
             "Gemm",
@@ -130,8 +94,8 @@ def build_model(
 
     a = joint  # the aux head reads [latent, normalised state] too
     if config.aux_hidden > 0:
-        a = _activation(g, _dense(g, a, p["aux_0"], "aux_0"), config.activation)
-    aux = _dense(g, a, p["aux_out"], "aux_out")
+        a = activation(g, dense(g, a, p["aux_0"], "aux_0"), config.activation)
+    aux = dense(g, a, p["aux_out"], "aux_out")
     starts, ends, axes = (
         g.const("s0", np.array([0], np.int64)),
         g.const("s1", np.array([1], np.int64)),
@@ -143,15 +107,7 @@ def build_model(
     prob = g.op("Sigmoid", ["alpha_logit"])
     g.op("Concat", [prob, disp], out="ball", axis=1)
 
-    graph = helper.make_graph(g.nodes, "pentapede_student", inputs, outputs, g.inits)
-    model = helper.make_model(
-        graph,
-        opset_imports=[helper.make_opsetid("", OPSET)],
-        producer_name="pentapede.student.export",
-    )
-    model.ir_version = min(model.ir_version, 9)  # readable by onnxruntime >= 1.16
-    onnx.checker.check_model(model, full_check=True)
-    return model
+    return g.model("pentapede_student", inputs, outputs, "pentapede.student.export")
 
 
 def export_onnx(student, path: str | Path, image_dtype: str = "uint8") -> Path:
@@ -163,23 +119,6 @@ def export_onnx(student, path: str | Path, image_dtype: str = "uint8") -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write(path, model.SerializeToString())
     return path
-
-
-def make_session(path_or_model, threads: int = 1):
-    """An onnxruntime CPU session with ``threads`` intra-op threads and one inter-op thread."""
-    import onnxruntime as ort
-
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = threads
-    opts.inter_op_num_threads = 1
-    opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    src = path_or_model
-    if isinstance(src, onnx.ModelProto):
-        src = src.SerializeToString()
-    elif isinstance(src, Path):
-        src = str(src)
-    return ort.InferenceSession(src, sess_options=opts, providers=["CPUExecutionProvider"])
 
 
 def random_inputs(config: NetworkConfig, batch: int, seed: int = 0) -> dict[str, np.ndarray]:

@@ -11,6 +11,15 @@ from teacher import gaussian
 from teacher.normalizer import RunningStats, normalize
 
 
+def observation(obs: dict[str, jax.Array], key: str) -> jax.Array:
+    """``obs[key]``; a key of several joined by ``+`` (``privileged+extrinsics``) is their
+    concatenation along the last axis, in that order."""
+    parts = key.split("+")
+    if len(parts) == 1:
+        return obs[key]
+    return jnp.concatenate([obs[k] for k in parts], axis=-1)
+
+
 def normalise_obs(stats: RunningStats, x: jax.Array, enabled: bool, clip: float) -> jax.Array:
     """Apply the running normaliser when `enabled` (else the raw observation)."""
     return normalize(stats, x, clip) if enabled else x
@@ -39,7 +48,7 @@ def rollout(
     """
 
     def one_step(state, step_key):
-        obs = state.obs[obs_key]
+        obs = observation(state.obs, obs_key)
         mean, log_std = actor_apply(
             actor_params, normalise_obs(obs_stats, obs, normalize_obs, obs_clip)
         )
@@ -48,8 +57,8 @@ def rollout(
         nstate = step_fn(state, action)
         data = {
             "obs": obs,
-            "critic_obs": state.obs[critic_obs_key],
-            "final_critic_obs": nstate.info["final_obs"][critic_obs_key],
+            "critic_obs": observation(state.obs, critic_obs_key),
+            "final_critic_obs": observation(nstate.info["final_obs"], critic_obs_key),
             "action": action,
             "logp": logp,
             "mean": mean,

@@ -124,6 +124,7 @@ def make_meta(cfg: config_lib.Config, env: Any, spec: Any) -> dict:
         "action_mask": [float(x) for x in spec.active_mask],
         "variant": {k: env_cfg[k] for k in VARIANT_FIELDS if k in env_cfg},
         "advantage_mixing": bool(cfg.ppo.advantage_mixing),
+        "obs_parts": [int(x) for x in spec.obs_parts],  # widths of obs_key's "+" parts
     }
 
 

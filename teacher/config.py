@@ -121,6 +121,32 @@ class TrainConfig:
 
 
 @dataclasses.dataclass(frozen=True)
+class RoaConfig:
+    """Regularized Online Adaptation (Fu et al. 2022; teacher/roa.py). With it the actor reads
+    train.obs_key = STATE+extrinsics+proprio_history and acts on [STATE, z]: in training z is
+    an encoder mu of the extrinsics, on a robot an adaptation module phi's estimate from the
+    proprioception history."""
+
+    enabled: bool = False
+    """Train mu and phi with the policy (one stage, as in the paper)."""
+    latent_size: int = 8
+    """Width of z."""
+    encoder_hidden: tuple[int, ...] = (64, 32)
+    """Hidden widths of the encoder mu (an MLP of obs["extrinsics"])."""
+    adaptation_channels: tuple[int, ...] = (32, 32)
+    """Channels of phi's 1-D convolutions over time (stride 2), after a per-step embedding."""
+    adaptation_kernel: int = 4
+    """Kernel length of phi's convolutions, steps."""
+    regularizer_weight: float = 1.0
+    """lambda's final value, on |z - sg(z_hat)|^2 (pulls mu towards what phi can tell)."""
+    regularizer_ramp_fraction: float = 0.5
+    """Share of training over which lambda ramps linearly from 0 (by the optimizer's update
+    count, so a resumed run goes on from where it stopped)."""
+    adaptation_weight: float = 1.0
+    """Weight of phi's loss |sg(z) - z_hat|^2."""
+
+
+@dataclasses.dataclass(frozen=True)
 class Config:
     preset: str = "custom"
     """Name of the preset this config started from."""
@@ -132,6 +158,8 @@ class Config:
     """PPO loss and optimiser."""
     train: TrainConfig = dataclasses.field(default_factory=TrainConfig)
     """Rollout sizes, budget, phases, checkpoints."""
+    roa: RoaConfig = dataclasses.field(default_factory=RoaConfig)
+    """Regularized Online Adaptation (off unless the preset or roa.enabled turns it on)."""
 
 
 class ConfigError(ValueError):
@@ -213,6 +241,47 @@ def teacher_config() -> Config:
     )
 
 
+# teacher-roa's randomized dynamics (EnvConfig fields, pentapede/dynamics_randomization.py):
+# the ranges of the issue "Sim-to-real", legged_gym's observation noise, and phi's history.
+ROA_ENV = {
+    "randomize_dynamics": True,
+    "ground_friction": (0.3, 1.25),
+    "base_payload": (0.0, 10.0),
+    "base_com_shift": 0.05,
+    "link_mass_scale": (0.9, 1.1),
+    "kp_scale": (0.8, 1.2),
+    "kd_scale": (0.8, 1.2),
+    "torque_scale": (0.85, 1.1),
+    "armature_scale": (0.8, 1.2),
+    "hand_payload": (0.0, 0.3),
+    "action_delay": (0.0, 0.02),
+    "push_speed": (0.0, 1.0),
+    "push_interval_seconds": 5.0,
+    "observation_noise": 1.0,
+    "proprio_history_length": 32,
+}
+ROA_ACTOR_OBS = "privileged+extrinsics+proprio_history"  # what teacher/roa.py's actor splits
+ROA_CRITIC_OBS = "privileged+extrinsics"  # the critic sees everything
+
+
+def with_roa(base: Config, preset: str) -> Config:
+    """``base`` plus the randomized dynamics (ROA_ENV) and ROA: its reward recipe, PPO and
+    budget unchanged."""
+    return dataclasses.replace(
+        base,
+        preset=preset,
+        env={**base.env, **ROA_ENV},
+        train=dataclasses.replace(base.train, obs_key=ROA_ACTOR_OBS, critic_obs_key=ROA_CRITIC_OBS),
+        roa=RoaConfig(enabled=True),
+    )
+
+
+def teacher_roa_config() -> Config:
+    """teacher-roa: teacher v2's whole recipe (whatever ``teacher_config`` holds) on randomized
+    dynamics, with Regularized Online Adaptation."""
+    return with_roa(teacher_config(), "teacher-roa")
+
+
 def smoke_config() -> Config:
     """CPU check of the whole pipeline in a few minutes: 128 envs, 40 iterations.
 
@@ -239,6 +308,7 @@ PRESETS: dict[str, Callable[[], Config]] = {
     "paper": paper_config,
     "fast": fast_config,
     "teacher": teacher_config,
+    "teacher-roa": teacher_roa_config,
 }
 
 
@@ -438,6 +508,7 @@ def validate(cfg: Config, num_devices: int = 1) -> None:
     need(t.eval_every >= 0, "train.eval_every", "be >= 0 (0: no evaluation)")
     need(t.eval_steps >= 1, "train.eval_steps", "be >= 1")
     need(t.num_devices >= 0, "train.num_devices", "be >= 0 (0: all)")
+    _validate_roa(cfg, need)
     for name in ("obs_key", "critic_obs_key"):
         need(bool(getattr(t, name)), f"train.{name}", "be an observation key, e.g. privileged")
     # cfg.env is phase 2's env; phase 1's differs only where no EnvConfig check refuses
@@ -448,6 +519,38 @@ def validate(cfg: Config, num_devices: int = 1) -> None:
         make_env_config(**cfg.env)
     except (ValueError, TypeError) as e:
         raise ConfigError(str(e)) from None
+
+
+def _validate_roa(cfg: Config, need: Callable[[bool, str, str], None]) -> None:
+    """The roa section's checks (and the observation keys it needs)."""
+    r = cfg.roa
+    need(r.latent_size >= 1, "roa.latent_size", "be >= 1")
+    for name in ("encoder_hidden", "adaptation_channels"):
+        widths = getattr(r, name)
+        need(len(widths) > 0 and min(widths) > 0, f"roa.{name}", "have widths >= 1, e.g. 32,32")
+    need(r.adaptation_kernel >= 1, "roa.adaptation_kernel", "be >= 1")
+    for name in ("regularizer_weight", "adaptation_weight"):
+        need(getattr(r, name) >= 0, f"roa.{name}", "be >= 0")
+    need(0 <= r.regularizer_ramp_fraction <= 1, "roa.regularizer_ramp_fraction", "be in [0, 1]")
+    if not r.enabled:
+        return
+    parts = cfg.train.obs_key.split("+")
+    need(
+        len(parts) == 3 and parts[1:] == ["extrinsics", "proprio_history"],
+        "train.obs_key",
+        "be STATE+extrinsics+proprio_history with roa.enabled, e.g. " + ROA_ACTOR_OBS,
+    )
+    steps = cfg.env.get("proprio_history_length", 0)
+    need(steps > 0, "roa.enabled", "have env.proprio_history_length > 0 (phi's input)")
+    length = steps
+    for _ in r.adaptation_channels:
+        length = (length - r.adaptation_kernel) // 2 + 1
+    need(
+        length >= 1,
+        "roa.adaptation_kernel",
+        f"leave phi's convolutions at least one step of the {steps}-step history",
+    )
+    need(cfg.env.get("randomize_dynamics", False), "roa.enabled", "have env.randomize_dynamics")
 
 
 def show(value: Any) -> str:

@@ -33,6 +33,7 @@ class TeacherPolicy:
     counters: dict
     obs_stats: Any = None
     apply_fn: Callable[[Any, Any, dict[str, jax.Array]], jax.Array] | None = None
+    latent: str = "oracle"  # an ROA teacher's latent (teacher/roa.py): oracle or adapted
 
     def make_env(self, **extra: Any) -> Any:
         """pentapede.make_env with this policy's overrides (plus `extra`)."""
@@ -55,12 +56,23 @@ class TeacherPolicy:
         return self.policy_fn(obs)
 
 
-def load_policy(directory: str | Path, env: Any | None = None) -> TeacherPolicy:
-    """Rebuild the teacher of a run directory; with `env`, also check that it fits that env."""
+def load_policy(
+    directory: str | Path, env: Any | None = None, latent: str = "oracle"
+) -> TeacherPolicy:
+    """Rebuild the teacher of a run directory; with `env`, also check that it fits that env.
+
+    ``latent`` (an ROA teacher's, teacher/roa.py): ``oracle`` acts on the encoder's z of the
+    extrinsics, ``adapted`` on the adaptation module's estimate from the proprioception
+    history (what a robot can run); a teacher without ROA takes ``oracle`` only."""
     from teacher.trainer import phase_env_overrides
 
     ckpt = checkpoint.load_checkpoint(directory)
     cfg, meta = ckpt.config, ckpt.meta
+    if latent != "oracle" and not cfg.roa.enabled:
+        raise ValueError(
+            f"latent {latent!r}: {directory} was trained without ROA (roa.enabled=false); "
+            "it acts on its observation alone (leave latent at oracle)"
+        )
     spec = ppo.EnvSpec(
         obs_size=int(meta["obs_size"]),
         critic_obs_size=int(meta["critic_obs_size"]),
@@ -68,8 +80,9 @@ def load_policy(directory: str | Path, env: Any | None = None) -> TeacherPolicy:
         active_mask=np.asarray(meta["action_mask"], np.float32),
         leg_mask=np.zeros(int(meta["action_size"]), np.float32),
         arm_mask=np.zeros(int(meta["action_size"]), np.float32),
+        obs_parts=tuple(meta.get("obs_parts", ())),
     )
-    actor, _ = ppo.make_networks(cfg, spec)
+    actor, _ = ppo.make_networks(cfg, spec, latent)
     template = {
         "params": {
             "actor": jax.eval_shape(
@@ -90,7 +103,13 @@ def load_policy(directory: str | Path, env: Any | None = None) -> TeacherPolicy:
 
     def apply_fn(params: Any, stats: Any, obs: dict[str, jax.Array]) -> jax.Array:
         return acting.deterministic_action(
-            actor.apply, params, stats, obs[obs_key], mask, cfg.ppo.normalize_obs, cfg.ppo.obs_clip
+            actor.apply,
+            params,
+            stats,
+            acting.observation(obs, obs_key),
+            mask,
+            cfg.ppo.normalize_obs,
+            cfg.ppo.obs_clip,
         )
 
     @jax.jit
@@ -107,6 +126,7 @@ def load_policy(directory: str | Path, env: Any | None = None) -> TeacherPolicy:
         counters=ckpt.counters,
         obs_stats=stats,
         apply_fn=apply_fn,
+        latent=latent,
     )
     if env is not None:
         policy.check_env(env)

@@ -20,7 +20,8 @@ from flax import struct
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from teacher import acting
+from teacher import acting, roa
+from teacher import config as config_lib
 from teacher.config import Config, ConfigError
 from teacher.gae import compute_gae
 from teacher.losses import LossSettings, ppo_loss
@@ -58,6 +59,7 @@ class EnvSpec(NamedTuple):
     active_mask: np.ndarray  # [A] float32
     leg_mask: np.ndarray  # [A] float32, active leg dims
     arm_mask: np.ndarray  # [A] float32, active arm dims
+    obs_parts: tuple[int, ...] = ()  # widths of the "+"-joined parts of train.obs_key
 
 
 def env_spec(env: Any, cfg: Config) -> EnvSpec:
@@ -65,11 +67,12 @@ def env_spec(env: Any, cfg: Config) -> EnvSpec:
     sizes = env.observation_sizes
     for name in ("obs_key", "critic_obs_key"):
         key = getattr(cfg.train, name)
-        if key not in sizes:
+        if not set(key.split("+")) <= set(sizes):
             raise ConfigError(
                 f"train.{name}={key}: must be an observation of this env, one of "
-                f"{', '.join(sorted(sizes))}"
+                f"{', '.join(sorted(sizes))} (or several joined by +)"
             )
+    parts = tuple(int(sizes[k]) for k in cfg.train.obs_key.split("+"))
     a = int(env.action_size)
     active = np.asarray(env.action_mask, np.float32).reshape(a)
     leg = np.zeros(a, np.float32)
@@ -77,12 +80,13 @@ def env_spec(env: Any, cfg: Config) -> EnvSpec:
     arm = np.zeros(a, np.float32)
     arm[np.asarray(env.action_groups["arm"])] = 1.0
     return EnvSpec(
-        obs_size=int(sizes[cfg.train.obs_key]),
-        critic_obs_size=int(sizes[cfg.train.critic_obs_key]),
+        obs_size=sum(parts),
+        critic_obs_size=sum(int(sizes[k]) for k in cfg.train.critic_obs_key.split("+")),
         action_size=a,
         active_mask=active,
         leg_mask=leg * active,
         arm_mask=arm * active,
+        obs_parts=parts,
     )
 
 
@@ -90,9 +94,13 @@ def num_value_heads(cfg: Config) -> int:
     return 2 if cfg.ppo.advantage_mixing else 1
 
 
-def make_networks(cfg: Config, spec: EnvSpec) -> tuple[Actor, Critic]:
+def make_networks(cfg: Config, spec: EnvSpec, latent: str = "oracle") -> tuple[Actor, Critic]:
+    """The actor (ROA's, teacher/roa.py, acting on ``latent``, with roa.enabled) and critic."""
     n = cfg.network
-    actor = Actor(n.actor_hidden, spec.action_size, n.activation, n.init_log_std)
+    if cfg.roa.enabled:
+        actor = roa.make_actor(cfg, spec.obs_parts, spec.action_size, latent)
+    else:
+        actor = Actor(n.actor_hidden, spec.action_size, n.activation, n.init_log_std)
     critic = Critic(n.critic_hidden, num_value_heads(cfg), n.activation)
     return actor, critic
 
@@ -228,6 +236,9 @@ def make_epoch_fn(
     local_batch = (t.num_envs // num_dev) * t.horizon
     local_mb = p.minibatch_size // num_dev
     num_mb = local_batch // local_mb
+    roa_loss = None  # mu's and phi's losses (teacher/roa.py), beside PPO's
+    if cfg.roa.enabled:
+        roa_loss = roa.make_loss(cfg, actor, config_lib.iterations(cfg) * p.num_epochs * num_mb)
 
     def norm_obs(stats, x):
         return acting.normalise_obs(stats, x, p.normalize_obs, p.obs_clip)
@@ -308,6 +319,10 @@ def make_epoch_fn(
             (_, m), grads = grad_fn(
                 params, mb, old_log_std, beta, actor.apply, critic.apply, settings
             )
+            if roa_loss is not None:
+                grad_roa = jax.value_and_grad(roa_loss, has_aux=True)
+                (_, m_roa), g_roa = grad_roa(params, mb["obs"], opt_state)
+                grads, m = jax.tree.map(jnp.add, grads, g_roa), {**m, **m_roa}
             grads = jax.lax.pmean(grads, AXIS)
             m = jax.lax.pmean(m, AXIS)
             if p.lr_schedule == "adaptive":

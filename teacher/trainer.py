@@ -98,7 +98,7 @@ def _make_eval_fn(cfg: config_lib.Config, spec: ppo.EnvSpec, vec: Any, mesh) -> 
                 actor.apply,
                 ts.params["actor"],
                 ts.obs_stats["actor"],
-                s.obs[t.obs_key],
+                acting.observation(s.obs, t.obs_key),
                 active,
                 p.normalize_obs,
                 p.obs_clip,

@@ -150,7 +150,7 @@ class DynamicsRandomization:
         """The model's own dynamics, in the layout of ``draw`` (a robustness cell's start)."""
         ones = {name: jnp.ones(()) for name in SCALARS}
         return {
-            "ground_friction": jnp.asarray(self.nominal_friction),
+            "ground_friction": jnp.asarray(self.nominal_friction, jnp.float32),  # strong-typed
             "base_payload": jnp.zeros(()),
             "link_mass_scale": jnp.ones(self.robot_bodies.size),
             **ones,

@@ -111,6 +111,7 @@ def evaluate(
     progress_fn=None,
     observer=None,
     params=None,
+    first_state_fn=None,
 ) -> dict:
     """Run ``episodes`` seeded episodes batched and return the metrics dict.
 
@@ -137,6 +138,10 @@ def evaluate(
     ``params`` (jittable only): a pytree handed to ``act_fn(state, params)`` as an argument
     of the jitted episode rather than baked into it, so that policies of the same shapes
     compile to the same program (JAX's persistent cache then compiles it once).
+
+    ``first_state_fn``: applied to the batch of first states before the episodes run, e.g.
+    to give them chosen dynamics (``dynamics_randomization.fix_dynamics``, the robustness
+    sweep): the same seeded episodes, another robot.
     """
     if episodes < 1:
         raise ValueError(f"evaluate: episodes must be >= 1, got {episodes}")
@@ -144,8 +149,9 @@ def evaluate(
         raise ValueError("evaluate: an observer needs the Python loop (jittable=False)")
     if params is not None and not jittable:
         raise ValueError("evaluate: params go with the jitted episode (jittable=True)")
-    reset = jax.jit(jax.vmap(env.reset))
-    state = reset(jax.random.split(jax.random.PRNGKey(seed), episodes))
+    state = _reset_fn(env)(jax.random.split(jax.random.PRNGKey(seed), episodes))
+    if first_state_fn is not None:
+        state = first_state_fn(state)
     sums = {k: jnp.zeros(episodes) for k in update_keys()}
     sums["speed_hist"] = jnp.zeros((episodes, SPEED_BINS))
     sums["alive"] = jnp.ones(episodes)
@@ -203,6 +209,12 @@ def _episode_fn(env: PentapedeEnv, act_fn):
     """`_make_episode_fn`, kept for callers that pass the same env and act_fn with other
     params: they skip the trace (seconds for MJX) as well as the compile."""
     return _make_episode_fn(env, act_fn)
+
+
+@functools.lru_cache(maxsize=4)
+def _reset_fn(env: PentapedeEnv):
+    """The jitted batched reset of ``env``, compiled once for the evaluations of one env."""
+    return jax.jit(jax.vmap(env.reset))
 
 
 def update_keys():

@@ -12,6 +12,11 @@ gait: joint_speed_mean / _p99 / _max (leg joints, rad/s), joint_speed_within_lim
 of steps with every leg joint within ANYdrive's 7.5 rad/s), torque_limit_share (leg joint-
 substeps at the motor's torque bound), mechanical_power (W, legs), action_rate.
 
+An ROA teacher (``--preset teacher-roa``, teacher/roa.py) acts on a latent of its dynamics:
+``--latent oracle`` (the default) takes it from the encoder of the privileged extrinsics,
+``--latent adapted`` from the adaptation module's reading of the proprioception history,
+which is what a robot can run.
+
 A student directory (it holds student.msgpack) is evaluated in closed loop: the hand
 camera is rendered every step (--workers processes), the student acts on the pixels
 and obs["state"], and ball_position_rmse (m, its image-predicted ball - base against
@@ -71,6 +76,12 @@ def parse_args(argv=None):
     p.add_argument("--episodes", type=int, default=256)
     p.add_argument("--seed", type=int, default=1000)
     p.add_argument("--json", help="write the metrics here")
+    p.add_argument(
+        "--latent",
+        choices=("oracle", "adapted"),
+        default="oracle",
+        help="an ROA teacher's latent: the encoder's (privileged) or the adaptation module's",
+    )
     p.add_argument("--env", nargs="*", default=[], metavar="KEY=VALUE", help="env overrides")
     p.add_argument(
         "--workers",
@@ -112,7 +123,7 @@ def main(argv=None) -> int:
 
     try:
         overrides = parse_overrides(args.env)
-        loaded = load(args.policy_dir, overrides)
+        loaded = load(args.policy_dir, overrides, args.latent)
     except (ValueError, FileNotFoundError) as e:
         return cli.refuse(PROG, e)
     except RuntimeError as e:  # a missing, corrupt or mismatched checkpoint
@@ -133,19 +144,21 @@ def say(line: str) -> None:
     print(line, flush=True)
 
 
-def load(policy_dir, overrides: dict) -> tuple:
+def load(policy_dir, overrides: dict, latent: str = "oracle") -> tuple:
     """(policy_dir, kind, policy, env) of a teacher or student directory, the env checked
-    (from the saved config, before anything is built)."""
+    (from the saved config, before anything is built); ``latent``: an ROA teacher's."""
     from student import policy as student_policy
 
     student_policy.check_env_overrides(policy_dir, overrides)
     if student_policy.is_student_dir(policy_dir):
+        if latent != "oracle":
+            raise ValueError(f"--latent {latent}: {policy_dir} is a student (it has no latent)")
         policy = student_policy.load_student(policy_dir)
         kind = "student"
     else:
         import teacher
 
-        policy = teacher.load_policy(policy_dir)
+        policy = teacher.load_policy(policy_dir, latent=latent)
         kind = "teacher"
     env = policy.make_env(**overrides)
     policy.check_env(env)
@@ -162,7 +175,7 @@ def run(loaded: tuple, episodes: int, seed: int, overrides: dict, workers=0, log
     if kind == "teacher":
         log_fn(f"evaluating {policy_dir} on {episodes} episodes (seed {seed})")
         metrics = evaluation.evaluate(env, lambda s: policy(s.obs), episodes, seed)
-        metrics["policy"] = "teacher"
+        metrics.update(policy="teacher", latent=policy.latent)
     else:
         metrics = _evaluate_student(policy, env, episodes, seed, workers, policy_dir, log_fn)
         keys += ("ball_position_rmse", "ball_alpha_accuracy")

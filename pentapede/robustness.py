@@ -1,0 +1,206 @@
+"""One-factor robustness sweeps: a policy's metrics over shifted dynamics.
+
+Each cell moves one factor away from the model's own dynamics (the others stay nominal)
+and runs the same seeded episodes as every other cell: the episodes' balls, targets and
+forests come from the seed, the dynamics from the cell (``fix_dynamics`` on the first
+states). The factors and their values, with teacher-roa's training ranges (the issue
+"Sim-to-real"; teacher/config.py ``ROA_ENV``, a test pins them equal) so that a report can
+tell the cells inside them from those outside:
+
+  friction        the foot-floor sliding friction
+  base_payload    kg on the base
+  hand_payload    kg at the gripper
+  motor_strength  one factor on every motor's kp, kd and torque (peak, limit)
+  delay           ms before a new action reaches the motors (whole 5 ms substeps, at most
+                  one 20 ms control period: no cell lies outside)
+  push            m/s of the base kick every ``push_interval_seconds``
+
+Nothing here knows of teachers or students: a cell is evaluated by the caller's function.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import jax.numpy as jnp
+
+from pentapede.dynamics_randomization import DynamicsRandomization
+
+SHOWN = ("return", "fall_rate", "in_view")  # the table's and the plot's metrics
+KEPT = (*SHOWN, "xy_distance", "settled_share", "tree_collision_rate", "arm_hit_rate",
+        "falls_per_1000_steps", "episode_length", "joint_speed_within_limit")  # fmt: skip
+
+
+@dataclasses.dataclass(frozen=True)
+class Factor:
+    name: str
+    label: str  # axis label, with its unit
+    values: tuple[float, ...]
+    nominal: float
+    trained: tuple[float, float]  # teacher-roa's training range
+
+
+FACTORS = (
+    Factor("friction", "ground friction", (0.15, 0.3, 0.6, 0.9, 1.25, 1.6), 0.9, (0.3, 1.25)),
+    Factor("base_payload", "base payload (kg)", (0.0, 5.0, 10.0, 15.0, 20.0), 0.0, (0.0, 10.0)),
+    Factor("hand_payload", "hand payload (kg)", (0.0, 0.15, 0.3, 0.5), 0.0, (0.0, 0.3)),
+    Factor("motor_strength", "motor strength (x)", (0.7, 0.85, 1.0, 1.1, 1.25), 1.0, (0.85, 1.1)),
+    Factor("delay", "action delay (ms)", (0.0, 5.0, 10.0, 15.0, 20.0), 0.0, (0.0, 20.0)),
+    Factor("push", "push size (m/s)", (0.0, 0.5, 1.0, 1.5, 2.0), 0.0, (0.0, 1.0)),
+)
+FACTOR_NAMES = tuple(f.name for f in FACTORS)
+NOMINAL = "nominal"
+
+
+def factors(names: Sequence[str] = FACTOR_NAMES) -> tuple[Factor, ...]:
+    """The named factors, in FACTORS' order; ValueError naming an unknown one."""
+    unknown = sorted(set(names) - set(FACTOR_NAMES))
+    if unknown:
+        raise ValueError(f"unknown factor(s) {unknown}; choose from {list(FACTOR_NAMES)}")
+    return tuple(f for f in FACTORS if f.name in names)
+
+
+def cells(chosen: Sequence[Factor]) -> list[tuple[str, float]]:
+    """(factor, value) of every cell: the nominal one first, then each factor's shifts."""
+    out = [(NOMINAL, 0.0)]
+    for f in chosen:
+        out += [(f.name, v) for v in f.values if not math.isclose(v, f.nominal)]
+    return out
+
+
+def in_training_range(factor: str, value: float) -> bool:
+    if factor == NOMINAL:
+        return True
+    lo, hi = next(f for f in FACTORS if f.name == factor).trained
+    return lo - 1e-9 <= value <= hi + 1e-9
+
+
+def env_overrides(policy_env: dict) -> dict:
+    """The env a sweep runs a policy in: its own, with the randomized-dynamics code on (the
+    draws are replaced cell by cell) and room for the largest push."""
+    largest = max(next(f for f in FACTORS if f.name == "push").values)
+    push = tuple(policy_env.get("push_speed", (0.0, 0.0)))
+    return {
+        **policy_env,
+        "randomize_dynamics": True,
+        "push_speed": (push[0], max(push[1], largest)),
+    }
+
+
+def cell_dynamics(rand: DynamicsRandomization, factor: str, value: float) -> dict:
+    """One env's dynamics for a cell: the model's own, ``factor`` set to ``value``."""
+    dyn = rand.nominal()
+    scalar = jnp.asarray(value, jnp.float32)
+    if factor == "friction":
+        dyn["ground_friction"] = scalar
+    elif factor in ("base_payload", "hand_payload"):
+        dyn[factor] = scalar
+    elif factor == "motor_strength":
+        dyn.update(kp_scale=scalar, kd_scale=scalar, torque_scale=scalar)
+    elif factor == "delay":
+        dyn["action_delay"] = jnp.asarray(round(value / 1000 / rand.substep_s), jnp.int32)
+    elif factor == "push":
+        dyn["push_speed"] = scalar
+    elif factor != NOMINAL:
+        raise ValueError(f"unknown factor {factor!r}")
+    return dyn
+
+
+def run(
+    evaluate_cell: Callable[[str, float], dict],
+    todo: list[tuple[str, float]],
+    done: dict[str, dict],
+    save: Callable[[], None],
+    log_fn: Callable[[str], None] = print,
+) -> dict[str, dict]:
+    """Evaluate every cell of ``todo`` not yet in ``done`` (key ``factor=value``), saving
+    after each; returns ``done``."""
+    for factor, value in todo:
+        key = cell_key(factor, value)
+        if key in done:
+            continue
+        metrics = evaluate_cell(factor, value)
+        done[key] = {k: metrics.get(k) for k in KEPT}
+        shown = ", ".join(f"{k} {_fmt(done[key][k])}" for k in SHOWN)
+        log_fn(f"  {key:22s} {shown}")
+        save()
+    return done
+
+
+def cell_key(factor: str, value: float) -> str:
+    return NOMINAL if factor == NOMINAL else f"{factor}={value:g}"
+
+
+def _fmt(value) -> str:
+    return "n/a" if value is None else f"{value:.3f}"
+
+
+def markdown(result: dict) -> str:
+    """The sweep as a table: a row per cell, (return, fall rate, in view) per policy."""
+    labels = list(result["policies"])
+    head = "| factor | value | in teacher-roa's range | " + " | ".join(labels) + " |"
+    rows = [head, "|" + "---|" * (3 + len(labels))]
+    for factor, value in result["cells"]:
+        key = cell_key(factor, value)
+        inside = "yes" if in_training_range(factor, value) else "**no**"
+        shown = []
+        for label in labels:
+            m = result["policies"][label]["cells"].get(key)
+            if m is None:
+                shown.append("-")
+                continue
+            shown.append(
+                f"{m['return']:.0f} / {m['fall_rate']:.2f} / {m['in_view']:.2f}"
+                if m["return"] is not None
+                else "n/a"
+            )
+        value_s = "-" if factor == NOMINAL else f"{value:g}"
+        rows.append(f"| {factor} | {value_s} | {inside} | " + " | ".join(shown) + " |")
+    note = (
+        f"\nEach cell: return / fall rate / in view over {result['episodes']} episodes of "
+        f"seed {result['seed']} (the same episodes in every cell), env {result['env']}.\n"
+    )
+    return "\n".join(rows) + "\n" + note
+
+
+def plot(result: dict, path: str | Path) -> None:
+    """Return, fall rate and in view against each factor, a line per policy; the nominal
+    cell at each factor's nominal value; teacher-roa's training range shaded."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    chosen = [f for f in FACTORS if any(c[0] == f.name for c in result["cells"])]
+    fig, axes = plt.subplots(
+        len(SHOWN), len(chosen), figsize=(3.2 * len(chosen), 2.6 * len(SHOWN)), squeeze=False
+    )
+    for col, f in enumerate(chosen):
+        for row, metric in enumerate(SHOWN):
+            ax = axes[row][col]
+            ax.axvspan(*f.trained, color="0.92", zorder=0)
+            for label, data in result["policies"].items():
+                xs, ys = [], []
+                for v in f.values:
+                    key = NOMINAL if math.isclose(v, f.nominal) else cell_key(f.name, v)
+                    m = data["cells"].get(key)
+                    if m is not None and m[metric] is not None:
+                        xs.append(v)
+                        ys.append(m[metric])
+                ax.plot(xs, ys, marker="o", label=label)
+            if row == len(SHOWN) - 1:
+                ax.set_xlabel(f.label)
+            if col == 0:
+                ax.set_ylabel(metric.replace("_", " "))
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle(
+        f"One-factor shifts, {result['episodes']} episodes of seed {result['seed']} per cell "
+        "(grey: teacher-roa's training range)",
+        fontsize=9,
+    )
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

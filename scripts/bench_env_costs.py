@@ -10,8 +10,12 @@ Stages, each a jitted ``lax.scan`` of ``--steps`` control steps of ``--num-envs`
   contacts    + each substep's robot-tree contact count and geometric pass-through tests
   kinematics  + fresh kinematics after the last substep (mjx.kinematics + camlight)
   env         the whole VecEnv step: + observations, rewards, terminations, auto-reset
-Then ``--train-iterations`` PPO iterations of the teacher preset at the same number of
-envs (trainer.train, the first one compiling): env steps/s end to end.
+  randomized  the whole VecEnv step of teacher-roa's env: + per-env dynamics drawn at each
+              reset and applied every substep, pushes, observation noise, the 32-step
+              proprioception history (pentapede/dynamics_randomization.py)
+Then ``--train-iterations`` PPO iterations of each ``--train-presets`` (teacher, and
+teacher-roa with its encoder and adaptation module) at the same number of envs
+(trainer.train, the first one compiling): env steps/s end to end.
 Timings: the median of ``--repeats`` calls of each stage, interleaved round by round.
 """
 
@@ -33,7 +37,8 @@ from pentapede import actuators, cli
 from teacher import config, trainer
 
 PROG = "bench_env_costs.py"
-STAGES = ("physics", "clamp", "contacts", "kinematics", "env")
+STAGES = ("physics", "clamp", "contacts", "kinematics", "env", "randomized")
+WHOLE_STEPS = ("env", "randomized")  # stages that time VecEnv.step
 
 
 def stage_step(env, stage: str):
@@ -74,7 +79,7 @@ class Stage:
         home = env.home_targets
         scale = 0.3 * env._action_scale
 
-        if stage == "env":
+        if stage in WHOLE_STEPS:
 
             def run(state, key):
                 def body(s, k):
@@ -128,6 +133,9 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=5, help="timed calls per stage")
     ap.add_argument("--stages", nargs="+", choices=STAGES, default=list(STAGES))
     ap.add_argument("--train-iterations", type=int, default=3, help="0: no training case")
+    ap.add_argument(
+        "--train-presets", nargs="+", choices=("teacher", "teacher-roa"), default=["teacher"]
+    )
     ap.add_argument("--json", help="write the figures here (after every case)")
     args = ap.parse_args(argv)
     for name in ("num_envs", "steps", "repeats"):
@@ -137,14 +145,12 @@ def main(argv=None) -> int:
         args.train_iterations >= 0, f"--train-iterations must be >= 0, got {args.train_iterations}"
     )
     ap.need_output(args.json, "--json")
-    preset = config.make_config("teacher")
-    batch = args.num_envs * preset.train.horizon
-    minibatches = preset.train.num_envs * preset.train.horizon // preset.ppo.minibatch_size
-    cfg = config.apply_overrides(
-        preset,
-        [f"train.num_envs={args.num_envs}", f"ppo.minibatch_size={batch // minibatches}"],
-    )
-    env = pentapede.make_env(**cfg.env)
+    cfgs = {name: sized(name, args.num_envs) for name in ("teacher", "teacher-roa")}
+    batch = args.num_envs * cfgs["teacher"].train.horizon
+    envs = {"teacher": pentapede.make_env(**cfgs["teacher"].env)}
+    if "randomized" in args.stages:
+        envs["teacher-roa"] = pentapede.make_env(**cfgs["teacher-roa"].env)
+    env = envs["teacher"]
     device = jax.devices()[0].device_kind
     print(f"device: {device}; {args.num_envs} envs, {env.substeps} substeps", flush=True)
     out = {"device": device, "num_envs": args.num_envs, "stages": {}}
@@ -157,7 +163,10 @@ def main(argv=None) -> int:
     # Trace one by one (Python), compile side by side (XLA releases the GIL).
     t0 = time.perf_counter()
     with ThreadPoolExecutor(max_workers=len(args.stages)) as pool:
-        jobs = [pool.submit(Stage(env, n, args.num_envs, args.steps).compile) for n in args.stages]
+        jobs = [
+            pool.submit(Stage(envs[stage_env(n)], n, args.num_envs, args.steps).compile)
+            for n in args.stages
+        ]
         stages = [job.result() for job in jobs]
     print(
         f"  traced and compiled {len(stages)} stages in {time.perf_counter() - t0:.0f} s",
@@ -175,17 +184,19 @@ def main(argv=None) -> int:
         us = 1e6 / rate
         base = base or us
         out["stages"][s.name] = {"env_steps_per_s": rate, "us_per_env_step": us}
+        versus = f"{100 * (us / base - 1):+6.1f}% vs {stages[0].name}"
+        if s.name == "randomized" and "env" in out["stages"] and stages[0].name != "env":
+            whole = out["stages"]["env"]["us_per_env_step"]
+            versus += f", {100 * (us / whole - 1):+6.1f}% vs env"
         print(
-            f"  {s.name:10s} {rate:12,.0f} env steps/s  {us:8.3f} us/env-step  "
-            f"{100 * (us / base - 1):+6.1f}% vs {stages[0].name}",
-            flush=True,
+            f"  {s.name:10s} {rate:12,.0f} env steps/s  {us:8.3f} us/env-step  {versus}", flush=True
         )
         s.state = None
     write()
 
-    if args.train_iterations:
+    for name in args.train_presets if args.train_iterations else ():
         run = config.apply_overrides(
-            cfg,
+            cfgs[name],
             [
                 f"train.total_steps={(args.train_iterations + 1) * batch}",
                 "train.phase1_steps=0",
@@ -195,14 +206,30 @@ def main(argv=None) -> int:
         result = trainer.train(run, None, log_fn=None)
         step_s = float(np.median([r["train/iteration_s"] for r in result.history[1:]]))
         rate = batch / step_s
-        out["training"] = {"env_steps_per_s": rate, "iteration_s": step_s, "batch": batch}
+        key = "training" if name == "teacher" else f"training/{name}"
+        out[key] = {"env_steps_per_s": rate, "iteration_s": step_s, "batch": batch}
         print(
-            f"  training   {rate:12,.0f} env steps/s  ({step_s:.3f} s per iteration of "
-            f"{batch:,} steps, PPO update included)",
+            f"  {'training' if name == 'teacher' else name:10s} {rate:12,.0f} env steps/s  "
+            f"({step_s:.3f} s per iteration of {batch:,} steps, PPO update included)",
             flush=True,
         )
         write()
     return 0
+
+
+def sized(preset: str, num_envs: int) -> config.Config:
+    """A preset at ``num_envs`` envs, with as many minibatches as at its own size."""
+    cfg = config.make_config(preset)
+    batch = num_envs * cfg.train.horizon
+    minibatches = cfg.train.num_envs * cfg.train.horizon // cfg.ppo.minibatch_size
+    return config.apply_overrides(
+        cfg, [f"train.num_envs={num_envs}", f"ppo.minibatch_size={batch // minibatches}"]
+    )
+
+
+def stage_env(stage: str) -> str:
+    """The preset whose env a stage steps."""
+    return "teacher-roa" if stage == "randomized" else "teacher"
 
 
 if __name__ == "__main__":

@@ -43,6 +43,10 @@ CURVES = "curves.png"
 
 # Env config fields that change what a policy sees or does; must match to reuse a checkpoint.
 VARIANT_FIELDS = ("fixed_camera", "history_length", "action_mode")
+# RoaConfig fields that shape the actor's parameters (teacher/roa.py).
+ROA_ARCHITECTURE = (
+    "enabled", "latent_size", "encoder_hidden", "adaptation_channels", "adaptation_kernel"
+)  # fmt: skip
 
 
 class CheckpointError(RuntimeError):
@@ -149,17 +153,24 @@ def check_compatible(saved: dict, current: dict, where: str) -> None:
 def check_network(saved: config_lib.Config, cfg: config_lib.Config, where: str) -> None:
     """Raise CheckpointMismatchError (one line, saying what to do) if the checkpoint at
     ``where`` holds another network than ``cfg``'s: its arrays could not be loaded."""
-    a, b = dataclasses.asdict(saved.network), dataclasses.asdict(cfg.network)
-    differ = [k for k in a if k != "init_log_std" and a[k] != b[k]]
+    a, b = _architecture(saved), _architecture(cfg)
+    differ = [k for k in a if a[k] != b[k]]
     if differ:
         shown = "; ".join(
-            f"network.{k}={config_lib.show(a[k])} there, {config_lib.show(b[k])} here"
-            for k in differ
+            f"{k}={config_lib.show(a[k])} there, {config_lib.show(b[k])} here" for k in differ
         )
         raise CheckpointMismatchError(
             f"{where} holds another network: {shown}; use its network (network.* in its "
             "config.json) or start a new run"
         )
+
+
+def _architecture(cfg: config_lib.Config) -> dict:
+    """The config fields that shape the saved arrays: network.* (but the initial std) and
+    ROA's encoder and adaptation module (teacher/roa.py)."""
+    net = {f"network.{k}": v for k, v in dataclasses.asdict(cfg.network).items()}
+    del net["network.init_log_std"]
+    return {**net, **{f"roa.{k}": getattr(cfg.roa, k) for k in ROA_ARCHITECTURE}}
 
 
 def _to_host(tree: Any) -> Any:

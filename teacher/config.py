@@ -139,9 +139,9 @@ class RoaConfig:
     """Kernel length of phi's convolutions, steps."""
     regularizer_weight: float = 1.0
     """lambda's final value, on |z - sg(z_hat)|^2 (pulls mu towards what phi can tell)."""
-    regularizer_ramp_fraction: float = 0.5
-    """Share of training over which lambda ramps linearly from 0 (by the optimizer's update
-    count, so a resumed run goes on from where it stopped)."""
+    regularizer_ramp_steps: int = 0
+    """Env steps over which lambda ramps linearly from 0 (0: lambda at its final value from the
+    start). Counted by the optimizer's updates, so a resumed run goes on where it stopped."""
     adaptation_weight: float = 1.0
     """Weight of phi's loss |sg(z) - z_hat|^2."""
 
@@ -265,14 +265,14 @@ ROA_CRITIC_OBS = "privileged+extrinsics"  # the critic sees everything
 
 
 def with_roa(base: Config, preset: str) -> Config:
-    """``base`` plus the randomized dynamics (ROA_ENV) and ROA: its reward recipe, PPO and
-    budget unchanged."""
+    """``base`` plus the randomized dynamics (ROA_ENV) and ROA, lambda ramped over the first
+    half of its budget: its reward recipe, PPO and budget unchanged."""
     return dataclasses.replace(
         base,
         preset=preset,
         env={**base.env, **ROA_ENV},
         train=dataclasses.replace(base.train, obs_key=ROA_ACTOR_OBS, critic_obs_key=ROA_CRITIC_OBS),
-        roa=RoaConfig(enabled=True),
+        roa=RoaConfig(enabled=True, regularizer_ramp_steps=base.train.total_steps // 2),
     )
 
 
@@ -531,7 +531,7 @@ def _validate_roa(cfg: Config, need: Callable[[bool, str, str], None]) -> None:
     need(r.adaptation_kernel >= 1, "roa.adaptation_kernel", "be >= 1")
     for name in ("regularizer_weight", "adaptation_weight"):
         need(getattr(r, name) >= 0, f"roa.{name}", "be >= 0")
-    need(0 <= r.regularizer_ramp_fraction <= 1, "roa.regularizer_ramp_fraction", "be in [0, 1]")
+    need(r.regularizer_ramp_steps >= 0, "roa.regularizer_ramp_steps", "be >= 0")
     if not r.enabled:
         return
     parts = cfg.train.obs_key.split("+")

@@ -21,7 +21,6 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from teacher import acting, roa
-from teacher import config as config_lib
 from teacher.config import Config, ConfigError
 from teacher.gae import compute_gae
 from teacher.losses import LossSettings, ppo_loss
@@ -238,7 +237,7 @@ def make_epoch_fn(
     num_mb = local_batch // local_mb
     roa_loss = None  # mu's and phi's losses (teacher/roa.py), beside PPO's
     if cfg.roa.enabled:
-        roa_loss = roa.make_loss(cfg, actor, config_lib.iterations(cfg) * p.num_epochs * num_mb)
+        roa_loss = roa.make_loss(cfg, actor, p.num_epochs * num_mb / (t.num_envs * t.horizon))
 
     def norm_obs(stats, x):
         return acting.normalise_obs(stats, x, p.normalize_obs, p.obs_clip)

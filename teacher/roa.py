@@ -13,10 +13,10 @@ stage, as in the paper: PPO's loss (through z into mu), plus
   lambda |z - sg(z_hat)|^2     on mu: pulls z towards what phi can tell from the history
   |sg(z) - z_hat|^2            on phi: phi regresses z; RL's loss never reaches phi
 
-with lambda ramped linearly from 0 over ``roa.regularizer_ramp_fraction`` of the updates (read
-from the optimizer's update count, which a checkpoint carries). DWBC's released code also
-rolls out with z_hat every 20th iteration and trains phi in a separate pass; here the rollouts
-use z and both losses share the PPO minibatches.
+with lambda ramped linearly from 0 over ``roa.regularizer_ramp_steps`` env steps (read from
+the optimizer's update count, which a checkpoint carries; teacher-roa: half its budget).
+DWBC's released code also rolls out with z_hat every 20th iteration and trains phi in a
+separate pass; here the rollouts use z and both losses share the PPO minibatches.
 """
 
 from __future__ import annotations
@@ -121,15 +121,16 @@ def make_actor(cfg, parts: tuple[int, int, int], action_size: int, latent: str =
 def regularizer_weight(cfg, opt_state, ramp_updates: float) -> jax.Array:
     """lambda after the optimizer's update count: a linear ramp to roa.regularizer_weight."""
     count = optax.tree_utils.tree_get(opt_state, "count")
-    share = jnp.clip(count / max(ramp_updates, 1.0), 0.0, 1.0)
+    share = jnp.clip(count / ramp_updates, 0.0, 1.0) if ramp_updates > 0 else jnp.ones(())
     return cfg.roa.regularizer_weight * share
 
 
-def make_loss(cfg, actor: AdaptiveActor, total_updates: int) -> Callable:
+def make_loss(cfg, actor: AdaptiveActor, updates_per_env_step: float) -> Callable:
     """(params, obs [N, n] normalised, opt_state) -> (loss, metrics): mu's regularizer and
     phi's regression, with their stop-gradients. ``params`` is the trainer's {"actor",
-    "critic"}; the critic gets zero gradients."""
-    ramp = cfg.roa.regularizer_ramp_fraction * total_updates
+    "critic"}; the critic gets zero gradients. ``updates_per_env_step``: optimizer updates
+    per env step of training (epochs x minibatches / batch), to ramp lambda over env steps."""
+    ramp = cfg.roa.regularizer_ramp_steps * updates_per_env_step
 
     def loss(params, obs, opt_state):
         lam = regularizer_weight(cfg, opt_state, ramp)

@@ -1,0 +1,266 @@
+"""Regularized Online Adaptation (teacher/roa.py): the two losses' stop-gradients, an adapted
+policy blind to the extrinsics, checkpoints and --resume carrying mu and phi, a CPU run in
+which phi learns z, the ONNX export of the adapted policy, the sweep script on it, and a
+student that never reads the extrinsics."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+import teacher
+from teacher import checkpoint, config, roa, trainer
+from teacher import export as teacher_export
+from teacher.losses import LossSettings, ppo_loss
+from teacher.networks import Critic
+
+# The smoke preset with ROA at a tiny size: 16 envs x 8 steps, an 8-step history.
+TINY_ROA = [
+    "env.proprio_history_length=8",
+    "roa.latent_size=4",
+    "roa.encoder_hidden=16",
+    "roa.adaptation_channels=16,16",
+    "roa.adaptation_kernel=2",
+    "train.num_envs=16",
+    "train.horizon=8",
+    "ppo.minibatch_size=64",
+    "network.actor_hidden=32,32",
+    "network.critic_hidden=32,32",
+    "train.checkpoint_every=100",
+]
+ITERATIONS = 30
+
+
+def roa_config(*extra: str) -> config.Config:
+    base = config.with_roa(config.smoke_config(), "smoke-roa")
+    steps = 16 * 8 * ITERATIONS
+    return config.apply_overrides(
+        base, [*TINY_ROA, f"train.total_steps={steps}", f"roa.regularizer_ramp_steps={steps // 2}",
+               *extra]
+    )  # fmt: skip
+
+
+# ----------------------------------------------------------------- the networks alone
+PARTS = (6, 3, 8 * 5)  # state, extrinsics, an 8-step history of 5 values
+
+
+def actor_and_params(latent="oracle", *extra):
+    cfg = roa_config(*extra)
+    actor = roa.make_actor(cfg, PARTS, action_size=4, latent=latent)
+    key = jax.random.PRNGKey(0)
+    obs = jax.random.normal(key, (32, sum(PARTS)))
+    critic = Critic((8,))
+    params = {"actor": actor.init(key, obs[:1]), "critic": critic.init(key, obs[:1])}
+    return cfg, actor, critic, params, obs
+
+
+def adam_count(count: int):
+    return (optax.EmptyState(), optax.ScaleByAdamState(jnp.asarray(count, jnp.int32), None, None))
+
+
+def nonzero(tree) -> bool:
+    return any(bool(jnp.any(x != 0)) for x in jax.tree.leaves(tree))
+
+
+def test_mu_gets_no_gradient_from_phis_loss_and_phi_none_from_the_regularizer():
+    for extra, learns, frozen in (
+        (["roa.regularizer_weight=0"], "adaptation", "encoder"),  # phi's loss alone
+        (["roa.adaptation_weight=0"], "encoder", "adaptation"),  # mu's regularizer alone
+    ):
+        cfg, actor, _, params, obs = actor_and_params("oracle", *extra)
+        loss = roa.make_loss(cfg, actor, updates_per_env_step=1.0)
+        grads = jax.grad(lambda p, f=loss, x=obs: f(p, x, adam_count(10**6))[0])(params)
+        g = grads["actor"]["params"]
+        assert nonzero(g[learns]), extra
+        assert not nonzero(g[frozen]), extra
+        assert not nonzero(g["policy"]) and not nonzero(grads["critic"])
+
+
+def test_phi_gets_no_gradient_from_the_rl_loss():
+    _, actor, critic, params, obs = actor_and_params()
+    n, a = obs.shape[0], 4
+    key = jax.random.PRNGKey(1)
+    batch = {
+        "obs": obs,
+        "critic_obs": obs,
+        "action": jax.random.normal(key, (n, a)),
+        "logp": jnp.zeros((n, a)),
+        "mean": jnp.zeros((n, a)),
+        "advantages": jax.random.normal(key, (n, 1)),
+        "targets": jnp.zeros((n, 1)),
+        "values": jnp.zeros((n, 1)),
+    }
+    ones = (1.0,) * a
+    settings = LossSettings(0.2, True, 1.0, 0.0, 0.001, True, False, ones, ones, (0.0,) * a)
+    log_std = params["actor"]["params"]["log_std"]
+
+    def rl(p):
+        return ppo_loss(p, batch, log_std, 0.0, actor.apply, critic.apply, settings)[0]
+
+    g = jax.grad(rl)(params)["actor"]["params"]
+    assert nonzero(g["policy"]) and nonzero(g["encoder"])  # through z into mu
+    assert not nonzero(g["adaptation"])
+
+
+def test_lambda_ramps_with_the_update_count():
+    cfg = roa_config("roa.regularizer_weight=2", "roa.regularizer_ramp_steps=100")
+    for count, want in ((0, 0.0), (50, 1.0), (100, 2.0), (500, 2.0)):
+        assert float(roa.regularizer_weight(cfg, adam_count(count), 100.0)) == want
+
+
+def test_the_adapted_action_does_not_change_with_the_extrinsics():
+    _, adapted, _, params, obs = actor_and_params("adapted")
+    oracle = roa.make_actor(roa_config(), PARTS, 4, "oracle")
+    s, e, _ = PARTS
+    shifted = obs.at[:, s : s + e].add(5.0)
+    mean, _ = adapted.apply(params["actor"], obs)
+    assert np.array_equal(mean, adapted.apply(params["actor"], shifted)[0])
+    assert not np.allclose(
+        oracle.apply(params["actor"], obs)[0], oracle.apply(params["actor"], shifted)[0]
+    )
+
+
+def test_roa_needs_its_observations_and_history():
+    with pytest.raises(config.ConfigError, match="train.obs_key=privileged: must be"):
+        roa_config("train.obs_key=privileged")
+    with pytest.raises(config.ConfigError, match="proprio_history_length > 0"):
+        roa_config("env.proprio_history_length=0")
+    with pytest.raises(config.ConfigError, match="at least one step"):
+        roa_config("roa.adaptation_kernel=6")
+
+
+def test_teacher_roa_is_teacher_v2_plus_randomization_and_roa():
+    v2, roa_cfg = config.make_config("teacher"), config.make_config("teacher-roa")
+    assert roa_cfg.roa.enabled and not v2.roa.enabled
+    assert {k: v for k, v in roa_cfg.env.items() if k in v2.env} == v2.env  # v2's recipe
+    assert roa_cfg.env["randomize_dynamics"] and roa_cfg.ppo == v2.ppo
+    assert roa_cfg.train.total_steps == v2.train.total_steps
+    assert roa_cfg.roa.regularizer_ramp_steps == v2.train.total_steps // 2
+    # pentapede.robustness marks cells against these ranges
+    from pentapede import robustness
+
+    ranges = {"friction": "ground_friction", "base_payload": "base_payload",
+              "hand_payload": "hand_payload", "push": "push_speed"}  # fmt: skip
+    for factor in robustness.FACTORS:
+        if factor.name in ranges:
+            assert tuple(roa_cfg.env[ranges[factor.name]]) == factor.trained, factor.name
+    lo = max(roa_cfg.env["kp_scale"][0], roa_cfg.env["torque_scale"][0])
+    hi = min(roa_cfg.env["kp_scale"][1], roa_cfg.env["torque_scale"][1])
+    assert robustness.factors(["motor_strength"])[0].trained == (lo, hi)
+    assert robustness.factors(["delay"])[0].trained == tuple(
+        1000 * t for t in roa_cfg.env["action_delay"]
+    )
+
+
+# ------------------------------------------------------------- tiny training runs
+_RUNS: dict = {}
+
+
+@pytest.fixture(scope="module")
+def roa_runs(tmp_path_factory):
+    """A: 1 iteration, then --resume to the end; B: all ITERATIONS in one go."""
+    if not _RUNS:
+        cfg = roa_config()
+        a, b = tmp_path_factory.mktemp("roa_a"), tmp_path_factory.mktemp("roa_b")
+        trainer.train(cfg, a, max_iterations=1, log_fn=None)
+        resumed = trainer.train(cfg, a, resume=True, log_fn=None)
+        whole = trainer.train(cfg, b, log_fn=None)
+        _RUNS.update(cfg=cfg, a=a, b=b, resumed=resumed, whole=whole)
+    return _RUNS
+
+
+def test_checkpoints_and_resume_carry_mu_and_phi(roa_runs):
+    resumed, whole = roa_runs["resumed"], roa_runs["whole"]
+    assert resumed.counters["iteration"] == whole.counters["iteration"] == ITERATIONS
+    params = checkpoint.load_checkpoint(roa_runs["a"]).training_state["params"]["actor"]
+    assert {"encoder", "adaptation", "policy", "log_std"} <= set(params["params"])
+    for x, y in zip(
+        jax.tree.leaves(resumed.training_state), jax.tree.leaves(whole.training_state), strict=True
+    ):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-6, atol=1e-7)
+    ours = jax.tree.leaves(whole.training_state.params["actor"]["params"]["adaptation"])
+    saved = jax.tree.leaves(params["params"]["adaptation"])
+    for x, y in zip(ours, saved, strict=True):
+        np.testing.assert_allclose(np.asarray(y), np.asarray(x), rtol=1e-6, atol=1e-7)
+
+
+def test_phi_learns_z_on_the_cpu(roa_runs):
+    """phi's error |z - z_hat| falls by half over the run, and by more than z's own norm
+    does (so it is phi learning z, not z shrinking towards it)."""
+    records = [json.loads(x) for x in (roa_runs["b"] / "metrics.jsonl").read_text().splitlines()]
+    error = np.array([r["loss/latent_error"] for r in records])
+    norm = np.array([r["loss/latent_norm"] for r in records])
+    relative = error / norm
+    print(f"latent error {error[0]:.3f} -> {error[-5:].mean():.3f}, |z| {norm[0]:.3f} -> "
+          f"{norm[-5:].mean():.3f}")  # fmt: skip
+    assert error[-5:].mean() < 0.5 * error[0], error
+    assert relative[-5:].mean() < 0.75 * relative[0], relative
+    assert records[-1]["train/roa_lambda"] == pytest.approx(1.0)
+
+
+def test_the_loaded_adapted_teacher_ignores_the_extrinsics(roa_runs):
+    oracle = teacher.load_policy(roa_runs["b"], latent="oracle")
+    adapted = teacher.load_policy(roa_runs["b"], latent="adapted")
+    env = adapted.make_env()
+    adapted.check_env(env)
+    sizes = env.observation_sizes
+    key = jax.random.PRNGKey(4)
+    obs = {k: jax.random.normal(jax.random.fold_in(key, i), (3, sizes[k]))
+           for i, k in enumerate(("privileged", "extrinsics", "proprio_history"))}  # fmt: skip
+    other = {**obs, "extrinsics": obs["extrinsics"] + 2.0}
+    assert np.array_equal(adapted(obs), adapted(other))
+    assert not np.array_equal(oracle(obs), oracle(other))
+    with pytest.raises(ValueError, match="without ROA"):
+        teacher.load_policy("data/teacher", latent="adapted")
+
+
+def test_the_adapted_policy_exports_to_onnx(roa_runs, tmp_path):
+    adapted = teacher.load_policy(roa_runs["b"], latent="adapted")
+    path = teacher_export.export_onnx(adapted, tmp_path / "teacher.onnx")
+    assert teacher_export.input_names(adapted) == {"privileged": 100, "proprio_history": 8 * 63}
+    assert teacher_export.parity(adapted, path, batch=6) < 1e-4
+    with pytest.raises(ValueError, match="latent='adapted'"):
+        teacher_export.build_model(teacher.load_policy(roa_runs["b"], latent="oracle"))
+
+
+def test_the_sweep_script_on_both_latents(roa_runs, tmp_path):
+    """scripts/robustness.py: a line per latent, the cells' JSON, table and plot; run again it
+    has nothing left to do."""
+    from test_faults import run_main
+
+    out = str(tmp_path / "sweep")
+    argv = [str(roa_runs["b"]), "--out", out, "--episodes", "2", "--factors", "delay",
+            "--latent", "oracle", "adapted", "--env", "episode_seconds=0.1"]  # fmt: skip
+    assert run_main("robustness", argv) == 0
+    result = json.loads((tmp_path / "sweep.json").read_text())
+    labels = [f"{roa_runs['b']} (oracle)", f"{roa_runs['b']} (adapted)"]
+    assert list(result["policies"]) == labels
+    keys = ["nominal", "delay=5", "delay=10", "delay=15", "delay=20"]
+    for label in labels:
+        assert list(result["policies"][label]["cells"]) == keys
+    assert "| delay | 20 | yes |" in (tmp_path / "sweep.md").read_text()
+    assert (tmp_path / "sweep.png").stat().st_size > 10_000
+    assert run_main("robustness", argv) == 0  # resumes: every cell is done
+    assert json.loads((tmp_path / "sweep.json").read_text())["policies"] == result["policies"]
+
+
+def test_the_student_never_reads_extrinsics():
+    """The student acts on its images and obs["state"] alone (student/device_dagger.py's act,
+    the one DAgger and evaluation run): extrinsics, privileged values and the history could
+    be anything (docs/BENCHMARKS.md says why the student takes z_hat from phi instead)."""
+    from student import device_dagger, networks
+
+    net = networks.NetworkConfig(image_height=16, image_width=16, conv_channels=(4,))
+    params = networks.init_params(net, jax.random.PRNGKey(0))
+    act = device_dagger.make_student_act(net)
+    images = jnp.zeros((2, 16, 16, 3), jnp.uint8)
+    state = jax.random.normal(jax.random.PRNGKey(1), (2, networks.STATE_SIZE))
+    clean = act(params, networks.identity_normalizer(), images, {"state": state})
+    nan = jnp.full((2, 128), jnp.nan)
+    poisoned = {"state": state, "extrinsics": nan, "privileged": nan, "proprio_history": nan}
+    dirty = act(params, networks.identity_normalizer(), images, poisoned)
+    for a, b in zip(clean, dirty, strict=True):
+        assert np.isfinite(np.asarray(b)).all() and np.array_equal(a, b)

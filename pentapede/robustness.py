@@ -159,9 +159,11 @@ def markdown(result: dict) -> str:
             )
         value_s = "-" if factor == NOMINAL else f"{value:g}"
         rows.append(f"| {factor} | {value_s} | {inside} | " + " | ".join(shown) + " |")
+    overrides = ", ".join(f"{k}={v}" for k, v in result["env"].items()) or "none"
     note = (
         f"\nEach cell: return / fall rate / in view over {result['episodes']} episodes of "
-        f"seed {result['seed']} (the same episodes in every cell), env {result['env']}.\n"
+        f"seed {result['seed']} (the same episodes in every cell); each policy in its own "
+        f"env, with the cell's dynamics (env overrides: {overrides}).\n"
     )
     return "\n".join(rows) + "\n" + note
 

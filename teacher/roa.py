@@ -142,6 +142,9 @@ def make_loss(cfg, actor: AdaptiveActor, updates_per_env_step: float) -> Callabl
             "loss/roa": total,
             "loss/latent_error": jnp.mean(jnp.linalg.norm(z - z_hat, axis=-1)),
             "loss/latent_norm": jnp.mean(jnp.linalg.norm(z, axis=-1)),
+            # how far z varies about its minibatch mean: latent_error below it = phi reads
+            # the dynamics from the history, beyond z's average
+            "loss/latent_spread": jnp.mean(jnp.linalg.norm(z - jnp.mean(z, axis=0), axis=-1)),
             "train/roa_lambda": lam,
         }
         return total, metrics

@@ -17,7 +17,10 @@ from teacher import export as teacher_export
 from teacher.losses import LossSettings, ppo_loss
 from teacher.networks import Critic
 
-# The smoke preset with ROA at a tiny size: 16 envs x 8 steps, an 8-step history.
+# The smoke preset with ROA at a tiny size: 16 envs x 8 steps, an 8-step history, and only
+# the dynamics that 8 noise-free steps of standing reveal (friction and kp: an offline fit of
+# phi to the extrinsics reads them with R^2 0.5 and 0.3, the others near 0), so that phi has
+# something to learn in a few minutes of CPU.
 TINY_ROA = [
     "env.proprio_history_length=8",
     "roa.latent_size=4",
@@ -29,9 +32,19 @@ TINY_ROA = [
     "ppo.minibatch_size=64",
     "network.actor_hidden=32,32",
     "network.critic_hidden=32,32",
-    "train.checkpoint_every=100",
+    "train.checkpoint_every=1000",
+    "env.observation_noise=0",
+    "env.base_payload=0,0",
+    "env.base_com_shift=0",
+    "env.link_mass_scale=1,1",
+    "env.kd_scale=1,1",
+    "env.torque_scale=1,1",
+    "env.armature_scale=1,1",
+    "env.hand_payload=0,0",
+    "env.action_delay=0,0",
+    "env.push_speed=0,0",
 ]
-ITERATIONS = 30
+ITERATIONS = 120
 
 
 def roa_config(*extra: str) -> config.Config:
@@ -188,16 +201,16 @@ def test_checkpoints_and_resume_carry_mu_and_phi(roa_runs):
 
 
 def test_phi_learns_z_on_the_cpu(roa_runs):
-    """phi's error |z - z_hat| falls by half over the run, and by more than z's own norm
-    does (so it is phi learning z, not z shrinking towards it)."""
+    """phi's error |z - z_hat| falls by half over the run, and faster than z's own norm (so
+    it is phi learning z, not only z shrinking under lambda's pull)."""
     records = [json.loads(x) for x in (roa_runs["b"] / "metrics.jsonl").read_text().splitlines()]
     error = np.array([r["loss/latent_error"] for r in records])
     norm = np.array([r["loss/latent_norm"] for r in records])
     relative = error / norm
-    print(f"latent error {error[0]:.3f} -> {error[-5:].mean():.3f}, |z| {norm[0]:.3f} -> "
-          f"{norm[-5:].mean():.3f}")  # fmt: skip
-    assert error[-5:].mean() < 0.5 * error[0], error
-    assert relative[-5:].mean() < 0.75 * relative[0], relative
+    print(f"latent error {error[0]:.3f} -> {error[-10:].mean():.3f}, |z| {norm[0]:.3f} -> "
+          f"{norm[-10:].mean():.3f}")  # fmt: skip
+    assert error[-10:].mean() < 0.5 * error[0], error
+    assert relative[-10:].mean() < 0.75 * relative[0], relative
     assert records[-1]["train/roa_lambda"] == pytest.approx(1.0)
 
 

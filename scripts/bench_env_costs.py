@@ -14,8 +14,8 @@ Stages, each a jitted ``lax.scan`` of ``--steps`` control steps of ``--num-envs`
               reset and applied every substep, pushes, observation noise, the 32-step
               proprioception history (pentapede/dynamics_randomization.py)
 Then ``--train-iterations`` PPO iterations of each ``--train-presets`` (teacher, and
-teacher-roa with its encoder and adaptation module) at the same number of envs
-(trainer.train, the first one compiling): env steps/s end to end.
+teacher-roa with its encoder and adaptation module) at the same number of envs, interleaved
+round by round after a first, compiling one (trainer.train): env steps/s end to end.
 Timings: the median of ``--repeats`` calls of each stage, interleaved round by round.
 """
 
@@ -194,17 +194,30 @@ def main(argv=None) -> int:
         s.state = None
     write()
 
-    for name in args.train_presets if args.train_iterations else ():
-        run = config.apply_overrides(
+    if args.train_iterations:
+        train_cases(args, cfgs, batch, out)
+        write()
+    return 0
+
+
+def train_cases(args, cfgs: dict, batch: int, out: dict) -> None:
+    """PPO iterations of each --train-presets, interleaved round by round like the stages:
+    each round one iteration of each (a fresh run of it; the compiled iteration is kept in
+    the process), the first round compiling; the median of the other rounds."""
+    runs = {
+        name: config.apply_overrides(
             cfgs[name],
-            [
-                f"train.total_steps={(args.train_iterations + 1) * batch}",
-                "train.phase1_steps=0",
-                "train.eval_every=0",
-            ],
-        )
-        result = trainer.train(run, None, log_fn=None)
-        step_s = float(np.median([r["train/iteration_s"] for r in result.history[1:]]))
+            [f"train.total_steps={10 * batch}", "train.phase1_steps=0", "train.eval_every=0"],
+        )  # fmt: skip
+        for name in args.train_presets
+    }
+    times: dict[str, list[float]] = {name: [] for name in runs}
+    for _ in range(args.train_iterations + 1):
+        for name, run in runs.items():
+            result = trainer.train(run, None, max_iterations=1, log_fn=None)
+            times[name].append(result.history[0]["train/iteration_s"])
+    for name, seconds in times.items():
+        step_s = float(np.median(seconds[1:]))
         rate = batch / step_s
         key = "training" if name == "teacher" else f"training/{name}"
         out[key] = {"env_steps_per_s": rate, "iteration_s": step_s, "batch": batch}
@@ -213,8 +226,6 @@ def main(argv=None) -> int:
             f"({step_s:.3f} s per iteration of {batch:,} steps, PPO update included)",
             flush=True,
         )
-        write()
-    return 0
 
 
 def sized(preset: str, num_envs: int) -> config.Config:

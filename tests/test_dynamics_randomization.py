@@ -16,7 +16,13 @@ import pytest
 import pentapede
 from pentapede import actuators
 from pentapede import dynamics_randomization as dr
-from pentapede.env import PRIVILEGED_BLOCKS, PROPRIO, privileged_slices
+from pentapede.env import (
+    BALL_SIZE,
+    PRIVILEGED_BLOCKS,
+    PRIVILEGED_SIZE,
+    PROPRIO,
+    privileged_slices,
+)
 from pentapede.model import FOOT_GEOMS
 
 # The training ranges (teacher-roa's), on a tree-free env kicked every 0.5 s.
@@ -215,6 +221,9 @@ def test_payload_and_friction_reach_the_physics(rollouts, envs):
 
 def test_proprio_history_stacks_the_noisy_proprioception_newest_first(rollouts):
     _, (first, states) = rollouts
+    # the student's obs["state"] stays the privileged obs less the ball: no extrinsics in it
+    assert states.obs["state"].shape[-1] == PRIVILEGED_SIZE - BALL_SIZE
+    assert np.array_equal(states.obs["state"], states.obs["privileged"][..., BALL_SIZE:])
     width = PROPRIO.stop - PROPRIO.start
     history = np.asarray(states.obs["proprio_history"]).reshape(STEPS, CASES, 3, width)
     now = np.asarray(states.obs["privileged"])[..., PROPRIO]

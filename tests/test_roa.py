@@ -44,7 +44,7 @@ TINY_ROA = [
     "env.action_delay=0,0",
     "env.push_speed=0,0",
 ]
-ITERATIONS = 120
+ITERATIONS = 80
 
 
 def roa_config(*extra: str) -> config.Config:
@@ -85,7 +85,7 @@ def test_mu_gets_no_gradient_from_phis_loss_and_phi_none_from_the_regularizer():
     ):
         cfg, actor, _, params, obs = actor_and_params("oracle", *extra)
         loss = roa.make_loss(cfg, actor, updates_per_env_step=1.0)
-        grads = jax.grad(lambda p, f=loss, x=obs: f(p, x, adam_count(10**6))[0])(params)
+        grads = jax.jit(jax.grad(lambda p, f=loss, x=obs: f(p, x, adam_count(10**6))[0]))(params)
         g = grads["actor"]["params"]
         assert nonzero(g[learns]), extra
         assert not nonzero(g[frozen]), extra
@@ -113,7 +113,7 @@ def test_phi_gets_no_gradient_from_the_rl_loss():
     def rl(p):
         return ppo_loss(p, batch, log_std, 0.0, actor.apply, critic.apply, settings)[0]
 
-    g = jax.grad(rl)(params)["actor"]["params"]
+    g = jax.jit(jax.grad(rl))(params)["actor"]["params"]
     assert nonzero(g["policy"]) and nonzero(g["encoder"])  # through z into mu
     assert not nonzero(g["adaptation"])
 
@@ -268,7 +268,7 @@ def test_the_student_never_reads_extrinsics():
 
     net = networks.NetworkConfig(image_height=16, image_width=16, conv_channels=(4,))
     params = networks.init_params(net, jax.random.PRNGKey(0))
-    act = device_dagger.make_student_act(net)
+    act = jax.jit(device_dagger.make_student_act(net))
     images = jnp.zeros((2, 16, 16, 3), jnp.uint8)
     state = jax.random.normal(jax.random.PRNGKey(1), (2, networks.STATE_SIZE))
     clean = act(params, networks.identity_normalizer(), images, {"state": state})

@@ -149,17 +149,15 @@ def evaluate(
         raise ValueError("evaluate: an observer needs the Python loop (jittable=False)")
     if params is not None and not jittable:
         raise ValueError("evaluate: params go with the jitted episode (jittable=True)")
-    state = _reset_fn(env)(jax.random.split(jax.random.PRNGKey(seed), episodes))
-    if first_state_fn is not None:
-        state = first_state_fn(state)
-    sums = {k: jnp.zeros(episodes) for k in update_keys()}
-    sums["speed_hist"] = jnp.zeros((episodes, SPEED_BINS))
-    sums["alive"] = jnp.ones(episodes)
 
+    keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
+    first = None if first_state_fn is None else first_state_fn(_reset_fn(env)(keys))
     if jittable:
         run = _episode_fn(env, act_fn) if params is not None else _make_episode_fn(env, act_fn)
-        sums = run(state, sums, params)
+        sums = run(keys, params, first)
     else:
+        state = _reset_fn(env)(keys) if first is None else first
+        sums = initial_sums(episodes)
         horizon = env.config.episode_steps
         update = _accumulate(env)
         step = jax.vmap(env.step)
@@ -184,24 +182,38 @@ def evaluate(
     return metrics
 
 
-def _make_episode_fn(env: PentapedeEnv, act_fn):
-    """jitted (state, sums, params) -> sums after a whole episode (``lax.scan``)."""
+def initial_sums(episodes: int) -> dict:
+    """The running sums of ``episodes`` episodes before their first step."""
+    sums = {k: jnp.zeros(episodes) for k in update_keys()}
+    sums["speed_hist"] = jnp.zeros((episodes, SPEED_BINS))
+    sums["alive"] = jnp.ones(episodes)
+    return sums
+
+
+def episode_sums(env: PentapedeEnv, act_fn, keys: jax.Array, params=None, first_state=None) -> dict:
+    """The running sums [B] of one whole episode from each reset key of ``keys`` [B]:
+    pure and traceable (a ``lax.scan``), for ``summarize``. ``act_fn(state)``, or
+    ``act_fn(state, params)`` when ``params`` is given. ``first_state``: the batch of first
+    states to start from instead of the resets of ``keys`` (``evaluate``'s
+    ``first_state_fn``)."""
     update = _accumulate(env)
     step = jax.vmap(env.step)
+    state = jax.vmap(env.reset)(keys) if first_state is None else first_state
 
-    @jax.jit
-    def run(state, sums, params):
-        def body(carry, t):
-            state, sums = carry
-            action = act_fn(state) if params is None else act_fn(state, params)
-            state = step(state, action)
-            return (state, update(sums, state, t)), None
+    def body(carry, t):
+        state, sums = carry
+        action = act_fn(state) if params is None else act_fn(state, params)
+        state = step(state, action)
+        return (state, update(sums, state, t)), None
 
-        steps = jnp.arange(env.config.episode_steps)
-        (state, sums), _ = jax.lax.scan(body, (state, sums), steps)
-        return sums
+    steps = jnp.arange(env.config.episode_steps)
+    (_, sums), _ = jax.lax.scan(body, (state, initial_sums(keys.shape[0])), steps)
+    return sums
 
-    return run
+
+def _make_episode_fn(env: PentapedeEnv, act_fn):
+    """jitted (keys [B], params, first_state) -> the sums of a whole episode per key."""
+    return jax.jit(lambda keys, params, first: episode_sums(env, act_fn, keys, params, first))
 
 
 @functools.lru_cache(maxsize=4)
@@ -213,7 +225,8 @@ def _episode_fn(env: PentapedeEnv, act_fn):
 
 @functools.lru_cache(maxsize=4)
 def _reset_fn(env: PentapedeEnv):
-    """The jitted batched reset of ``env``, compiled once for the evaluations of one env."""
+    """The jitted batched reset of ``env``, compiled once for the evaluations of one env
+    that start from their own first states (a robustness sweep's cells) or run in Python."""
     return jax.jit(jax.vmap(env.reset))
 
 

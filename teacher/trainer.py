@@ -28,11 +28,14 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import PartitionSpec as P
 
+from pentapede import evaluation
 from pentapede.config import PENALTY_SCALES
+from pentapede.config import make_config as make_env_config
 from pentapede.vec_env import from_integration_state, integration_state
 from teacher import acting, checkpoint, distributed, ppo, report
 from teacher import config as config_lib
-from teacher.schedules import mixing_beta
+from teacher.normalizer import rebase
+from teacher.schedules import mixing_beta, penalty_weight
 
 ProgressFn = Callable[[int, dict[str, float]], None]
 
@@ -83,48 +86,41 @@ class _Phase:
     meta: dict
 
 
-def _make_eval_fn(cfg: config_lib.Config, spec: ppo.EnvSpec, vec: Any, mesh) -> Callable:
-    """jitted (training_state, key) -> eval/ metrics of `train.eval_steps` deterministic steps."""
+def _make_eval_fn(cfg: config_lib.Config, spec: ppo.EnvSpec, env: Any, mesh) -> Callable:
+    """jitted (training_state, key) -> the episode sums (pentapede.evaluation) of
+    `train.eval_envs` deterministic episodes, each run whole from a fresh reset."""
     actor, _ = ppo.make_networks(cfg, spec)
     p, t = cfg.ppo, cfg.train
     active = jnp.asarray(spec.active_mask)
+    local = t.eval_envs // mesh.devices.size
 
-    def evaluate(ts, key):
+    def act(state, ts):
+        return acting.deterministic_action(
+            actor.apply,
+            ts.params["actor"],
+            ts.obs_stats["actor"],
+            acting.observation(state.obs, t.obs_key),
+            active,
+            p.normalize_obs,
+            p.obs_clip,
+        )
+
+    def run(ts, key):
         key = jax.random.fold_in(key, jax.lax.axis_index(ppo.AXIS))
-        state = vec.reset(key)
-
-        def one(s, _):
-            a = acting.deterministic_action(
-                actor.apply,
-                ts.params["actor"],
-                ts.obs_stats["actor"],
-                acting.observation(s.obs, t.obs_key),
-                active,
-                p.normalize_obs,
-                p.obs_clip,
-            )
-            s = vec.step(s, a)
-            return s, {"done": s.done, "reward": s.reward, "metrics": s.metrics}
-
-        _, data = jax.lax.scan(one, state, None, length=t.eval_steps)
-        done = data["done"]
-        n_done = jax.lax.psum(jnp.sum(done), ppo.AXIS)
-        out = {
-            "eval/episodes": n_done,
-            "eval/reward": jax.lax.pmean(jnp.mean(data["reward"]), ppo.AXIS),
-        }
-        for name, v in data["metrics"].items():
-            if name.startswith("episode/"):
-                out[f"eval/{name}"] = jax.lax.psum(jnp.sum(v * done), ppo.AXIS) / jnp.maximum(
-                    n_done, 1.0
-                )
-            else:
-                out[f"eval/{name}"] = jax.lax.pmean(jnp.mean(v), ppo.AXIS)
-        return out
+        sums = evaluation.episode_sums(env, act, jax.random.split(key, local), ts)
+        # the joint-speed histogram summed per device: [1, bins], not [envs, bins]
+        return {**sums, "speed_hist": jnp.sum(sums["speed_hist"], 0, keepdims=True)}
 
     return jax.jit(
-        jax.shard_map(evaluate, mesh=mesh, in_specs=(P(), P()), out_specs=P(), check_vma=False)
+        jax.shard_map(run, mesh=mesh, in_specs=(P(), P()), out_specs=P(ppo.AXIS), check_vma=False)
     )
+
+
+def eval_metrics(sums: dict) -> dict[str, float]:
+    """eval/<name> of pentapede.evaluation.summarize; a None figure (xy_distance when no
+    episode lasted 5 s) is left out."""
+    summary = evaluation.summarize(jax.device_get(sums))
+    return {f"eval/{k}": float(v) for k, v in summary.items() if v is not None}
 
 
 _PHASE_CACHE: dict[tuple, _Phase] = {}
@@ -136,7 +132,7 @@ def phase_cache_key(cfg, number, mesh, *extra) -> tuple:
     t = cfg.train
     return (
         config_lib.to_json(dataclasses.replace(cfg, train=config_lib.TrainConfig())),
-        (t.num_envs, t.horizon, t.obs_key, t.critic_obs_key, t.eval_every > 0, t.eval_steps),
+        (t.num_envs, t.horizon, t.obs_key, t.critic_obs_key, t.eval_every > 0, t.eval_envs),
         number,
         tuple(d.id for d in mesh.devices.flat),
         *extra,
@@ -158,7 +154,7 @@ def _new_phase(cfg, number, mesh, make_env_fn, make_vec_fn) -> _Phase:
     env = make_env_fn(**phase_env_overrides(cfg, number))
     spec = ppo.env_spec(env, cfg)
     vec = make_vec_fn(env, cfg.train.num_envs // mesh.devices.size)
-    eval_fn = _make_eval_fn(cfg, spec, vec, mesh) if cfg.train.eval_every > 0 else None
+    eval_fn = _make_eval_fn(cfg, spec, env, mesh) if cfg.train.eval_every > 0 else None
     return _Phase(
         number=number,
         env=env,
@@ -196,6 +192,19 @@ def out_of_time(
         return False
     projected = elapsed_s + 1.5 * min(iter_times[-3:]) + 2 * save_s + 5 + extra_s
     return projected > 60 * max_minutes
+
+
+def eval_seconds_guess(cfg: config_lib.Config, iter_times: list, last_eval_s: float | None):
+    """Seconds the next evaluation may take: the last one's, or, before the first (which
+    compiles), the first iteration's time (a compile) plus a bound on the episode: its
+    steps run one after another, each no slower than one of an iteration's horizon (known
+    once an iteration has run without compiling)."""
+    if last_eval_s is not None:
+        return last_eval_s
+    if len(iter_times) < 2:
+        return iter_times[0]
+    episode_steps = make_env_config(**cfg.env).episode_steps
+    return iter_times[0] + episode_steps * min(iter_times[1:]) / cfg.train.horizon
 
 
 def eta_s(iter_times: list, iterations_left: int) -> float:
@@ -306,8 +315,12 @@ def train(
             src = checkpoint.load_checkpoint(init_from)
             checkpoint.check_compatible(src.meta, phase.meta, str(init_from))
             loaded = checkpoint.restore_into(template, src.training_state, "policy", init_from)
+            lr = cfg.train.init_from_lr or cfg.ppo.learning_rate
             ts = ts.replace(
-                params=loaded.params, obs_stats=loaded.obs_stats, value_stats=loaded.value_stats
+                params=loaded.params,
+                obs_stats=loaded.obs_stats,
+                value_stats=loaded.value_stats,
+                lr=jnp.asarray(lr, jnp.float32),
             )
         env_state = phase.reset_fn(_env_key(cfg, phase.number))
         if out is not None and distributed.is_main():
@@ -320,6 +333,7 @@ def train(
     last_env_it = counters["iteration"] if resume else -1
     iter_times: list[float] = []
     save_time = 0.0
+    last_eval_s = None  # seconds of this process's last evaluation (None: not yet compiled)
     calls = 0
     stopped_early = False
 
@@ -346,25 +360,43 @@ def train(
         if max_iterations is not None and calls >= max_iterations:
             stopped_early = True
             break
+        switching = phase.number == 1 and _phase1_done(cfg, counters)
         if max_minutes is not None and iter_times:  # every process asks process 0 alike
-            late = out_of_time(max_minutes, iter_times, time.monotonic() - t_start, save_time)
+            # what the next iteration compiles or runs besides itself: the new phase's
+            # programs (about what this process's first iteration took), an evaluation
+            extra = iter_times[0] if switching else 0.0
+            if (
+                phase.eval_fn is not None
+                and (counters["iteration"] + 1) % cfg.train.eval_every == 0
+            ):
+                extra += eval_seconds_guess(cfg, iter_times, None if switching else last_eval_s)
+            elapsed = time.monotonic() - t_start
+            late = out_of_time(max_minutes, iter_times, elapsed, save_time, extra)
             if distributed.from_main(late):
                 stopped_early = True
                 break
-        if phase.number == 1 and _phase1_done(cfg, counters):
+        if switching:
             old_meta = phase.meta
             phase = _build_phase(cfg, 2, mesh, make_env_fn, make_vec_fn)
             checkpoint.check_compatible(old_meta, phase.meta, "of phase 1 (for phase 2)")
             counters["phase"] = 2
+            counters["phase2_start"] = counters["env_steps"]
             counters["recent_rewards"] = []
             env_state = phase.reset_fn(_env_key(cfg, 2))
+            host = jax.device_get(ts)  # the return statistics weigh as one rollout
+            ts = ppo.replicate(host.replace(value_stats=rebase(host.value_stats, batch)), mesh)
+            last_eval_s = None
             if log_fn:
                 log_fn(f"phase 2 (moving ball) from env step {counters['env_steps']:,}")
 
         beta = mixing_beta(counters["env_steps"], cfg.train.total_steps, cfg.ppo.mix_ramp_fraction)
         t0 = time.monotonic()
-        ts, env_state, metrics = phase.epoch_fn(ts, env_state, jnp.float32(beta))
+        weight = penalty_weight(cfg, counters)
+        ts, env_state, metrics = phase.epoch_fn(
+            ts, env_state, jnp.float32(beta), jnp.float32(weight)
+        )
         metrics = {k: float(v) for k, v in jax.device_get(metrics).items()}
+        metrics["train/penalty_weight"] = weight
         dt = time.monotonic() - t0
         iter_times.append(dt)
         calls += 1
@@ -382,9 +414,9 @@ def train(
             -cfg.train.phase_window :
         ]
         if phase.eval_fn is not None and it % cfg.train.eval_every == 0:
-            ev = jax.device_get(phase.eval_fn(ts, _eval_key(cfg, it)))
-            ev = {k: float(v) for k, v in ev.items()}
-            metrics.update(without_empty_episodes(ev, "eval"))
+            t_eval = time.monotonic()
+            metrics.update(eval_metrics(phase.eval_fn(ts, _eval_key(cfg, it))))
+            metrics["eval/seconds"] = last_eval_s = time.monotonic() - t_eval
         metrics["train/env_steps_per_s"] = batch / dt
         metrics["train/iteration_s"] = dt
         record = {

@@ -145,9 +145,51 @@ def test_zero_width_ranges_draw_the_model_own_dynamics():
     assert not np.asarray(rand.extrinsics(draw)).any()
 
 
+# The plain rollout as the env ran it before the sim-to-real hooks (main at 9f5fce2, with
+# the suite's XLA option), the same episodes bit for bit there (checked by hand: 300 VecEnv
+# steps with auto-resets, the default and teacher envs, every array equal). Recorded: sum |x|
+# over the first 10 steps, per case, of qpos, qvel, obs["privileged"] and reward (another
+# XLA program of the same physics rounds them apart by < 1e-4: a contact-rich rollout
+# spreads rounding, so later steps are not held); the last step's key and ball, exactly.
+TODAYS_FIGURES = np.array([
+    [102.120065452, 102.120065452, 102.120065452, 102.120065452, 102.120065452, 102.120065452,
+     102.035691400, 102.035691400, 102.120065452],
+    [114.489968083, 114.489968083, 114.489968083, 114.489968083, 114.489968083, 114.489968083,
+     149.011622668, 149.011622668, 114.489968083],
+    [216.977054916, 288.928687214, 216.977054916, 216.977054916, 216.977054916, 216.977054916,
+     305.871350670, 305.871350670, 283.340956657],
+    [0.0, 3.377967358, 0.0, 0.0, 0.0, 0.0, 4.551963300, 4.551963300, 3.114206225],
+])  # fmt: skip
+TODAYS_KEY = [945890183, 2342692871]  # info["rng"] of case 0 after the last step
+TODAYS_BALL = np.array([
+    [-3.24192095, -1.45626760, 1.05398023], [1.86040866, -0.33466852, 1.39340639],
+    [3.04172134, -2.96547556, 1.12366271], [0.48033598, 1.54201317, 1.18116117],
+    [1.78277838, 1.66589260, 1.23160839], [-0.62586051, 0.91107059, 1.72275150],
+    [1.73916864, -0.81890559, 0.94945198], [1.73916864, -0.81890559, 0.94945198],
+    [2.09321022, -0.83327430, 0.94428390],
+])  # fmt: skip
+
+
+def test_zero_width_ranges_leave_todays_env_as_recorded(rollouts):
+    """The plain env (every range at its zero-width default) rolls out as the env did before
+    the sim-to-real hooks: the same keys and ball, and physics and observations within 1e-3 of
+    the recorded figures (ten times the rounding spread; a substep of delay, a motor gain, a
+    mass, observation noise or another draw of the episode moves them further)."""
+    (_, plain), _ = rollouts
+    fields = (plain.data.qpos, plain.data.qvel, plain.obs["privileged"], plain.reward)
+    figures = np.stack([
+        np.abs(np.asarray(v[:10], np.float64)).reshape(10, CASES, -1).sum((0, 2)) for v in fields
+    ])  # fmt: skip
+    np.testing.assert_allclose(figures, TODAYS_FIGURES, rtol=1e-3, atol=1e-6)
+    assert np.asarray(plain.info["rng"][-1, 0]).tolist() == TODAYS_KEY
+    np.testing.assert_allclose(plain.data.mocap_pos[-1, :, 0], TODAYS_BALL, rtol=0, atol=1e-6)
+    assert set(plain.obs) == {"privileged", "state"}  # no sim-to-real observation added
+
+
 def test_nominal_dynamics_reproduce_the_env_bit_for_bit(rollouts):
-    """Env 0 runs the randomized code path on the model's own values: every array equals the
-    plain env's (the other draws of the episode, ball and forest, are untouched too)."""
+    """Env 0 runs the randomized code path (per-env model and motors, the delay's select,
+    pushes, the history) on the model's own values: every array equals the plain env's (the
+    other draws of the episode, ball and forest, are untouched too)."""
     (plain_first, plain), (_, rand) = rollouts
     for name in ("qpos", "qvel", "mocap_pos", "qacc_warmstart"):
         a, b = getattr(plain.data, name)[:, 0], getattr(rand.data, name)[:, 0]

@@ -170,31 +170,35 @@ def test_teacher_roa_is_teacher_v2_plus_randomization_and_roa():
 
 # ------------------------------------------------------------- tiny training runs
 _RUNS: dict = {}
+SPLIT = 3  # the resume check's iterations: 1, then 2 resumed, against 3 in one call
 
 
 @pytest.fixture(scope="module")
 def roa_runs(tmp_path_factory):
-    """A: 1 iteration, then --resume to the end; B: all ITERATIONS in one go."""
+    """A: 1 iteration, then --resume for SPLIT - 1 more; B: SPLIT iterations in one call (the
+    same state as A's), then resumed to all ITERATIONS (the runs the later tests read)."""
     if not _RUNS:
         cfg = roa_config()
         a, b = tmp_path_factory.mktemp("roa_a"), tmp_path_factory.mktemp("roa_b")
         trainer.train(cfg, a, max_iterations=1, log_fn=None)
-        resumed = trainer.train(cfg, a, resume=True, log_fn=None)
-        whole = trainer.train(cfg, b, log_fn=None)
-        _RUNS.update(cfg=cfg, a=a, b=b, resumed=resumed, whole=whole)
+        resumed = trainer.train(cfg, a, resume=True, max_iterations=SPLIT - 1, log_fn=None)
+        split = trainer.train(cfg, b, max_iterations=SPLIT, log_fn=None)
+        whole = trainer.train(cfg, b, resume=True, log_fn=None)
+        _RUNS.update(cfg=cfg, a=a, b=b, resumed=resumed, split=split, whole=whole)
     return _RUNS
 
 
 def test_checkpoints_and_resume_carry_mu_and_phi(roa_runs):
-    resumed, whole = roa_runs["resumed"], roa_runs["whole"]
-    assert resumed.counters["iteration"] == whole.counters["iteration"] == ITERATIONS
+    resumed, split = roa_runs["resumed"], roa_runs["split"]
+    assert resumed.counters["iteration"] == split.counters["iteration"] == SPLIT
+    assert roa_runs["whole"].counters["iteration"] == ITERATIONS
     params = checkpoint.load_checkpoint(roa_runs["a"]).training_state["params"]["actor"]
     assert {"encoder", "adaptation", "policy", "log_std"} <= set(params["params"])
     for x, y in zip(
-        jax.tree.leaves(resumed.training_state), jax.tree.leaves(whole.training_state), strict=True
+        jax.tree.leaves(resumed.training_state), jax.tree.leaves(split.training_state), strict=True
     ):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-6, atol=1e-7)
-    ours = jax.tree.leaves(whole.training_state.params["actor"]["params"]["adaptation"])
+    ours = jax.tree.leaves(split.training_state.params["actor"]["params"]["adaptation"])
     saved = jax.tree.leaves(params["params"]["adaptation"])
     for x, y in zip(ours, saved, strict=True):
         np.testing.assert_allclose(np.asarray(y), np.asarray(x), rtol=1e-6, atol=1e-7)

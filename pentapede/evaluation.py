@@ -111,6 +111,7 @@ def evaluate(
     progress_fn=None,
     observer=None,
     params=None,
+    first_state_fn=None,
 ) -> dict:
     """Run ``episodes`` seeded episodes batched and return the metrics dict.
 
@@ -137,6 +138,10 @@ def evaluate(
     ``params`` (jittable only): a pytree handed to ``act_fn(state, params)`` as an argument
     of the jitted episode rather than baked into it, so that policies of the same shapes
     compile to the same program (JAX's persistent cache then compiles it once).
+
+    ``first_state_fn``: applied to the batch of first states before the episodes run, e.g.
+    to give them chosen dynamics (``dynamics_randomization.fix_dynamics``, the robustness
+    sweep): the same seeded episodes, another robot.
     """
     if episodes < 1:
         raise ValueError(f"evaluate: episodes must be >= 1, got {episodes}")
@@ -146,11 +151,12 @@ def evaluate(
         raise ValueError("evaluate: params go with the jitted episode (jittable=True)")
 
     keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
+    first = None if first_state_fn is None else first_state_fn(_reset_fn(env)(keys))
     if jittable:
         run = _episode_fn(env, act_fn) if params is not None else _make_episode_fn(env, act_fn)
-        sums = run(keys, params)
+        sums = run(keys, params, first)
     else:
-        state = jax.jit(jax.vmap(env.reset))(keys)
+        state = _reset_fn(env)(keys) if first is None else first
         sums = initial_sums(episodes)
         horizon = env.config.episode_steps
         update = _accumulate(env)
@@ -184,13 +190,15 @@ def initial_sums(episodes: int) -> dict:
     return sums
 
 
-def episode_sums(env: PentapedeEnv, act_fn, keys: jax.Array, params=None) -> dict:
+def episode_sums(env: PentapedeEnv, act_fn, keys: jax.Array, params=None, first_state=None) -> dict:
     """The running sums [B] of one whole episode from each reset key of ``keys`` [B]:
     pure and traceable (a ``lax.scan``), for ``summarize``. ``act_fn(state)``, or
-    ``act_fn(state, params)`` when ``params`` is given."""
+    ``act_fn(state, params)`` when ``params`` is given. ``first_state``: the batch of first
+    states to start from instead of the resets of ``keys`` (``evaluate``'s
+    ``first_state_fn``)."""
     update = _accumulate(env)
     step = jax.vmap(env.step)
-    state = jax.vmap(env.reset)(keys)
+    state = jax.vmap(env.reset)(keys) if first_state is None else first_state
 
     def body(carry, t):
         state, sums = carry
@@ -204,8 +212,8 @@ def episode_sums(env: PentapedeEnv, act_fn, keys: jax.Array, params=None) -> dic
 
 
 def _make_episode_fn(env: PentapedeEnv, act_fn):
-    """jitted (keys [B], params) -> the sums of a whole episode per key."""
-    return jax.jit(lambda keys, params: episode_sums(env, act_fn, keys, params))
+    """jitted (keys [B], params, first_state) -> the sums of a whole episode per key."""
+    return jax.jit(lambda keys, params, first: episode_sums(env, act_fn, keys, params, first))
 
 
 @functools.lru_cache(maxsize=4)
@@ -213,6 +221,13 @@ def _episode_fn(env: PentapedeEnv, act_fn):
     """`_make_episode_fn`, kept for callers that pass the same env and act_fn with other
     params: they skip the trace (seconds for MJX) as well as the compile."""
     return _make_episode_fn(env, act_fn)
+
+
+@functools.lru_cache(maxsize=4)
+def _reset_fn(env: PentapedeEnv):
+    """The jitted batched reset of ``env``, compiled once for the evaluations of one env
+    that start from their own first states (a robustness sweep's cells) or run in Python."""
+    return jax.jit(jax.vmap(env.reset))
 
 
 def update_keys():

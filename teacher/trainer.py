@@ -99,7 +99,7 @@ def _make_eval_fn(cfg: config_lib.Config, spec: ppo.EnvSpec, env: Any, mesh) -> 
             actor.apply,
             ts.params["actor"],
             ts.obs_stats["actor"],
-            state.obs[t.obs_key],
+            acting.observation(state.obs, t.obs_key),
             active,
             p.normalize_obs,
             p.obs_clip,

@@ -101,6 +101,10 @@ BAD_VALUES = [
     ("evaluate", [str(TEACHER), "--json", "{file}", "--env", "fov_deg=0"], "fov_deg"),
     ("evaluate", [str(STUDENT), "--json", "{file}", "--env", "history_length=0"], "history_len"),
     ("evaluate", [str(TEACHER), "--json", "{file}", "--episodes", "0"], "--episodes must be"),
+    ("evaluate", [str(TEACHER), "--json", "{file}", "--latent", "adapted"], "trained without ROA"),
+    ("robustness", [str(TEACHER), "--out", "{file}", "--episodes", "0"], "--episodes must be"),
+    ("robustness", [str(TEACHER), "--out", "{file}", "--factors", "mass"], "--factors must be"),
+    ("robustness", [str(STUDENT) + "x", "--out", "{file}"], "neither a teacher"),
     # eval_video refuses --out in a missing folder first: this row's video is beside {out}
     ("eval_video", [str(TEACHER), "--out", "{out}.mp4", "--env", "ctrl_dt=0"], "ctrl_dt must be"),
     ("eval_video", [str(TEACHER), "--out", "{file}", "--seconds", "0"], "--seconds must be"),

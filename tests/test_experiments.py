@@ -390,6 +390,7 @@ def tiny(tmp_path_factory):
     }
 
 
+@pytest.mark.slow
 def test_tiny_table_end_to_end(tiny, capsys):
     layout = tiny["layout"]
     assert [s.state for s in tiny["states"]] == ["done"] * 4
@@ -519,6 +520,7 @@ def _distance(a, b) -> float:
     return sum(float(np.sum((np.asarray(x, float) - np.asarray(y, float)) ** 2)) for x, y in pairs)
 
 
+@pytest.mark.slow
 def test_population_member_equals_alone(tiny, tmp_path):
     """Each member against its seed trained alone by trainer.train: the same numbers up to
     float rounding, at every iteration and in every part of the state. Not bitwise: XLA's
@@ -562,6 +564,7 @@ def test_population_member_equals_alone(tiny, tmp_path):
             assert to_own < 1e-3 * to_other, (part, to_own, to_other)
 
 
+@pytest.mark.slow
 def test_resume_skips_finished_and_continues_cut_run_exactly(tiny, tmp_path):
     table, whole = tiny["table"], tiny["layout"]
     cut = experiments.Layout.under(tmp_path / "cut")
@@ -609,6 +612,7 @@ def test_resume_skips_finished_and_continues_cut_run_exactly(tiny, tmp_path):
         experiments.run_state(bigger, fresh, bigger.cell("a"), 0)
 
 
+@pytest.mark.slow
 def test_a_population_resumed_at_the_phase_switch(tiny, tmp_path):
     """A call that stops exactly at the end of phase 1 (a GPU call's budget can end there);
     the next call switches to phase 2 before it has timed any iteration, and ends where
@@ -650,6 +654,7 @@ def _copy_layout(tiny, root: Path) -> experiments.Layout:
     return layout
 
 
+@pytest.mark.slow
 def test_an_undefined_xy_distance_refuses_the_verdict(tiny, tmp_path):
     """A run none of whose episodes lasted 5 s has xy_distance None (pentapede.evaluation):
     the cell's row says so instead of a mean over the others, and the hypothesis on it is
@@ -696,6 +701,7 @@ def one_line_err(capsys) -> str:
     return lines[0]
 
 
+@pytest.mark.slow
 def test_the_script_refuses_bad_files_in_one_line(tiny, tmp_path, capsys):
     """Corrupt run files under --status, bad packs for --unpack and wrongly typed cells
     values: one line each, no traceback; a bad pack replaces nothing."""
@@ -751,6 +757,7 @@ def test_the_script_refuses_bad_files_in_one_line(tiny, tmp_path, capsys):
     assert "cell a: phase1_share must be a number, got 'half'" in one_line_err(capsys)
 
 
+@pytest.mark.slow
 def test_a_diverged_member_leaves_the_others_call_records(tiny, tmp_path, monkeypatch):
     """Seed 1 of cell a goes non-finite at iteration 1 (a fault injected into the real
     population's records): it is marked diverged, seed 0 was checkpointed there, keeps the

@@ -229,6 +229,7 @@ runpy.run_path(sys.argv[0], run_name="__main__")
 """
 
 
+@pytest.mark.slow
 def test_a_disk_that_fills_mid_run_loses_no_checkpoint(tiny_runs, tmp_path):
     """A real training run whose checkpoint write fails (a 32 kB file-size limit: the write
     fails like one on a full disk): one line that says how to go on, the last checkpoint
@@ -284,6 +285,7 @@ def test_a_truncated_shard_is_named_with_what_to_do(tmp_path, capsys):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_a_checkpoint_of_another_network_is_refused(tiny_runs, tmp_path, capsys):
     run = str(tiny_runs["b"])
     before = sorted(p.name for p in tiny_runs["b"].iterdir())
@@ -299,6 +301,7 @@ def test_a_checkpoint_of_another_network_is_refused(tiny_runs, tmp_path, capsys)
 
 
 # ----------------------------------------------------------------------------- kills
+@pytest.mark.slow
 def test_kills_lose_no_checkpoint_and_no_shard(tiny_runs, tmp_path):
     """scripts/bench_kills.py: 8 SIGKILLs at random moments of a loop writing real teacher
     checkpoints (tiny run B's state), 8 of an image collection; every one leaves what the

@@ -188,6 +188,7 @@ def roa_runs(tmp_path_factory):
     return _RUNS
 
 
+@pytest.mark.slow
 def test_checkpoints_and_resume_carry_mu_and_phi(roa_runs):
     resumed, split = roa_runs["resumed"], roa_runs["split"]
     assert resumed.counters["iteration"] == split.counters["iteration"] == SPLIT
@@ -204,6 +205,7 @@ def test_checkpoints_and_resume_carry_mu_and_phi(roa_runs):
         np.testing.assert_allclose(np.asarray(y), np.asarray(x), rtol=1e-6, atol=1e-7)
 
 
+@pytest.mark.slow
 def test_phi_learns_z_on_the_cpu(roa_runs):
     """phi's error |z - z_hat| falls by half over the run, and faster than z's own norm (so
     it is phi learning z, not only z shrinking under lambda's pull)."""
@@ -218,6 +220,7 @@ def test_phi_learns_z_on_the_cpu(roa_runs):
     assert records[-1]["train/roa_lambda"] == pytest.approx(1.0)
 
 
+@pytest.mark.slow
 def test_the_loaded_adapted_teacher_ignores_the_extrinsics(roa_runs):
     oracle = teacher.load_policy(roa_runs["b"], latent="oracle")
     adapted = teacher.load_policy(roa_runs["b"], latent="adapted")
@@ -234,6 +237,7 @@ def test_the_loaded_adapted_teacher_ignores_the_extrinsics(roa_runs):
         teacher.load_policy("data/teacher", latent="adapted")
 
 
+@pytest.mark.slow
 def test_the_adapted_policy_exports_to_onnx(roa_runs, tmp_path):
     adapted = teacher.load_policy(roa_runs["b"], latent="adapted")
     path = teacher_export.export_onnx(adapted, tmp_path / "teacher.onnx")
@@ -243,6 +247,7 @@ def test_the_adapted_policy_exports_to_onnx(roa_runs, tmp_path):
         teacher_export.build_model(teacher.load_policy(roa_runs["b"], latent="oracle"))
 
 
+@pytest.mark.slow
 def test_the_sweep_script_on_both_latents(roa_runs, tmp_path):
     """scripts/robustness.py: a line per latent, the cells' JSON, table and plot; run again it
     has nothing left to do."""

@@ -450,6 +450,7 @@ def test_the_student_v2_recipe(teacher_dirs, tmp_path, capsys):
     assert "holds recipe 'student-v2-tiny'" in _one_error_line(capsys)
 
 
+@pytest.mark.slow
 def test_a_distillation_killed_in_a_dagger_round_resumes(dataset_dir, teacher_dirs, tmp_path):
     """The real script, SIGKILLed in the middle of DAgger round 1 of 2 (its samples written,
     its training begun), then ``--resume``d: the student saved after BC is intact, the resume

@@ -31,6 +31,7 @@ TINY = [
     "train.phase1_steps=64",
     "ppo.minibatch_size=16",
     "ppo.num_epochs=2",
+    "ppo.desired_kl=0.008",  # the default trust region, not the smoke preset's wide one
     "network.actor_hidden=16,16",
     "network.critic_hidden=16,16",
     # teacher v2's reward machinery: an alive term, two penalties ramped in over 2
@@ -172,6 +173,7 @@ TWO_DEVICES = textwrap.dedent(
 )
 
 
+@pytest.mark.slow
 def test_two_device_data_parallel(tmp_path):
     code = TWO_DEVICES.format(tests=str(REPO / "tests"), out=str(tmp_path / "run"))
     flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2"
@@ -183,6 +185,7 @@ def test_two_device_data_parallel(tmp_path):
     assert "OK" in proc.stdout
 
 
+@pytest.mark.slow
 def test_smoke_preset_improves(tmp_path):
     """The real script, smoke preset: the mean per-step reward of the last 16 iterations
     beats the first 8 by 10% (means over 33k and 16k env steps; measured +20 % and +70 % on
@@ -228,6 +231,7 @@ TWO_PROCESSES = textwrap.dedent(
 )
 
 
+@pytest.mark.slow
 def test_two_processes(tmp_path):
     """Two processes of one CPU device each (jax.distributed, gloo collectives) share
     one run directory: 1 iteration, then a resume for 1 more. Process 0 alone writes;

@@ -246,6 +246,8 @@ class StandInCollector:
         rng = np.random.default_rng(index)
         return {
             "images": rng.integers(0, 256, (n, c.height, c.width, 3), np.uint8),
+            # the ball's pixels, bits packed along the rows (dataset format 2)
+            "ball_mask": np.packbits(rng.random((n, c.height, c.width)) < 0.01, axis=-1),
             "state": rng.standard_normal((n, 93), np.float32),
             "ball": rng.standard_normal((n, 7), np.float32),
             "action": rng.standard_normal((n, 18), np.float32),

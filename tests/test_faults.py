@@ -262,8 +262,9 @@ def test_directories_of_the_wrong_kind_are_named(tmp_path, capsys):
     assert "(it is a teacher run: it holds checkpoint.msgpack); give a student" in one_line(capsys)
     assert run_main("distill_student", [out, "--out", out, "--teacher", str(STUDENT)]) == 1
     assert "it is a student" in one_line(capsys)
-    assert run_main("export_onnx", [str(TEACHER), "--out", f"{out}.onnx"]) == cli.FAILED
-    assert "it is a teacher run" in one_line(capsys)
+    # export_onnx takes a teacher too (issue 21): a folder that is neither is refused
+    assert run_main("export_onnx", [str(ROOT / "docs"), "--out", f"{out}.onnx"]) == cli.FAILED
+    assert "no config.json in" in one_line(capsys)
     assert run_main("collect_images", [str(STUDENT), "--out", out]) == cli.FAILED
     assert "it is a student" in one_line(capsys)
     assert not list(tmp_path.iterdir())

@@ -80,18 +80,11 @@ def student_v2() -> Recipe:
 
 def student_v2_tiny() -> Recipe:
     """``student_v2`` in minutes on a CPU: 4 envs, a 32 x 32 camera, a small network."""
-    return Recipe(
-        env={"occlusion": True},
-        collect=CollectConfig(
-            num_shards=2,
-            num_envs=4,
-            steps_per_shard=8,
-            render_every=2,
-            action_noise=0.2,
-            width=32,
-            height=32,
-            renderer="raycam",
-            randomization="training",
+    v2 = student_v2()
+    return dataclasses.replace(
+        v2,
+        collect=dataclasses.replace(
+            v2.collect, num_shards=2, num_envs=4, steps_per_shard=8, width=32, height=32
         ),
         network={
             "conv_channels": (8, 16, 16),
@@ -100,14 +93,13 @@ def student_v2_tiny() -> Recipe:
             "aux_hidden": 32,
         },
         train=TrainConfig(bc_steps=20, batch_size=16, log_every=10, val_fraction=0.25),
-        dagger=DaggerConfig(
+        dagger=dataclasses.replace(
+            v2.dagger,
             rounds=2,
             num_envs=4,
             steps_per_round=8,
-            beta=0.5,
             train_steps=10,
-            backend="device",
-            randomization="training",
+            buffer_frames=DaggerConfig().buffer_frames,
         ),
     )
 

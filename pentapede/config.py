@@ -16,6 +16,7 @@ ACTION_MODES = ("absolute", "offset")
 # The penalty scales (each a reward term of pentapede.rewards when > 0).
 PENALTY_SCALES = (
     "tree_contact_scale",
+    "tree_proximity_scale",
     "arm_hit_scale",
     "action_rate_scale",
     "power_scale",
@@ -64,6 +65,14 @@ class EnvConfig:
     """Eq. 3's position width ``b``, m^2."""
     tree_contact_scale: float = 0.0
     """Penalty per step in which any robot part touches a tree in any substep."""
+    tree_proximity_scale: float = 0.0
+    """Penalty per step of ``1 - clearance / tree_margin`` for the trunk nearest the base or
+    a shank (0 beyond the margin, 1 at contact): a gradient before the contact."""
+    tree_margin: float = 0.3
+    """Clearance from a trunk under which ``tree_proximity_scale`` charges, m."""
+    approach_scale: float = 0.0
+    """Reward per m/s at which the base closes in on the ball (XY) over a step (a potential
+    difference: an episode's sum is the net distance closed, times the scale / ctrl_dt)."""
     tree_contact_ends_episode: bool = False
     """A robot-tree contact ends the episode as a failure."""
     arm_hit_scale: float = 0.0
@@ -212,6 +221,8 @@ class EnvConfig:
             f"joint_speed_cap must be > 0 rad/s, got {self.joint_speed_cap}",
         )
         need(self.alive_scale >= 0, f"alive_scale must be >= 0, got {self.alive_scale}")
+        need(self.approach_scale >= 0, f"approach_scale must be >= 0, got {self.approach_scale}")
+        need(self.tree_margin > 0, f"tree_margin must be > 0 m, got {self.tree_margin}")
         need(self.base_height_target > 0, "base_height_target must be > 0 m")
         _check_sim_to_real(self, need)
 

@@ -45,7 +45,10 @@ PROPRIO = slice(BALL_SIZE + 3 * model.NUM_TREES, PRIVILEGED_SIZE)
 DYNAMICS_SALT, NOISE_SALT, PUSH_SALT = 1, 2, 3
 
 # What PentapedeEnv.simulate reports of a control period's substeps.
-SIMULATION_SIGNALS = ("tree_contacts", "tree_touch", "arm_hit", "leg_power", "leg_saturation")
+SIMULATION_SIGNALS = (
+    "tree_contacts", "tree_touch", "arm_hit", "leg_power", "leg_saturation", "tree_clearance"
+)  # fmt: skip
+FAR = 10.0  # m: tree_clearance where no trunk is near (or there are no trees)
 
 # Action scale per joint: legs to [-pi/2, pi/2]; arm per SPEC.md.
 LEG_SCALE = math.pi / 2
@@ -220,6 +223,11 @@ class PentapedeEnv:
             "reward_arm": jnp.zeros(()),
             "final_obs": obs,
             "penalty_weight": jnp.ones(()),  # the trainer's penalty ramp sets it (rewards.py)
+            # each term's scale, in the state so that one program serves runs that differ
+            # in them (teacher/population.py sets them; VecEnv keeps them at a reset)
+            "reward_scales": {
+                k: jnp.asarray(v, jnp.float32) for k, v in rewards.scales(cfg).items()
+            },
         }
         if dynamics is not None:
             info["dynamics"] = dynamics
@@ -229,7 +237,7 @@ class PentapedeEnv:
             info["final_obs"] = obs
         zero = jnp.zeros(())
         terms = {k: zero for k in rewards.term_names(cfg)}
-        sim = {k: zero for k in SIMULATION_SIGNALS}
+        sim = {k: zero for k in SIMULATION_SIGNALS} | {"tree_clearance": jnp.full((), FAR)}
         metrics = self._metrics(aux, terms, sim, prev_action, prev_action, zero, zero, zero)
         metrics["reward_clipped"] = zero
         metrics["episode/return"] = zero
@@ -280,8 +288,11 @@ class PentapedeEnv:
         if cfg.tree_contact_ends_episode:
             failed = failed | (sim["tree_touch"] > 0)
 
+        where = self.layout(state.data)  # the last step's pose: how far the ball was
         signals = {
             **aux,
+            "last_xy": jnp.linalg.norm(where["ball"][:2] - where["base"][:2]),
+            "tree_clearance": sim["tree_clearance"],
             "tree_touch": sim["tree_touch"],
             "arm_hit": sim["arm_hit"],
             "action": action,
@@ -290,7 +301,9 @@ class PentapedeEnv:
             "leg_speed": jnp.abs(data.qvel[6:18]),
             "failed": failed.astype(jnp.float32),
         }
-        terms = rewards.reward_terms(cfg, signals, state.info["penalty_weight"])
+        terms = rewards.reward_terms(
+            cfg, signals, state.info["penalty_weight"], state.info["reward_scales"]
+        )
         terms = {k: jnp.where(exploded, 0.0, v) for k, v in terms.items()}
         reward, reward_leg, reward_arm, clipped = rewards.combine(cfg, terms)
 
@@ -353,7 +366,8 @@ class PentapedeEnv:
         period's ``SIMULATION_SIGNALS``: tree_contacts (most touching robot-tree contact
         pairs in a pose), tree_touch and arm_hit (1.0 if any pose had one), leg_power (W)
         and leg_saturation (share of leg joints at the torque bound), means over the
-        substeps.
+        substeps, and tree_clearance (m, the least distance between a trunk and the base
+        or a shank in any pose; ``FAR`` without a tree pair).
         """
         m, motors, n = self.mjx_model, self.motors, self.substeps
         if dynamics is not None:
@@ -363,15 +377,21 @@ class PentapedeEnv:
         def hits(d, acc, tested):
             """``acc`` updated with the contacts and pass-throughs of ``d``'s pose."""
             contact = d._impl.contact
-            touching = (contact.dist < 0) & jnp.isin(contact.geom, self._tree_geoms).any(-1)
+            tree_pair = jnp.isin(contact.geom, self._tree_geoms).any(-1)
+            touching = (contact.dist < 0) & tree_pair
             tree_contacts = tested * jnp.sum(touching).astype(jnp.float32)
             arm_hit, tree_touch = self.collisions(d)
             tree_touch = tested * (tree_touch | (tree_contacts > 0))
+            # MJX gives every pair's distance, touching or not (as C MuJoCo's
+            # mj_geomDistance does): the nearest trunk to the base or a shank
+            clearance = jnp.min(jnp.where(tree_pair, contact.dist, FAR))
+            clearance = jnp.where(tested > 0, clearance, FAR)
             return {
                 **acc,
                 "tree_contacts": jnp.maximum(acc["tree_contacts"], tree_contacts),
                 "tree_touch": jnp.maximum(acc["tree_touch"], tree_touch),
                 "arm_hit": jnp.maximum(acc["arm_hit"], tested * arm_hit),
+                "tree_clearance": jnp.minimum(acc["tree_clearance"], clearance),
             }
 
         def substep(i, carry):
@@ -393,6 +413,7 @@ class PentapedeEnv:
             return d, acc
 
         acc = {k: jnp.zeros(()) for k in SIMULATION_SIGNALS}
+        acc["tree_clearance"] = jnp.full((), FAR)
         data, acc = jax.lax.fori_loop(0, n, substep, (data, acc))
         data = mjx.collision(m, mjx.kinematics(m, data))
         acc = hits(data, acc, jnp.ones(()))
@@ -447,16 +468,29 @@ class PentapedeEnv:
         ball = data.mocap_pos[self._ball_mocap]
         alpha, b_d = geometry.in_cone(cam_pos, c_d, ball, self._cos_half_fov)
         if cfg.occlusion and cfg.obstacles:
-            trees = data.mocap_pos[self._tree_mocap]
-            blocked = geometry.line_of_sight_blocked(
-                cam_pos,
-                ball,
-                trees + self._tree_axis[0],
-                trees + self._tree_axis[1],
-                self._tree_radius + model.BALL_RADIUS,
-            )
-            alpha = alpha * (1.0 - blocked.astype(jnp.float32))
+            alpha = alpha * (1.0 - self.ball_hidden(data).astype(jnp.float32))
         return cam_pos, c_d, ball, alpha, b_d
+
+    def ball_hidden(self, data: mjx.Data) -> jax.Array:
+        """Whether a trunk cuts the line from the camera to the ball (any part of the ball):
+        what ``occlusion`` hides, whether or not the config turns it on."""
+        trees = data.mocap_pos[self._tree_mocap]
+        return geometry.line_of_sight_blocked(
+            data.cam_xpos[self._cam],
+            data.mocap_pos[self._ball_mocap],
+            trees + self._tree_axis[0],
+            trees + self._tree_axis[1],
+            self._tree_radius + model.BALL_RADIUS,
+        )
+
+    def layout(self, data: mjx.Data) -> dict:
+        """Where the scene stands in ``data``, world frame, m: ``base`` [3], ``ball`` [3],
+        ``trees`` [10, 3] (the foot of each trunk; parked far away without obstacles)."""
+        return {
+            "base": data.xpos[self._base],
+            "ball": data.mocap_pos[self._ball_mocap],
+            "trees": data.mocap_pos[self._tree_mocap],
+        }
 
     def ground_clearance(self, data: mjx.Data) -> jax.Array:
         """Height of the lowest point of the base box and of each thigh above the floor: [5] m.
@@ -525,6 +559,7 @@ class PentapedeEnv:
             direction_error=jnp.arccos(cos),  # rad between camera axis and ball
             tree_contacts=sim["tree_contacts"],
             tree_contact=sim["tree_touch"],
+            tree_clearance=sim["tree_clearance"],
             arm_hit=sim["arm_hit"],
             leg_power=sim["leg_power"],
             leg_saturation=sim["leg_saturation"],

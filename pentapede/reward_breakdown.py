@@ -17,21 +17,30 @@ from pentapede import rewards
 from pentapede.env import PentapedeEnv
 from pentapede.vec_env import VecEnv
 
-# name -> (in view?, lowest XY distance m, highest): the situations the table splits by
-# (1.5-2.5 m: "at 2 m", where eq. 2 pays 0.4 and a walking gait's penalties must be less).
+NEAR_TRUNK = 0.3  # m: a base or shank this close to a trunk is "near a trunk"
+
+
+def _in_view(lo: float, hi: float):
+    return lambda d: (d["in_view"] > 0.5) & (d["xy_distance"] >= lo) & (d["xy_distance"] < hi)
+
+
+# name -> the steps it holds, from the rollout's [T, B] arrays: the situations the table splits
+# by (1.5-2.5 m: "at 2 m", where eq. 2 pays 0.4 and a walking gait's penalties must be less;
+# near a trunk: within NEAR_TRUNK of a contact, where a tree ends the episode).
 BINS = {
-    "all": (None, 0.0, np.inf),
-    "out of view": (False, 0.0, np.inf),
-    "in view, < 1 m": (True, 0.0, 1.0),
-    "in view, 1-1.5 m": (True, 1.0, 1.5),
-    "in view, 1.5-2.5 m": (True, 1.5, 2.5),
-    "in view, > 2.5 m": (True, 2.5, np.inf),
+    "all": lambda d: np.ones_like(d["in_view"], bool),
+    "out of view": lambda d: d["in_view"] <= 0.5,
+    "in view, < 1 m": _in_view(0.0, 1.0),
+    "in view, 1-1.5 m": _in_view(1.0, 1.5),
+    "in view, 1.5-2.5 m": _in_view(1.5, 2.5),
+    "in view, > 2.5 m": _in_view(2.5, np.inf),
+    "near a trunk": lambda d: d["tree_clearance"] < NEAR_TRUNK,
 }
 
 
 def rollout_terms(env: PentapedeEnv, act_fn, num_envs: int, steps: int, seed: int) -> dict:
-    """[T, B] arrays of every reward term, the clip flag, in_view, xy_distance and alive
-    (1 where the step did not end its episode as a failure), from ``steps`` policy steps.
+    """[T, B] arrays of every reward term, the clip flag, in_view, xy_distance and
+    tree_clearance, from ``steps`` policy steps.
 
     ``act_fn(state, key) -> action [B, 18]``: the key lets a policy add its own noise.
     """
@@ -51,6 +60,7 @@ def rollout_terms(env: PentapedeEnv, act_fn, num_envs: int, steps: int, seed: in
                 clipped=m["reward_clipped"],
                 in_view=m["in_view"],
                 xy_distance=m["xy_distance"],
+                tree_clearance=m["tree_clearance"],
                 reward=state.reward,
             )
             return state, out
@@ -64,14 +74,10 @@ def rollout_terms(env: PentapedeEnv, act_fn, num_envs: int, steps: int, seed: in
 def summarize(data: dict, names: list[str]) -> dict:
     """Per bin: steps, share of all steps, each term's mean and its share of the summed
     magnitudes of the term means, the clip share, and the reward after the clip."""
-    in_view = data["in_view"] > 0.5
-    dist = data["xy_distance"]
-    total = in_view.size
+    total = data["in_view"].size
     out = {}
-    for bin_name, (view, low, high) in BINS.items():
-        mask = np.ones_like(in_view) if view is None else in_view == view
-        if view:
-            mask = mask & (dist >= low) & (dist < high)
+    for bin_name, select in BINS.items():
+        mask = select(data)
         n = int(mask.sum())
         if n == 0:
             out[bin_name] = {"steps": 0, "share_of_steps": 0.0}

@@ -7,8 +7,9 @@ they were. Every term is logged as ``reward/<name>`` and feeds one advantage-mix
 the arm gets the direction term and its own hits, the legs the rest.
 
 The signals (a dict of arrays for one env): ``alpha``; ``b_d``, ``c_d`` [3] (unit vectors
-camera->ball and camera axis); ``ball_xy``, ``base_xy`` [2] (m); ``tree_touch``,
-``arm_hit`` (0/1, any substep); ``action``, ``prev_action`` [18]; ``leg_power`` (W);
+camera->ball and camera axis); ``ball_xy``, ``base_xy`` [2] (m); ``last_xy`` (m, their
+distance a step before); ``tree_clearance`` (m, nearest trunk to the base or a shank);
+``tree_touch``, ``arm_hit`` (0/1, any substep); ``action``, ``prev_action`` [18]; ``leg_power`` (W);
 ``leg_speed`` [12] (|rad/s|); ``gravity`` [3] (base frame); ``base_height`` (m);
 ``failed`` (0/1: the step ends the episode as a failure).
 
@@ -44,9 +45,26 @@ def position_eq3(s, cfg: EnvConfig) -> jax.Array:
     return jnp.exp(-jnp.sum((s["ball_xy"] - s["base_xy"]) ** 2) / cfg.eq3_b)
 
 
+def approach(s, cfg: EnvConfig) -> jax.Array:
+    """How fast the base closed in on the ball over the step (XY), m/s: the difference of the
+    potential -distance / ctrl_dt, so an episode's sum is the net distance closed (no cycle
+    of steps pays) and a metre pays alike at 3 m and at 0.5 m, where eq. 2's position term
+    pulls 0.12 and 0.9 per m. Not gated by alpha: with the ball out of view it still pays
+    a turn towards it, and a gate would pay walking back out of view and forth in it."""
+    return (s["last_xy"] - jnp.linalg.norm(s["ball_xy"] - s["base_xy"])) / cfg.ctrl_dt
+
+
 def tree_contact(s, cfg: EnvConfig) -> jax.Array:
     """1 if any robot part touched a tree in any substep."""
     return s["tree_touch"]
+
+
+def tree_proximity(s, cfg: EnvConfig) -> jax.Array:
+    """1 - clearance / ``tree_margin`` (clipped to [0, 1]) for the nearest trunk to the base
+    or a shank: a warning that grows over the last ``tree_margin`` before a contact, which
+    alone (an episode's end under ``tree_contact_ends_episode``) teaches nothing until it
+    happens."""
+    return jnp.clip(1.0 - s["tree_clearance"] / cfg.tree_margin, 0.0, 1.0)
 
 
 def arm_hit(s, cfg: EnvConfig) -> jax.Array:
@@ -94,6 +112,7 @@ TASK_TERMS = {
 # name -> (function, EnvConfig scale field, stream). The reward adds -scale * function.
 PENALTIES = {
     "tree_contact": (tree_contact, "tree_contact_scale", "leg"),
+    "tree_proximity": (tree_proximity, "tree_proximity_scale", "leg"),
     "arm_hit": (arm_hit, "arm_hit_scale", "arm"),
     "action_rate": (action_rate, "action_rate_scale", "leg"),
     "power": (power, "power_scale", "leg"),
@@ -104,6 +123,7 @@ PENALTIES = {
 STREAMS = {
     "direction": "arm",
     "position": "leg",
+    "approach": "leg",
     "alive": "leg",
     **{k: v[2] for k, v in PENALTIES.items()},
 }
@@ -111,26 +131,44 @@ STREAMS = {
 
 def term_names(cfg: EnvConfig) -> list[str]:
     """The terms this config's reward has, in order."""
-    bonus = ["alive"] if cfg.alive_scale > 0 else []
-    return ["direction", "position", *bonus] + [
-        name for name, (_, scale, _) in PENALTIES.items() if getattr(cfg, scale) > 0
-    ]
+    return list(scales(cfg))
 
 
-def reward_terms(cfg: EnvConfig, signals: dict, penalty_weight=1.0) -> dict[str, jax.Array]:
-    """Scaled reward terms: dict name -> scalar. Their sum is the reward before clipping;
-    each penalty is also scaled by ``penalty_weight``."""
-    direction_fn, position_fn = TASK_TERMS[cfg.reward]
+def scales(cfg: EnvConfig) -> dict[str, float]:
+    """Each term's scale, in ``term_names`` order: a term is there when its scale is > 0
+    (the task's two always). The env keeps these in its state (``info["reward_scales"]``),
+    so that runs of one program can differ in them (``teacher/population.py``)."""
     s_dir, s_pos = cfg.scales
-    terms = {
-        "direction": s_dir * direction_fn(signals, cfg),
-        "position": s_pos * position_fn(signals, cfg),
-    }
+    out = {"direction": s_dir, "position": s_pos}
+    if cfg.approach_scale > 0:
+        out["approach"] = cfg.approach_scale
     if cfg.alive_scale > 0:
-        terms["alive"] = cfg.alive_scale * alive(signals, cfg)
-    for name, (fn, scale, _) in PENALTIES.items():
+        out["alive"] = cfg.alive_scale
+    for name, (_, scale, _) in PENALTIES.items():
         if getattr(cfg, scale) > 0:
-            terms[name] = -getattr(cfg, scale) * penalty_weight * fn(signals, cfg)
+            out[name] = getattr(cfg, scale)
+    return out
+
+
+def reward_terms(
+    cfg: EnvConfig, signals: dict, penalty_weight=1.0, scales_of_terms: dict | None = None
+) -> dict[str, jax.Array]:
+    """Scaled reward terms: dict name -> scalar. Their sum is the reward before clipping;
+    each penalty is also scaled by ``penalty_weight``. ``scales_of_terms``: the scales, as
+    the env state holds them (default: ``scales(cfg)``); its names are the terms."""
+    s = scales(cfg) if scales_of_terms is None else scales_of_terms
+    direction_fn, position_fn = TASK_TERMS[cfg.reward]
+    terms = {
+        "direction": s["direction"] * direction_fn(signals, cfg),
+        "position": s["position"] * position_fn(signals, cfg),
+    }
+    if "approach" in s:
+        terms["approach"] = s["approach"] * approach(signals, cfg)
+    if "alive" in s:
+        terms["alive"] = s["alive"] * alive(signals, cfg)
+    for name, (fn, _, _) in PENALTIES.items():
+        if name in s:
+            terms[name] = -s[name] * penalty_weight * fn(signals, cfg)
     return terms
 
 

@@ -56,10 +56,11 @@ class VecEnv:
         def pick(new, old):
             return jnp.where(done.reshape(done.shape + (1,) * (old.ndim - 1)), new, old)
 
-        # penalty_weight is the trainer's, not the episode's: a new episode keeps it.
+        # penalty_weight and reward_scales are the trainer's, not the episode's: a new
+        # episode keeps them.
         keep = {
             "final_obs", "truncation", "reward_leg", "reward_arm", "episode_return",
-            "penalty_weight",
+            "penalty_weight", "reward_scales",
         }  # fmt: skip
         info = {
             k: (v if k in keep else jax.tree.map(pick, fresh.info[k], v))
@@ -83,13 +84,19 @@ INTEGRATION_FIELDS = (
 
 
 def integration_state(state: State) -> State:
-    """``state`` with ``data`` cut to :data:`INTEGRATION_FIELDS` (a dict): what a resumed run
-    needs to step on exactly (about 5% of the whole state)."""
-    return state.replace(data={f: getattr(state.data, f) for f in INTEGRATION_FIELDS})
+    """``state`` with ``data`` cut to :data:`INTEGRATION_FIELDS` (a dict), without the last
+    step's metrics (no step reads them) and the reward scales (the run's config, not its
+    state): what a resumed run needs to step on exactly (about 5% of the whole state)."""
+    info = {k: v for k, v in state.info.items() if k != "reward_scales"}
+    data = {f: getattr(state.data, f) for f in INTEGRATION_FIELDS}
+    return state.replace(data=data, info=info, metrics={})
 
 
 def from_integration_state(saved: State, like: State) -> State:
-    """A full state from :func:`integration_state`'s ``saved``; its other data fields come
-    from ``like`` (any state of the same batch, e.g. a fresh reset) and are stale until the
-    next step recomputes them: step it before reading them (render, contacts)."""
-    return saved.replace(data=like.data.replace(**saved.data))
+    """A full state from :func:`integration_state`'s ``saved``; its other data fields, its
+    metrics and its reward scales come from ``like`` (any state of the same batch and run,
+    e.g. a fresh reset); the data fields are stale until the next step recomputes them:
+    step it before reading them (render, contacts)."""
+    info = {**saved.info, "reward_scales": like.info["reward_scales"]}
+    data = like.data.replace(**saved.data)
+    return saved.replace(data=data, info=info, metrics=like.metrics)

@@ -10,10 +10,10 @@ policy starts from). The env is the policy's own (the phase of its checkpoint), 
 Every step of --num-envs envs over --steps policy steps counts (episodes auto-reset),
 deterministic actions unless --noise-log-std adds Gaussian noise of std e^X (a PPO
 rollout's exploration). Per situation (all; ball out of view; in view < 1 m, 1-1.5 m,
-1.5-2.5 m, > 2.5 m from the base, XY): each term's mean and its share of the summed
-magnitudes, the penalties' sum, the reward after ``only_positive_rewards``' clip and the
-share of steps the clip zeroes (no penalty passes a gradient there). Seed 2000 by default:
-not a reporting seed.
+1.5-2.5 m, > 2.5 m from the base, XY; a base or shank within 0.3 m of a trunk): each
+term's mean and its share of the summed magnitudes, the penalties' sum, the reward after
+``only_positive_rewards``' clip and the share of steps the clip zeroes (no penalty passes a
+gradient there). Seed 2000 by default: not a reporting seed.
 """
 
 from __future__ import annotations

@@ -34,9 +34,10 @@ FORMAT_VERSION = 1
 CHECKPOINT = "checkpoint.msgpack"
 ENV_STATE = "env_state.msgpack"
 ENV_STATE_PREV = "env_state.prev.msgpack"  # the last one, until the checkpoint is committed
-# env_state.msgpack holds pentapede.vec_env.integration_state (the older "full" format
-# held the whole State and is not read)
-ENV_STATE_FORMAT = "integration"
+# env_state.msgpack holds pentapede.vec_env.integration_state (the older "full" format held
+# the whole State, "integration" the metrics and reward scales too; neither is read: a resume
+# from one restarts its envs)
+ENV_STATE_FORMAT = "integration-2"
 CONFIG = "config.json"
 METRICS = "metrics.jsonl"
 CURVES = "curves.png"

@@ -1,11 +1,11 @@
 """Teacher PPO configuration: frozen dataclasses, presets and dotted overrides.
 
-Every config is built fresh by a function (`smoke_config`, `paper_config`,
-`fast_config`, `teacher_config`); nothing is mutated after construction. `apply_overrides` takes
-command-line strings such as ``ppo.learning_rate=1e-3 env.obstacles=false`` and
-returns a new config, coercing each value to the field's type. The `env` section
-holds overrides for `pentapede.make_env` (EnvConfig field names) and is checked
-against the env's own config dataclass.
+Every config is built fresh by a function (`smoke_config`, `paper_config`, `fast_config`,
+`teacher_config`, `teacher_v2_config`); nothing is mutated after construction.
+`apply_overrides` takes command-line strings such as ``ppo.learning_rate=1e-3
+env.obstacles=false`` and returns a new config, coercing each value to the field's type.
+The `env` section holds overrides for `pentapede.make_env` (EnvConfig field names) and is
+checked against the env's own config dataclass.
 """
 
 from __future__ import annotations
@@ -233,17 +233,17 @@ TEACHER_ENV = {
 }
 
 
-def teacher_config() -> Config:
-    """Teacher v2, the shipped teacher's whole recipe: `fast`'s PPO on one H100, offset
-    actions, a small initial action noise (std e^-1.5: under the DC motors' clamp e^-1 made
-    the stand fall about once per 100 steps) with a floor (e^-2.5), eq. 2 with an alive
-    term and legged_gym-style penalties (contacts, action rate, power, capped joint speed,
-    base orientation and height), tree contacts and arm hits ending the episode. Phase 1
-    (a still ball) learns on the task and alive terms alone; the penalties then ramp in
-    over 40 M steps, and the return statistics are re-based at the switch."""
+def teacher_v2_config() -> Config:
+    """Teacher v2 (trained on an H200: ../shared/gpu-runs/teacher-v2): `fast`'s PPO on one
+    H100, offset actions, a small initial action noise (std e^-1.5: under the DC motors'
+    clamp e^-1 made the stand fall about once per 100 steps) with a floor (e^-2.5), eq. 2
+    with an alive term and legged_gym-style penalties (contacts, action rate, power, capped
+    joint speed, base orientation and height), tree contacts and arm hits ending the
+    episode. Phase 1 (a still ball) learns on the task and alive terms alone; the penalties
+    then ramp in over 40 M steps, and the return statistics are re-based at the switch."""
     fast = fast_config()
     return Config(
-        preset="teacher",
+        preset="teacher-v2",
         env=dict(TEACHER_ENV),
         network=NetworkConfig(init_log_std=-1.5),
         ppo=dataclasses.replace(fast.ppo, min_log_std=-2.5),
@@ -255,6 +255,35 @@ def teacher_config() -> Config:
             penalty_ramp_steps=40_000_000,
             eval_every=250,
         ),
+    )
+
+
+# Teacher v3's additions to v2's terms, each answering a row of the diagnosis of v2's run
+# (docs/BENCHMARKS.md, "Why teacher v2 stays away from the ball").
+TEACHER_V3_ENV = {
+    **TEACHER_ENV,
+    # "timeout, far": v2 had come within 0.22 m, then walked at 0.14-0.24 m/s from 1-3 m
+    # away while the ball left at 0.5 m/s; eq. 2 pulls 0.12 per m at 3 m. This pays each
+    # m/s of closing in alike at every distance.
+    "approach_scale": 0.5,
+    # "tree": 53 % of v2's episodes ended on a trunk (with the ball 0.31 m from it and the
+    # trunk between in 74 %), and a contact teaches nothing before it ends the episode.
+    # This warns over the last 0.3 m.
+    "tree_proximity_scale": 1.0,
+}
+
+
+def teacher_config() -> Config:
+    """Teacher v3, the `teacher` preset: v2 (`teacher_v2_config`) with an approach term and
+    a tree-proximity penalty (TEACHER_V3_ENV), and a phase 1 of 20 M steps (v2's 60 M learnt
+    to look, and with the approach term the approach comes early too), the penalties then
+    ramped in over 20 M."""
+    v2 = teacher_v2_config()
+    return dataclasses.replace(
+        v2,
+        preset="teacher",
+        env=dict(TEACHER_V3_ENV),
+        train=dataclasses.replace(v2.train, phase1_steps=20_000_000, penalty_ramp_steps=20_000_000),
     )
 
 
@@ -294,8 +323,8 @@ def with_roa(base: Config, preset: str) -> Config:
 
 
 def teacher_roa_config() -> Config:
-    """teacher-roa: teacher v2's whole recipe (whatever ``teacher_config`` holds) on randomized
-    dynamics, with Regularized Online Adaptation."""
+    """teacher-roa: the teacher's whole recipe (whatever ``teacher_config`` holds) on
+    randomized dynamics, with Regularized Online Adaptation."""
     return with_roa(teacher_config(), "teacher-roa")
 
 
@@ -329,6 +358,7 @@ PRESETS: dict[str, Callable[[], Config]] = {
     "paper": paper_config,
     "fast": fast_config,
     "teacher": teacher_config,
+    "teacher-v2": teacher_v2_config,
     "teacher-roa": teacher_roa_config,
 }
 

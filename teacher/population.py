@@ -1,7 +1,9 @@
 """Several runs of one recipe in one process: the PPO iteration vmapped over a population.
 
-A population is K configs that differ only in `train.seed` (purejaxrl's vmap over seeds).
-Every array of the training state and of the env state gets a leading [K] axis, and the
+A population is K configs that differ only in `train.seed` (purejaxrl's vmap over seeds),
+`network.init_log_std` and the reward scales (`SCALE_FIELDS`: the env state carries each
+term's scale, so recipe variants that differ in them share one program; scripts/
+screen_recipes.py screens them so). Every array of the training state and of the env state gets a leading [K] axis, and the
 jitted iteration is `ppo.make_epoch_fn` vmapped over that axis inside the trainer's
 shard_map over local devices (each member's env batch is split along axis 1). On a GPU
 that one run leaves half idle, K runs fill it: `scripts/bench_population.py` measures it.
@@ -11,7 +13,7 @@ env_state.msgpack, config.json, metrics.jsonl with the trainer's records), so a 
 can be resumed alone by `trainer.train`, in another population that has reached the same
 iteration, or evaluated by scripts/evaluate.py. Its keys derive from its own seed exactly
 as in `trainer.train`, so it computes what it would compute trained alone
-(tests/test_experiments.py checks this). A population of one *is* `trainer.train`.
+(tests/test_experiments.py and tests/test_screening.py check this). A population of one *is* `trainer.train`.
 A member's records hold its own share: `train/env_steps_per_s` is num_envs x horizon over
 the population's iteration time (the process does K times that).
 
@@ -34,6 +36,9 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
+from pentapede import rewards
+from pentapede.config import PENALTY_SCALES
+from pentapede.config import make_config as make_env_config
 from pentapede.vec_env import from_integration_state, integration_state
 from teacher import checkpoint, ppo, report, trainer
 from teacher import config as config_lib
@@ -50,25 +55,70 @@ class PopulationDiverged(trainer.TrainingDiverged):
         self.members = members
 
 
-def without_seed(cfg: config_lib.Config) -> config_lib.Config:
-    """`cfg` with train.seed zeroed: what members of one population share."""
-    return dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, seed=0))
+# The env fields that only scale a reward term: members may differ in them, since the env
+# state holds each term's scale (info["reward_scales"]) and one program serves them all.
+SCALE_FIELDS = ("s_dir", "s_pos", "alive_scale", "approach_scale", *PENALTY_SCALES)
+
+
+def _scales(env: dict) -> dict[str, float]:
+    """The scale fields of an env section, s_dir and s_pos with their reward's defaults."""
+    s_dir, s_pos = make_env_config(**env).scales
+    out = {k: float(env.get(k, 0.0)) for k in SCALE_FIELDS[2:]}
+    return {"s_dir": s_dir, "s_pos": s_pos, **out}
+
+
+def without_variation(cfg: config_lib.Config) -> config_lib.Config:
+    """`cfg` less what members of one population may differ in: train.seed,
+    network.init_log_std (only the initial params) and the reward scales."""
+    env = {k: v for k, v in cfg.env.items() if k not in SCALE_FIELDS}
+    return dataclasses.replace(
+        cfg,
+        env=env,
+        network=dataclasses.replace(cfg.network, init_log_std=0.0),
+        train=dataclasses.replace(cfg.train, seed=0),
+    )
+
+
+def shared_config(cfgs: Sequence[config_lib.Config]) -> config_lib.Config:
+    """The config the population's programs are built from: the members' own, with each
+    reward scale at its largest over them (so every member's terms are in the one env; a
+    member's own scales reach it through its env state)."""
+    scales = [_scales(c.env) for c in cfgs]
+    top = {k: max(s[k] for s in scales) for k in SCALE_FIELDS}
+    env = {**cfgs[0].env, **{k: v for k, v in top.items() if v != scales[0][k]}}
+    return dataclasses.replace(cfgs[0], env=env)
+
+
+def member_scales(cfgs: Sequence[config_lib.Config], phase: int) -> dict[str, jax.Array]:
+    """Each term of the shared env's reward -> the members' scales [K] in ``phase`` (0 for a
+    term a member does not have): what the env state's info["reward_scales"] holds."""
+    shared = make_env_config(**trainer.phase_env_overrides(shared_config(cfgs), phase))
+    own = [rewards.scales(make_env_config(**trainer.phase_env_overrides(c, phase))) for c in cfgs]
+    return {
+        name: jnp.asarray([s.get(name, 0.0) for s in own], jnp.float32)
+        for name in rewards.term_names(shared)
+    }
 
 
 def check_population(cfgs: Sequence[config_lib.Config]) -> None:
-    """ConfigError unless `cfgs` can train together: the same config but for distinct seeds,
-    phases switched on the budget, no periodic evaluation, one process."""
+    """ConfigError unless `cfgs` can train together: distinct members of one config but for
+    their seeds, initial action std and reward scales, phases switched on the budget, no
+    periodic evaluation, one process."""
     if not cfgs:
         raise config_lib.ConfigError("a population needs at least one config")
-    seeds = [c.train.seed for c in cfgs]
-    if len(set(seeds)) != len(seeds):
-        raise config_lib.ConfigError(f"population seeds must be distinct, got {seeds}")
-    shared = without_seed(cfgs[0])
+    runs = [config_lib.to_json(c) for c in cfgs]
+    if len(set(runs)) != len(runs):
+        seeds = [c.train.seed for c in cfgs]
+        raise config_lib.ConfigError(
+            f"population members must be distinct (seeds {seeds}): two would run the same"
+        )
+    shared = without_variation(cfgs[0])
     for c in cfgs[1:]:
-        if without_seed(c) != shared:
+        if without_variation(c) != shared:
             raise config_lib.ConfigError(
-                f"population members must differ only in train.seed (seed {c.train.seed} "
-                f"differs from seed {seeds[0]} elsewhere)"
+                "population members must differ only in train.seed, network.init_log_std and "
+                f"the reward scales (env.{', env.'.join(SCALE_FIELDS)}); seed {c.train.seed} "
+                f"differs from seed {cfgs[0].train.seed} elsewhere"
             )
     if len(cfgs) == 1:
         return
@@ -90,19 +140,25 @@ def member_sharding(mesh: Mesh) -> NamedSharding:
     return NamedSharding(mesh, P(None, ppo.AXIS))
 
 
-def make_population_reset(vec: Any, mesh: Mesh) -> Callable[[jax.Array], Any]:
-    """jitted keys [K, 2] -> env state [K, num_envs, ...]: member k's is what
-    `ppo.make_reset_fn(vec, mesh)(keys[k])` gives."""
+def make_population_reset(vec: Any, mesh: Mesh) -> Callable[[jax.Array, dict], Any]:
+    """jitted (keys [K, 2], scales {term: [K]}) -> env state [K, num_envs, ...]: member k's is
+    what `ppo.make_reset_fn(vec, mesh)(keys[k])` gives, with member k's reward scales."""
 
-    def reset(keys):
+    def reset(keys, scales):
         dev = jax.lax.axis_index(ppo.AXIS)
-        one = lambda key: vec.reset(jax.random.fold_in(key, dev), stagger=True)  # noqa: E731
-        return ppo._strong(jax.vmap(one)(keys))
 
-    return jax.jit(
-        jax.shard_map(reset, mesh=mesh, in_specs=P(), out_specs=P(None, ppo.AXIS), check_vma=False),
-        out_shardings=member_sharding(mesh),
+        def one(key, scale):
+            state = vec.reset(jax.random.fold_in(key, dev), stagger=True)
+            shape = state.reward.shape
+            own = {k: jnp.broadcast_to(v, shape) for k, v in scale.items()}
+            return state.replace(info={**state.info, "reward_scales": own})
+
+        return ppo._strong(jax.vmap(one)(keys, scales))
+
+    sharded = jax.shard_map(
+        reset, mesh=mesh, in_specs=(P(), P()), out_specs=P(None, ppo.AXIS), check_vma=False
     )
+    return jax.jit(sharded, out_shardings=member_sharding(mesh))
 
 
 def make_population_epoch(cfg: config_lib.Config, spec: ppo.EnvSpec, vec: Any, mesh: Mesh):
@@ -215,7 +271,7 @@ class _Population:
         self.cfgs, self.dirs, self.log_fn = cfgs, dirs, log_fn
         self.make_env_fn, self.make_vec_fn = make_env_fn, make_vec_fn
         self.t_start = time.monotonic()
-        cfg = cfgs[0]
+        self.shared = cfg = shared_config(cfgs)
         num_dev = cfg.train.num_devices or len(jax.devices())
         config_lib.validate(cfg, num_dev)
         self.mesh = ppo.make_mesh(num_dev)
@@ -228,7 +284,7 @@ class _Population:
 
     def _phase(self, number: int) -> _Phase:
         args = (self.size, self.mesh, self.make_env_fn, self.make_vec_fn)
-        return _build_phase(self.cfgs[0], number, *args)
+        return _build_phase(self.shared, number, *args)
 
     def _log(self, text: str) -> None:
         if self.log_fn:
@@ -255,7 +311,7 @@ class _Population:
             self.counters = {k: first[k] for k in ("iteration", "env_steps", "phase")}
             self.recent = [list(s.counters["recent_rewards"]) for s in saved]
         else:
-            phase = 1 if cfgs[0].train.phase1_steps > 0 else 2
+            phase = 1 if self.shared.train.phase1_steps > 0 else 2
             self.counters = {"iteration": 0, "env_steps": 0, "phase": phase}
             self.recent = [[] for _ in cfgs]
         self.phase = self._phase(self.counters["phase"])
@@ -282,12 +338,13 @@ class _Population:
 
     def _reset_all(self, phase: int) -> Any:
         keys = jnp.stack([trainer._env_key(cfg, phase) for cfg in self.cfgs])
-        return self.phase.reset_fn(keys)
+        return self.phase.reset_fn(keys, member_scales(self.cfgs, phase))
 
     def _member_env_shapes(self, key: jax.Array) -> Any:
         """Shapes of one member's integration state (what env_state.msgpack holds)."""
         keys = jnp.stack([key] * self.size)
-        whole = jax.eval_shape(lambda ks: integration_state(self.phase.reset_fn(ks)), keys)
+        scales = member_scales(self.cfgs, self.phase.number)
+        whole = jax.eval_shape(lambda ks: integration_state(self.phase.reset_fn(ks, scales)), keys)
         return jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape[1:], s.dtype), whole)
 
     def _restored_env_state(self) -> Any:
@@ -306,7 +363,7 @@ class _Population:
                 key = jax.random.fold_in(key, it)
                 saved.append(None)
             keys.append(key)
-        fresh = self.phase.reset_fn(jnp.stack(keys))
+        fresh = self.phase.reset_fn(jnp.stack(keys), member_scales(self.cfgs, number))
         if all(s is None for s in saved):
             return fresh
         own = jax.device_get(integration_state(fresh))
@@ -323,7 +380,7 @@ class _Population:
         if self.dirs[0] is None:
             return
         t0 = time.monotonic()
-        mode = self.cfgs[0].train.save_env_state
+        mode = self.shared.train.save_env_state
         keep_env = mode == "always" or (mode == "final" and final)
         ts = jax.device_get(self.ts)
         env = jax.device_get(integration_state(self.env_state)) if keep_env else None
@@ -364,7 +421,7 @@ class _Population:
         """Per-member records as trainer.train writes them, and member -> what diverged."""
         it = self.counters["iteration"]
         records, bad = [], {}
-        window = self.cfgs[0].train.phase_window
+        window = self.shared.train.phase_window
         for k in range(self.size):
             m = {name: float(v[k]) for name, v in metrics.items()}
             what = trainer.non_finite(m)
@@ -396,7 +453,7 @@ class _Population:
 
     def train(self, resume, max_minutes, max_iterations) -> list[trainer.TrainResult]:
         self._start(resume)
-        cfg = self.cfgs[0]
+        cfg = self.shared
         total = cfg.train.total_steps
         iter_times: list[float] = []
         calls = 0

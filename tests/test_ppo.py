@@ -301,7 +301,7 @@ def test_gaussian_kl_and_entropy():
 def test_penalty_ramp_schedule():
     """Teacher v2: no penalties in phase 1, then 0 -> 1 over 40 M steps from the switch
     (wherever it happened); a run with phase-1 penalties ramps from step 0."""
-    cfg = config.teacher_config()  # phase 1: 60 M steps, ramp 40 M
+    cfg = config.teacher_v2_config()  # phase 1: 60 M steps, ramp 40 M
     assert cfg.train.penalty_ramp_steps == 40_000_000 and not cfg.train.phase1_penalties
 
     def weight(steps, phase, start=None):

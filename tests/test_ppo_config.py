@@ -69,16 +69,31 @@ def test_json_round_trip():
     assert config.from_json(text) == cfg
 
 
-def test_teacher_preset_is_teacher_v2():
-    """The teacher preset holds the whole v2 recipe: no override is needed to reproduce it."""
+def test_teacher_preset_is_teacher_v3_and_v2_keeps_its_name():
+    """The teacher preset is v3: v2's whole recipe with the approach and tree-proximity terms
+    and a phase 1 of 20 M steps; v2 stays reachable by name, as it was trained."""
+    v2, v3 = config.make_config("teacher-v2"), config.make_config("teacher")
+    assert v3.preset == "teacher" and v2.preset == "teacher-v2"
+    assert v3.env == {**v2.env, "approach_scale": 0.5, "tree_proximity_scale": 1.0}
+    assert (v2.train.phase1_steps, v2.train.penalty_ramp_steps) == (60_000_000, 40_000_000)
+    assert (v3.train.phase1_steps, v3.train.penalty_ramp_steps) == (20_000_000, 20_000_000)
+    assert (
+        dataclasses.replace(v3.train, phase1_steps=60_000_000, penalty_ramp_steps=40_000_000)
+        == v2.train
+    )
+    assert (v3.network, v3.ppo, v3.roa) == (v2.network, v2.ppo, v2.roa)
+
+
+def test_teacher_v2_preset_holds_its_whole_recipe():
+    """The teacher-v2 preset holds the whole v2 recipe: no override is needed to reproduce it."""
     from pentapede.config import PENALTY_SCALES, make_config
     from teacher.trainer import phase_env_overrides
 
-    cfg = config.make_config("teacher")
+    cfg = config.make_config("teacher-v2")
     env = make_config(**cfg.env)  # every env entry is an EnvConfig field with a valid value
     assert env.action_mode == "offset" and cfg.network.init_log_std == -1.5
     assert env.tree_contact_ends_episode and env.arm_hit_ends_episode
-    assert all(getattr(env, name) > 0 for name in PENALTY_SCALES)
+    assert all(getattr(env, name) > 0 for name in PENALTY_SCALES if name != "tree_proximity_scale")
     assert env.reward == "eq2" and env.obstacles and env.moving_ball
     # fast's PPO settings with a floor on the action std (issue 19)
     assert cfg.ppo == dataclasses.replace(config.fast_config().ppo, min_log_std=-2.5)

@@ -17,6 +17,8 @@ def signals(**changes):
         "c_d": jnp.array([1.0, 0.0, 0.0]),
         "ball_xy": jnp.array([0.5, 0.0]),
         "base_xy": jnp.array([0.0, 0.0]),
+        "last_xy": jnp.float32(0.5),  # the ball as far a step before: no closing in
+        "tree_clearance": jnp.float32(10.0),
         "tree_touch": jnp.float32(0.0),
         "arm_hit": jnp.float32(0.0),
         "action": jnp.zeros(18),
@@ -63,6 +65,8 @@ def test_report_rewards_have_no_penalty_terms():
 CASES = {
     # term: (scale field, scale, the signals that trigger it, its hand-computed magnitude)
     "tree_contact": ("tree_contact_scale", 2.0, {"tree_touch": jnp.float32(1.0)}, 1.0),
+    # 0.1 m from a trunk with a 0.3 m margin: 1 - 0.1 / 0.3
+    "tree_proximity": ("tree_proximity_scale", 2.0, {"tree_clearance": jnp.float32(0.1)}, 2 / 3),
     "arm_hit": ("arm_hit_scale", 2.0, {"arm_hit": jnp.float32(1.0)}, 1.0),
     "action_rate": (
         "action_rate_scale",
@@ -160,3 +164,45 @@ def test_penalty_weight_scales_every_penalty_and_nothing_else():
         ratio = 0.5 if name in rewards.PENALTIES else 1.0
         assert float(half[name]) == pytest.approx(ratio * float(full[name]))
     assert float(full["power"]) == pytest.approx(-0.05)
+
+
+def test_tree_proximity_grows_over_the_margin_and_stays_within_one():
+    cfg = make_config(tree_proximity_scale=1.0, tree_margin=0.4, only_positive_rewards=False)
+    for clearance, want in ((1.0, 0.0), (0.4, 0.0), (0.3, 0.25), (0.0, 1.0), (-0.05, 1.0)):
+        terms = rewards.reward_terms(cfg, signals(tree_clearance=jnp.float32(clearance)))
+        assert float(terms["tree_proximity"]) == pytest.approx(-want, abs=1e-6), clearance
+
+
+def test_approach_pays_the_closing_speed_and_telescopes():
+    """0.02 m closed in a 0.02 s step is 1 m/s; walking away charges the same; the steps of
+    a path sum to the net distance closed over ctrl_dt, whatever the path (no cycle pays)."""
+    cfg = make_config(approach_scale=0.5, only_positive_rewards=False)
+    assert rewards.term_names(cfg)[:3] == ["direction", "position", "approach"]
+    assert rewards.STREAMS["approach"] == "leg"
+    closer = rewards.reward_terms(cfg, signals(last_xy=jnp.float32(0.52)))
+    assert float(closer["approach"]) == pytest.approx(0.5 * 1.0, rel=1e-4)
+    away = rewards.reward_terms(cfg, signals(last_xy=jnp.float32(0.48)))
+    assert float(away["approach"]) == pytest.approx(-0.5, rel=1e-4)
+    # out of view it still pays (no gate that a walk back out of view could farm)
+    hidden = rewards.reward_terms(cfg, signals(alpha=jnp.float32(0.0), last_xy=jnp.float32(0.52)))
+    assert float(hidden["approach"]) == pytest.approx(0.5, rel=1e-4)
+    path = [2.0, 1.7, 1.9, 1.2, 1.5, 0.5]  # XY distances of a wandering approach
+    total = 0.0
+    for before, now in zip(path, path[1:], strict=False):
+        step = signals(last_xy=jnp.float32(before), ball_xy=jnp.array([now, 0.0]))
+        total += float(rewards.reward_terms(cfg, step)["approach"])
+    assert total == pytest.approx(0.5 * (path[0] - path[-1]) / cfg.ctrl_dt, rel=1e-4)
+
+
+def test_scales_are_the_terms_and_their_config_values():
+    cfg = make_config(approach_scale=0.25, alive_scale=0.5, power_scale=1e-4, s_pos=3.0)
+    assert rewards.scales(cfg) == {
+        "direction": 0.005, "position": 3.0, "approach": 0.25, "alive": 0.5, "power": 1e-4,
+    }  # fmt: skip
+    assert rewards.term_names(cfg) == list(rewards.scales(cfg))
+    # a scale held as the env state holds it gives the same terms as the config's
+    held = {k: jnp.float32(v) for k, v in rewards.scales(cfg).items()}
+    step = signals(last_xy=jnp.float32(0.6), leg_power=jnp.float32(300.0))
+    a = rewards.reward_terms(cfg, step)
+    b = rewards.reward_terms(cfg, step, 1.0, held)
+    assert {k: float(v) for k, v in a.items()} == {k: float(v) for k, v in b.items()}

@@ -145,7 +145,7 @@ def test_roa_needs_its_observations_and_history():
         roa_config("roa.adaptation_kernel=6")
 
 
-def test_teacher_roa_is_teacher_v2_plus_randomization_and_roa():
+def test_teacher_roa_is_the_teacher_plus_randomization_and_roa():
     v2, roa_cfg = config.make_config("teacher"), config.make_config("teacher-roa")
     assert roa_cfg.roa.enabled and not v2.roa.enabled
     assert {k: v for k, v in roa_cfg.env.items() if k in v2.env} == v2.env  # v2's recipe

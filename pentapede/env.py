@@ -40,9 +40,12 @@ BALL_SIZE = 7  # alpha + the two ball displacements: what the student must see f
 # Proprioception: the last 63 privileged values (prev action, base velocities, gravity,
 # joints), what obs["proprio_history"] stacks.
 PROPRIO = slice(BALL_SIZE + 3 * model.NUM_TREES, PRIVILEGED_SIZE)
-# Salts of the sim-to-real keys, folded into keys the env already draws (so the other
-# draws stay as they were).
-DYNAMICS_SALT, NOISE_SALT, PUSH_SALT = 1, 2, 3
+# Every key of a reset, and of a step, is one index of one split of its parent. JAX's
+# threefry gives split(k, n)[i] == fold_in(k, i) for every n, so a longer split keeps the
+# first keys as they were (the default env's draws did not move when the sim-to-real keys
+# came) and no key can meet another, as a fold_in "salt" would meet a split index.
+RESET_KEYS = ("rng", "ball", "target", "trees", "dynamics", "noise")
+STEP_KEYS = ("rng", "target", "noise", "push")
 
 # What PentapedeEnv.simulate reports of a control period's substeps.
 SIMULATION_SIGNALS = (
@@ -194,8 +197,9 @@ class PentapedeEnv:
     def reset(self, key: jax.Array) -> State:
         """A fresh episode: the robot at ``home``, a new ball, target and forest."""
         cfg = self.config
-        key_episode = key
-        key, key_ball, key_target, key_trees = jax.random.split(key, 4)
+        key, key_ball, key_target, key_trees, key_dynamics, key_noise = jax.random.split(
+            key, len(RESET_KEYS)
+        )
         ball = geometry.sample_ball_position(key_ball, cfg.arena_half, cfg.ball_z_range)
         target = self._draw_target(key_target, ball)
         mocap = self._parked_mocap.at[self._ball_mocap].set(ball)
@@ -210,8 +214,8 @@ class PentapedeEnv:
         obs, aux = self._observe(data, prev_action)
         dynamics = None
         if self.randomization is not None:
-            dynamics = self.randomization.draw(jax.random.fold_in(key_episode, DYNAMICS_SALT))
-        obs = self._sim_to_real_obs(obs, jax.random.fold_in(key_episode, NOISE_SALT), dynamics)
+            dynamics = self.randomization.draw(key_dynamics)
+        obs = self._sim_to_real_obs(obs, key_noise, dynamics)
         info = {
             "rng": key,
             "step": jnp.zeros((), jnp.int32),
@@ -259,12 +263,11 @@ class PentapedeEnv:
         """Apply ``action`` [18] for ``ctrl_dt``, move the ball, observe and score."""
         cfg = self.config
         action = jnp.clip(action, -1.0, 1.0) * self.action_mask
-        key, key_target = jax.random.split(state.info["rng"])
+        key, key_target, key_noise, key_push = jax.random.split(state.info["rng"], len(STEP_KEYS))
         dynamics = state.info.get("dynamics")
         prev_targets = self.joint_targets(state.info["prev_action"])
         data, sim = self.simulate(state.data, self.joint_targets(action), dynamics, prev_targets)
         if dynamics is not None and self.randomization.pushes:
-            key_push = jax.random.fold_in(key_target, PUSH_SALT)
             data = self.randomization.push(data, dynamics, state.info["step"] + 1, key_push)
 
         # Exploded physics: restart this env's robot from `home`; the episode ends.
@@ -277,7 +280,6 @@ class PentapedeEnv:
         data, target = self._move_ball(data, state.info["ball_target"], key_target)
 
         obs, aux = self._observe(data, action)
-        key_noise = jax.random.fold_in(key_target, NOISE_SALT)
         obs = self._sim_to_real_obs(obs, key_noise, dynamics, state.obs)
         ground_hit = jnp.any(self.ground_clearance(data) < 0)
         tipped = aux["up_z"] < self._cos_max_tilt

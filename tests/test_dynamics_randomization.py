@@ -125,6 +125,42 @@ def test_draws_lie_in_their_ranges_and_differ_per_env_and_reset(envs):
     assert np.abs(extrinsics).max() <= 1.0 + 1e-6  # the issue's ranges sit within the spreads
 
 
+def _max_abs_corr(a: np.ndarray, b: np.ndarray) -> float:
+    """The largest |correlation| between a column of a [N, p] and one of b [N, q] (columns
+    that do not vary left out)."""
+    a, b = a[:, a.std(0) > 0], b[:, b.std(0) > 0]
+    za, zb = (a - a.mean(0)) / a.std(0), (b - b.mean(0)) / b.std(0)
+    return float(np.abs(za.T @ zb / a.shape[0]).max())
+
+
+def test_no_dynamics_or_noise_draw_follows_the_ball_target_or_trees():
+    """Each reset's keys are one split (RESET_KEYS): over 512 resets no drawn dynamics value
+    and no observation-noise value correlates with the ball's start, its target or a tree.
+    (Drawn from fold_in salts, friction was an affine function of the ball's start x: the
+    correlation was 0.99999999.) With 512 resets an independent pair's correlation has a
+    standard error of 0.044: the bound 0.2 is 4.5 of them."""
+    env = pentapede.make_env(**RANGES, randomize_dynamics=True, observation_noise=1.0)
+    clean = pentapede.make_env()
+    keys = jax.random.split(jax.random.PRNGKey(3), 512)
+    first = jax.jit(jax.vmap(env.reset))(keys)
+    plain = jax.jit(jax.vmap(clean.reset))(keys)
+    where = jax.vmap(env.layout)(first.data)
+    scene = np.concatenate(
+        [
+            np.asarray(where["ball"]),
+            np.asarray(first.info["ball_target"]),
+            np.asarray(where["trees"][:, :, :2]).reshape(512, -1),
+        ],
+        axis=1,
+    )
+    assert np.array_equal(scene[:, :3], np.asarray(jax.vmap(clean.layout)(plain.data)["ball"]))
+    extrinsics = np.asarray(first.obs["extrinsics"])
+    noise = np.asarray(first.obs["privileged"] - plain.obs["privileged"])
+    assert _max_abs_corr(extrinsics, scene) < 0.2
+    assert _max_abs_corr(noise, scene) < 0.2
+    assert _max_abs_corr(noise, extrinsics) < 0.2
+
+
 def test_dynamics_hold_for_the_episode(rollouts, envs):
     _, (first, states) = rollouts
     for name, value in first.info["dynamics"].items():
@@ -248,17 +284,24 @@ def test_a_push_changes_the_base_velocity_by_its_draw(rollouts):
 
 def test_payload_and_friction_reach_the_physics(rollouts, envs):
     """A 10 kg payload sinks the stand; on friction 0.3 the same shove slides the feet
-    further than on 1.25."""
+    further than on 1.25: the path the four feet travel while on the floor, summed over the
+    whole second (0.82 m against 0.30 here). Not one moment's displacement: the feet slides
+    at 0.5 s measured 0.086 against 0.049 on one build and 0.136 against 0.049 on another
+    (and 0.78x at 0.04 s), since the shoved stand is chaotic; the summed path keeps its
+    ratio near 2.7 and the bound is 1.5."""
     _, env = envs
     _, (_, states) = rollouts
     z = np.asarray(states.data.qpos[:, :, 2])
     settled = slice(STEPS - 10, STEPS)  # 0.8-1 s: C MuJoCo sinks 5 mm by then
     sink = z[settled, 0].mean() - z[settled, 5].mean()
     assert sink > 0.002, sink
-    feet = [mujoco.mj_name2id(env.mj_model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in FOOT_GEOMS]
-    xy = np.asarray(states.data.geom_xpos[:, :, feet, :2])  # [T, B, 4, 2]
-    slide = np.linalg.norm(xy[PUSH_STEP] - xy[0], axis=-1).mean(-1)  # mean over feet, m
-    assert slide[6] > 2 * slide[7], slide
+    m = env.mj_model
+    feet = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, g) for g in FOOT_GEOMS]
+    pos = np.asarray(states.data.geom_xpos[:, :, feet])  # [T, B, 4, 3]
+    on_floor = pos[1:, ..., 2] < m.geom_size[feet[0], 0] + 0.01  # the sphere's radius + 1 cm
+    moved = np.linalg.norm(np.diff(pos[..., :2], axis=0), axis=-1)  # [T - 1, B, 4], m
+    path = (moved * on_floor).sum((0, 2))
+    assert path[6] > 1.5 * path[7], path
 
 
 def test_proprio_history_stacks_the_noisy_proprioception_newest_first(rollouts):

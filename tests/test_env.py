@@ -10,7 +10,7 @@ import pytest
 
 import pentapede
 from pentapede import geometry, model
-from pentapede.env import BALL_SIZE, LEG_SCALE, PRIVILEGED_SIZE, privileged_slices
+from pentapede.env import BALL_SIZE, FAR, LEG_SCALE, PRIVILEGED_SIZE, privileged_slices
 
 # Shared envs and their jitted functions (one compile per variant for the whole suite).
 
@@ -528,3 +528,7 @@ def test_a_brush_at_the_final_pose_alone_is_counted(env):
     out, sim = simulate(placed, env.home_targets)
     np.testing.assert_allclose(np.asarray(out.qpos), final_qpos, atol=1e-6)  # untouched swing
     assert float(sim["tree_touch"]) == 1.0 and float(sim["tree_contacts"]) >= 1.0
+    # the tree clearance (tree_proximity's signal): the least pair distance of the poses,
+    # here the final one's, as C MuJoCo's mj_geomDistance gives it; FAR with the trees away
+    assert float(sim["tree_clearance"]) == pytest.approx(gap(final_qpos, tree_xy), abs=2e-5)
+    assert float(simulate(data, env.home_targets)[1]["tree_clearance"]) == FAR

@@ -30,17 +30,21 @@ provenance block: commit, model hash, renderer, checkpoint sha256, label definit
 
 Reference figures of a shipped policy (what CI checks it against, tests/test_shipped.py):
 
-  python scripts/evaluate.py data/teacher --episodes 4 --seed 7 --env episode_seconds=10 \\
-      --reference          # writes data/teacher/reference.json
+  python scripts/evaluate.py data/teacher --episodes 32 --seed 7 --env episode_seconds=10 \\
+      --reference --force  # writes data/teacher/reference.json
   python scripts/evaluate.py data/teacher --check-reference   # exit 1 if it fell below
 
 A reference records the model hash of the robot it was measured on; --check-reference
 refuses one recorded on another model before it runs anything.
 
---reference also runs --spread-episodes more episodes (other seeds) and sets each
-tolerance to 3 standard deviations of an N-episode mean (the per-episode spread over
-sqrt(N)): a re-evaluation more than that below the reference is not a fresh draw of
-episodes but a policy that got worse.
+A reference is the mean over at least 32 episodes of at least 5 s, and each tolerance is 3
+standard errors of the difference of two such means (per-episode std x sqrt(2 / N)): on
+another machine the same seeds play out as fresh episodes (the float rounding of another
+CPU's code moves a chaotic rollout), so a re-evaluation more than that worse than the
+reference is not a fresh draw but a policy that got worse. It holds the return and in view
+(at most that much lower) and the falls, tree contacts and arm hits (share of episodes: at
+most that much higher, a binomial error, at least 2 episodes of the N). It is written
+atomically, and an existing one is replaced only with --force.
 """
 
 from __future__ import annotations
@@ -56,9 +60,13 @@ from pentapede import cli
 
 PROG = "evaluate.py"
 REFERENCE = "reference.json"
-CHECKED = ("return", "in_view")  # the figures a reference holds a policy to
-SIGMAS = 3.0  # tolerance: this many standard deviations of the reference's episode mean
+CHECKED = ("return", "in_view")  # the figures a reference holds a policy to: not lower
+CHECKED_RATES = ("fall_rate", "tree_collision_rate", "arm_hit_rate")  # not higher
+SIGMAS = 3.0  # tolerance: this many standard errors of the difference of two N-episode means
 FLOORS = {"return": 0.01, "in_view": 0.01}  # least tolerance: 1% of the return, 0.01 in view
+RATE_FLOOR_EPISODES = 2  # least tolerance of a rate: this many episodes of the N
+MIN_REFERENCE_EPISODES = 32
+MIN_REFERENCE_SECONDS = 5.0  # pentapede.evaluation.SETTLE_SECONDS: xy_distance needs them
 
 TASK_KEYS = ("return", "in_view", "xy_distance", "direction_error")
 SAFETY_KEYS = ("fall_rate", "tree_collision_rate", "arm_hit_rate", "arm_hits_per_episode")
@@ -111,12 +119,7 @@ def parse_args(argv=None):
     p.add_argument(
         "--reference", action="store_true", help=f"write POLICY_DIR/{REFERENCE} (see above)"
     )
-    p.add_argument(
-        "--spread-episodes",
-        type=int,
-        default=32,
-        help="--reference: episodes (other seeds) that measure the spread",
-    )
+    p.add_argument("--force", action="store_true", help=f"--reference: replace a {REFERENCE}")
     p.add_argument(
         "--check-reference",
         action="store_true",
@@ -126,11 +129,20 @@ def parse_args(argv=None):
     p.need(args.episodes >= 1, f"--episodes must be >= 1, got {args.episodes}")
     p.need(args.seed >= 0, f"--seed must be >= 0, got {args.seed}")
     p.need(args.workers >= 0, f"--workers must be >= 0, got {args.workers}")
-    p.need(args.spread_episodes >= 2, f"--spread-episodes must be >= 2, got {args.spread_episodes}")
     p.need(not (args.reference and args.check_reference), "--reference or --check-reference")
     p.need_output(args.json, "--json")
     if args.reference:
-        p.need_output(Path(args.policy_dir) / REFERENCE, "--reference")
+        target = Path(args.policy_dir) / REFERENCE
+        p.need_output(target, "--reference")
+        p.need(
+            args.episodes >= MIN_REFERENCE_EPISODES,
+            f"--reference needs --episodes >= {MIN_REFERENCE_EPISODES} (a mean that another "
+            f"machine's fresh episodes can be held to), got {args.episodes}",
+        )
+        p.need(
+            args.force or not target.exists(),
+            f"{target} exists (CI holds the policy to it): pass --force to record it again",
+        )
     return args
 
 
@@ -152,16 +164,20 @@ def main(argv=None) -> int:
         return cli.refuse(PROG, "--renderer and --image-randomization are a student's options")
     if args.image_randomization != "none" and (args.renderer or loaded[2].renderer) != "raycam":
         return cli.refuse(PROG, "--image-randomization needs the ray camera: add --renderer raycam")
+    seconds = loaded[3].config.episode_seconds
+    if args.reference and seconds < MIN_REFERENCE_SECONDS:
+        return cli.refuse(
+            PROG,
+            f"--reference needs episodes of >= {MIN_REFERENCE_SECONDS:g} s (xy_distance counts "
+            f"after 5 s), got episode_seconds={seconds:g}",
+        )
     metrics = run(loaded, args.episodes, args.seed, overrides, args.workers, frames=frames)
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(metrics, indent=1))
         say(f"wrote {args.json}")
     if args.reference:
-        spread = run(
-            loaded, args.spread_episodes, args.seed + 1, overrides, args.workers, frames=frames
-        )
-        path = write_reference(args.policy_dir, metrics, spread, args.episodes, argv)
+        path = write_reference(args.policy_dir, metrics, args.episodes, argv)
         say(f"wrote {path}")
     return 0
 
@@ -277,20 +293,27 @@ def provenance_of(loaded: tuple, metrics: dict) -> dict:
     return provenance.describe(env.mj_model, checkpoint_sha256(policy_dir), renderer, labels)
 
 
-def tolerances(spread: dict, episodes: int) -> dict:
-    """Per checked figure: SIGMAS standard deviations of an ``episodes``-episode mean, from the
-    per-episode spread of the ``spread`` run, at least its floor."""
+def tolerances(metrics: dict, episodes: int) -> dict:
+    """Per checked figure: SIGMAS standard errors of the difference of two ``episodes``-
+    episode means, from the reference run's own per-episode spread, at least its floor."""
     out = {}
     for key in CHECKED:
-        sigma = spread[f"{key}_std"] / math.sqrt(episodes)
-        floor = FLOORS[key] * (abs(spread[key]) if key == "return" else 1.0)
+        sigma = metrics[f"{key}_std"] * math.sqrt(2.0 / episodes)
+        floor = FLOORS[key] * (abs(metrics[key]) if key == "return" else 1.0)
         out[key] = max(SIGMAS * sigma, floor)
+    for key in CHECKED_RATES:
+        rate = metrics[key]
+        sigma = math.sqrt(2.0 * rate * (1.0 - rate) / episodes)
+        out[key] = max(SIGMAS * sigma, RATE_FLOOR_EPISODES / episodes)
     return out
 
 
-def write_reference(policy_dir, metrics: dict, spread: dict, episodes: int, argv) -> Path:
-    """Write ``policy_dir``/reference.json: the figures, tolerances and how they were made."""
+def write_reference(policy_dir, metrics: dict, episodes: int, argv) -> Path:
+    """Write ``policy_dir``/reference.json atomically: the figures, tolerances and how they
+    were made."""
     import jax
+
+    from teacher.checkpoint import atomic_write
 
     argv = sys.argv[1:] if argv is None else list(argv)
     reference = {
@@ -303,22 +326,17 @@ def write_reference(policy_dir, metrics: dict, spread: dict, episodes: int, argv
         "workers": metrics.get("workers"),
         "env": dict(metrics["env"]),
         "env_overrides": _given_env(argv),
-        **{key: metrics[key] for key in CHECKED},
-        "tolerance": tolerances(spread, episodes),
+        **{key: metrics[key] for key in (*CHECKED, *CHECKED_RATES)},
+        "std": {f"{key}_std": metrics[f"{key}_std"] for key in CHECKED},
+        "tolerance": tolerances(metrics, episodes),
         "rule": (
-            f"a re-evaluation fails if a figure is more than its tolerance below; tolerance = "
-            f"{SIGMAS:g} x the per-episode std over {spread['episodes']} episodes of seed "
-            f"{spread['seed']} / sqrt({episodes}), at least 1% of the return and 0.01 in view"
+            f"a re-evaluation fails if the return or in view is more than its tolerance "
+            f"below, or a rate of falls, tree contacts or arm hits more than its tolerance "
+            f"above; tolerance = {SIGMAS:g} x the per-episode std x sqrt(2 / {episodes}) (a "
+            f"rate's: binomial), at least 1% of the return, 0.01 in view and "
+            f"{RATE_FLOOR_EPISODES} episodes of a rate"
         ),
-        "spread": {
-            "episodes": spread["episodes"],
-            "seed": spread["seed"],
-            **{f"{key}{part}": spread[f"{key}{part}"] for key in CHECKED for part in ("", "_std")},
-        },
-        "other_metrics": {
-            k: metrics[k]
-            for k in ("xy_distance", "fall_rate", "tree_collision_rate", "episode_length")
-        },
+        "other_metrics": {k: metrics[k] for k in ("xy_distance", "episode_length")},
         "command": "python scripts/evaluate.py " + " ".join(argv),
         "machine": f"{cli.cpu_name()} ({os.cpu_count()} cores), {jax.devices()[0].device_kind}, "
         f"jax {jax.__version__}",
@@ -327,7 +345,7 @@ def write_reference(policy_dir, metrics: dict, spread: dict, episodes: int, argv
         "wall_seconds": round(metrics["wall_seconds"], 1),
     }
     path = Path(policy_dir) / REFERENCE
-    path.write_text(json.dumps(reference, indent=1) + "\n")
+    atomic_write(path, (json.dumps(reference, indent=1) + "\n").encode())
     return path
 
 
@@ -352,6 +370,13 @@ def compare(reference: dict, metrics: dict) -> list[str]:
         if not metrics[key] >= floor:
             problems.append(
                 f"{key} {metrics[key]:.4f} < {floor:.4f} (reference {reference[key]:.4f} - "
+                f"tolerance {reference['tolerance'][key]:.4f})"
+            )
+    for key in CHECKED_RATES:
+        ceiling = reference[key] + reference["tolerance"][key]
+        if not metrics[key] <= ceiling:
+            problems.append(
+                f"{key} {metrics[key]:.4f} > {ceiling:.4f} (reference {reference[key]:.4f} + "
                 f"tolerance {reference['tolerance'][key]:.4f})"
             )
     return problems

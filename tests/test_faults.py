@@ -27,6 +27,7 @@ from teacher import checkpoint, config, trainer
 
 ROOT = Path(__file__).resolve().parents[1]
 TEACHER, STUDENT = ROOT / "data" / "teacher", ROOT / "data" / "student"
+SCREEN = ROOT / "experiments" / "teacher_v3_screen.toml"
 tiny_runs = test_train_teacher.tiny_runs  # the session fixture of the training tests
 
 
@@ -117,6 +118,12 @@ BAD_VALUES = [
     ("bench_env_costs", ["--repeats", "0", "--json", "{file}"], "--repeats must be >= 1"),
     ("reward_terms", ["stand", "--num-envs", "0", "--json", "{file}"], "--num-envs must be >= 1"),
     ("reward_terms", [str(TEACHER), "--env", "joint_speed_cap=0"], "joint_speed_cap must be > 0"),
+    ("episode_outcomes", [str(TEACHER), "--episodes", "0", "--json", "{file}"], "--episodes must"),
+    ("episode_outcomes", [str(TEACHER), "--env", "tree_margin=0"], "tree_margin must be > 0"),
+    ("screen_recipes", [str(SCREEN), "--out", "{out}", "--max-minutes", "0"], "--max-minutes must"),
+    ("screen_recipes", [str(ROOT / "x.toml"), "--out", "{out}"], "no such screen file"),
+    ("evaluate", [str(TEACHER), "--reference", "--episodes", "4"], "--episodes >= 32"),
+    ("evaluate", [str(TEACHER), "--reference", "--episodes", "32"], "pass --force"),
     ("bench_raycam", ["--variants", "fast", "--json", "{file}"], "--variants must be of"),
     ("check_raycam", ["--states", "0", "--json", "{file}"], "--states must be >= 1"),
     ("bench_xla_cpu", ["--num-envs", "0", "--json", "{file}"], "--num-envs must be >= 1"),

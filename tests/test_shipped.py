@@ -8,11 +8,13 @@ shipped teacher).
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import json
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -69,6 +71,38 @@ def test_shipped_policy_keeps_its_reference(kind, capsys):
     spec.loader.exec_module(evaluate)
     status = evaluate.check_reference(directory, log_fn=lambda line: None)
     assert status == 0, capsys.readouterr().err
+
+
+def _evaluate_script():
+    spec = importlib.util.spec_from_file_location("evaluate", ROOT / "scripts" / "evaluate.py")
+    evaluate = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(evaluate)
+    return evaluate
+
+
+def test_a_teacher_with_weaker_actions_fails_its_reference():
+    """The shipped teacher with its actions scaled by 0.7 (the clipped action the env
+    applies, so each joint's offset from the stand is cut by 30 %) plays its reference's
+    episodes and falls below it: the reference (256 episodes, 3 standard errors of a
+    difference of means: 11 % of the return) is tight enough to see a policy that got
+    worse. Measured on this CPU: 485 against the reference's 592 on 32 episodes (-18 %; the
+    0.7 before the clip, -3 %, since its actions are often beyond 1). The old 4-episode
+    reference let it pass (issue 32)."""
+    evaluate = _evaluate_script()
+    reference = evaluate.read_reference(DATA / "teacher")
+    directory, kind, policy, env = evaluate.load(DATA / "teacher", reference["env_overrides"])
+    weak = dataclasses.replace(
+        policy, policy_fn=jax.jit(lambda obs: 0.7 * jnp.clip(policy.policy_fn(obs), -1.0, 1.0))
+    )
+    metrics = evaluate.run(
+        (directory, kind, weak, env),
+        reference["episodes"],
+        reference["seed"],
+        reference["env_overrides"],
+        log_fn=lambda line: None,
+    )
+    problems = evaluate.compare(reference, metrics)
+    assert any(p.startswith("return") for p in problems), (metrics["return"], problems)
 
 
 def test_a_reference_of_another_robot_model_is_refused(tmp_path, capsys):

@@ -85,9 +85,10 @@ def test_a_teacher_with_weaker_actions_fails_its_reference():
     applies, so each joint's offset from the stand is cut by 30 %) plays its reference's
     episodes and falls below it: the reference (256 episodes, 3 standard errors of a
     difference of means: 11 % of the return) is tight enough to see a policy that got
-    worse. Measured on this CPU: 485 against the reference's 592 on 32 episodes (-18 %; the
-    0.7 before the clip, -3 %, since its actions are often beyond 1). The old 4-episode
-    reference let it pass (issue 32)."""
+    worse. Measured on this CPU: 510 against 627 (-19 %; the floor is 567), in view 0.853
+    against 0.916 (floor 0.888); the 0.7 before the clip moved the return by -3 % on 32
+    episodes, its actions being often beyond 1. The old 4-episode reference let it pass
+    (issue 32)."""
     evaluate = _evaluate_script()
     reference = evaluate.read_reference(DATA / "teacher")
     directory, kind, policy, env = evaluate.load(DATA / "teacher", reference["env_overrides"])

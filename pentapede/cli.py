@@ -112,6 +112,62 @@ def check_output_file(path: str | os.PathLike, flag: str = "--out") -> Path:
     return path
 
 
+# What the project's commands leave in a folder, by the file that marks it.
+MARKERS = {
+    "checkpoint.msgpack": "a teacher run",
+    "student.msgpack": "a student",
+    "manifest.json": "an image dataset",
+    "ranking.json": "a recipe screen",
+}
+
+
+def holds(path: str | os.PathLike) -> str | None:
+    """What a folder already holds, in words ("a teacher run", "3 files"), or None when it is
+    missing or empty."""
+    path = Path(path)
+    if not path.is_dir():
+        return None
+    for name, what in MARKERS.items():
+        if (path / name).exists():
+            return what
+    entries = list(path.iterdir())
+    return f"{len(entries)} files" if entries else None
+
+
+def _aside(path: Path) -> Path:
+    return path.with_name(path.name + ".old")
+
+
+def refuse_occupied(
+    path: str | os.PathLike, flag: str, instead: str, overwrite: bool = False
+) -> None:
+    """OutputError if the output folder ``path`` already holds something, whose files the
+    command would overwrite; ``instead`` says what to do (e.g. "go on with --resume X").
+    With ``overwrite`` (the user's explicit flag) it may, once `move_aside` has moved the old
+    folder to ``PATH.old``: refused if that is taken."""
+    path = Path(path)
+    what = holds(path)
+    if what is None:
+        return
+    if not overwrite:
+        raise OutputError(f"{flag} {path} already holds {what}; {instead}")
+    if _aside(path).exists():
+        raise OutputError(
+            f"{flag} {path}: its {what} would move to {_aside(path)}, which exists; remove or "
+            "move that first"
+        )
+
+
+def move_aside(path: str | os.PathLike) -> Path | None:
+    """Rename an output folder that `refuse_occupied` let a command replace to ``PATH.old``
+    (nothing of it is deleted) and return that; None if it held nothing."""
+    path = Path(path)
+    if holds(path) is None:
+        return None
+    path.rename(_aside(path))
+    return _aside(path)
+
+
 def _writable(folder: Path) -> bool:
     """Whether a file can be made in ``folder`` (a probe, so root, ACLs, read-only mounts and
     immutable folders all answer truly)."""

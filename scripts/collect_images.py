@@ -107,6 +107,9 @@ def main(argv=None) -> int:
         )
         overrides = check_env_overrides(args.policy_dir, parse_overrides(args.env))
         cli.check_output_dir(args.out)
+        held = cli.holds(args.out)  # an image dataset goes on; anything else stays as it is
+        if held in cli.MARKERS.values() and held != cli.MARKERS["manifest.json"]:
+            raise cli.OutputError(f"--out {args.out} holds {held}, not images; choose another")
         policy = teacher.load_policy(args.policy_dir)
         env = policy.make_env(**overrides)
         policy.check_env(env)

@@ -47,6 +47,11 @@ def parse_args(argv=None) -> argparse.Namespace:
     p = cli.Parser(__doc__, prog=PROG)
     p.add_argument("dataset", nargs="?", help="image dataset directory (manifest.json + shards)")
     p.add_argument("--out", help="student directory to write")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="--out may hold a student: it moves to OUT.old (nothing is deleted) first",
+    )
     p.add_argument("--resume", metavar="STUDENT_DIR", help="go on with the run saved in DIR")
     p.add_argument(
         "--preset", help="run a whole recipe from --teacher into --out: student-v2, student-v2-tiny"
@@ -185,6 +190,7 @@ def main(argv=None) -> int:
     try:
         network, train_cfg, dagger_cfg = build_configs(args)
         cli.check_output_dir(out, "--resume" if args.resume else "--out")
+        check_out(args)
     except (ValueError, TypeError) as err:
         return cli.refuse(PROG, err)
     try:  # the directories given are of the right kind (cheap: the long reads come later)
@@ -197,6 +203,8 @@ def main(argv=None) -> int:
         return cli.refuse(PROG, err, cli.FAILED)
     start = time.perf_counter()
     log_fn = lambda line: print(line, flush=True)
+    if args.overwrite and (old := cli.move_aside(args.out)) is not None:
+        log_fn(f"the student that was in {args.out} is now in {old}")
     try:
         if args.preset:
             from student import recipes
@@ -236,6 +244,26 @@ def main(argv=None) -> int:
         f"student in {out}" + ("" if result["finished"] else f"; go on with --resume {out}")
     )
     return 0
+
+
+def check_out(args) -> None:
+    """Refuse an --out whose files this command would overwrite (cli.OutputError): a plain
+    distillation's --out must be empty (or --overwrite); a --preset's holds its own images/
+    and student/ (the same command goes on there), never a teacher run, a student or a
+    dataset of its own."""
+    if args.resume:
+        return
+    if args.preset:
+        what = cli.holds(args.out)
+        if what in cli.MARKERS.values():
+            raise cli.OutputError(
+                f"--out {args.out} already holds {what}, not a --preset folder (its images/ and "
+                "student/); choose another --out"
+            )
+        return
+    cli.refuse_occupied(
+        args.out, "--out", f"go on with --resume {args.out}, or pass --overwrite", args.overwrite
+    )
 
 
 def _recipe_line(args, result: dict, seconds: float) -> int:

@@ -29,6 +29,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--max-minutes", type=float, help="stop with a checkpoint before M minutes")
     ap.add_argument("--max-iterations", type=int, help="stop with a checkpoint after N iterations")
     ap.add_argument("--print-config", action="store_true", help="print the resolved config, exit")
+    ap.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="--out may hold a run: it moves to OUT.old (nothing is deleted) and a new one starts",
+    )
     distributed.add_flags(ap)
     args = ap.parse_args(argv)
     ap.need(not (args.resume and args.init_from), "--resume and --init-from exclude each other")
@@ -63,6 +68,8 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:
         ap.error(str(e))
     main_process = distributed.is_main()  # the only one that prints progress
+    if main_process and args.overwrite and (old := cli.move_aside(out)) is not None:
+        print(f"the run that was in {out} is now in {old}")
     if main_process:
         print(f"run directory {out}; preset {cfg.preset}; {config.iterations(cfg)} iterations")
     try:
@@ -111,6 +118,10 @@ def resolve(args) -> tuple[config.Config, Path | None]:
         checkpoint.check_network(source, cfg, f"--init-from {args.init_from}")
     if out is not None and not args.print_config:
         cli.check_output_dir(out, "--resume" if args.resume else "--out")
+        if not args.resume:
+            cli.refuse_occupied(
+                out, "--out", f"go on with --resume {out}, or pass --overwrite", args.overwrite
+            )
     return cfg, out
 
 

@@ -115,9 +115,41 @@ def check_pack_parts(parts: Sequence[str | Path]) -> list[Path]:
     return paths
 
 
+def _aside(root: Path) -> Path:
+    return root.with_name(root.name + ".replaced")
+
+
+def _staging(root: Path) -> Path:
+    """An empty folder beside ``root`` that a new tree is unpacked into."""
+    new = root.with_name(root.name + ".unpacking")
+    if new.exists():
+        shutil.rmtree(new)  # a cut unpack's: the tree at root (or aside) is the whole one
+    new.mkdir(parents=True)
+    return new
+
+
+def _swap_in(new: Path, root: Path) -> None:
+    """The complete tree ``new`` takes ``root``'s place: the old tree moves aside first and is
+    removed only once the new one is in place."""
+    old = _aside(root)
+    if root.exists():
+        root.rename(old)
+    new.rename(root)
+    if old.exists():
+        shutil.rmtree(old)
+
+
+def _recover(root: Path) -> None:
+    """Put back the old tree of an unpack cut between its two renames."""
+    if not root.exists() and _aside(root).exists():
+        _aside(root).rename(root)
+
+
 def unpack(parts: Sequence[str | Path], layout: Layout, log_fn=print) -> None:
     """Replace the layout's runs, shipped runs and docs by those of a pack's parts. The
-    whole pack is read and checked (gzip's CRC, every member) before anything is replaced."""
+    whole pack is read and checked (gzip's CRC, every member, at least one run) before
+    anything is replaced; the new trees are written beside the old ones, which move aside
+    and go only once the new ones are whole (a kill leaves one or the other)."""
     parts = check_pack_parts(parts)
     try:
         raw = gzip.decompress(b"".join(p.read_bytes() for p in parts))
@@ -135,18 +167,24 @@ def unpack(parts: Sequence[str | Path], layout: Layout, log_fn=print) -> None:
                 raise ExperimentError(f"{parts[0]}: unexpected member {m.name!r}")
             if not (m.isfile() or m.isdir()):
                 raise ExperimentError(f"{parts[0]}: {m.name!r} is not a file or a folder")
+        if not any(m.isfile() and m.name.startswith("runs/") for m in members):
+            raise ExperimentError(
+                f"{parts[0]}: the pack holds no run; nothing was replaced (unpacking it would "
+                "empty the local runs)"
+            )
         roots = {"runs": layout.runs, "data": layout.data, "docs": layout.docs}
         for top in ("runs", "data"):
-            if roots[top].exists():
-                shutil.rmtree(roots[top])
-            roots[top].mkdir(parents=True)
+            _recover(roots[top])
+        staged = {top: _staging(roots[top]) for top in ("runs", "data")}
         layout.docs.mkdir(parents=True, exist_ok=True)
         for m in members:
             if not m.isfile():
                 continue
             top, rest = m.name.split("/", 1)
-            dest = roots[top] / rest
+            dest = staged.get(top, roots[top]) / rest
             dest.parent.mkdir(parents=True, exist_ok=True)
             checkpoint.atomic_write(dest, tar.extractfile(m).read())
+        for top in ("runs", "data"):  # every file is written: now the trees change places
+            _swap_in(staged[top], roots[top])
     if log_fn:
         log_fn(f"unpacked {len(parts)} part(s) into {layout.runs}, {layout.data}, {layout.docs}")

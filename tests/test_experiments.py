@@ -9,11 +9,14 @@ is shared with those tests; cell b differs from a only in its initial learning r
 runtime value), so it reuses a's compiled programs through the persistent cache.
 """
 
+import gzip
 import importlib.util
+import io
 import json
 import math
 import re
 import shutil
+import tarfile
 from pathlib import Path
 
 import flax.serialization
@@ -786,3 +789,54 @@ def test_a_diverged_member_leaves_the_others_call_records(tiny, tmp_path, monkey
     ]
     assert not (layout.run_dir("a", 1) / "calls.jsonl").exists()
     assert "a/1 diverged: seed 1: non-finite" in experiments.status_text(table, layout)
+
+
+def _pack_of(files: dict[str, bytes], folder: Path) -> list[Path]:
+    """One pack part (experiments.tgz.00) holding ``files`` (member name -> bytes)."""
+    raw = io.BytesIO()
+    with tarfile.open(fileobj=raw, mode="w:") as tar:
+        for name, data in files.items():
+            info = tarfile.TarInfo(name)
+            info.size = len(data)
+            tar.addfile(info, io.BytesIO(data))
+    folder.mkdir(parents=True, exist_ok=True)
+    part = folder / "experiments.tgz.00"
+    part.write_bytes(gzip.compress(raw.getvalue()))
+    return [part]
+
+
+def test_unpack_keeps_the_old_runs_until_the_new_ones_are_whole(tmp_path, monkeypatch):
+    """A pack with no run is refused and replaces nothing (it emptied every local and shipped
+    run, exit 0); a kill mid-unpack leaves the old trees whole; a kill between the two renames
+    is put back by the next unpack; a whole unpack leaves no staging or old tree behind."""
+    layout = experiments.Layout.under(tmp_path / "root")
+    old_run, old_ship = layout.run_dir("a", 0) / "x.txt", layout.ship_dir("a", 0) / "eval.json"
+    for f in (old_run, old_ship):
+        f.parent.mkdir(parents=True)
+        f.write_text("old")
+    with pytest.raises(experiment_table.ExperimentError, match="holds no run"):
+        experiment_pack.unpack(_pack_of({"docs/E.md": b"d"}, tmp_path / "p0"), layout, None)
+    assert old_run.read_text() == old_ship.read_text() == "old"
+    new = {"runs/b/0/y.txt": b"new", "data/b/0/eval.json": b"new", "docs/E.md": b"d"}
+    parts = _pack_of(new, tmp_path / "p1")
+    real = experiment_pack.checkpoint.atomic_write
+    written = []
+
+    def killed(path, data):
+        written.append(path)
+        if len(written) == 2:
+            raise KeyboardInterrupt  # a kill after the first file
+        real(path, data)
+
+    monkeypatch.setattr(experiment_pack.checkpoint, "atomic_write", killed)
+    with pytest.raises(KeyboardInterrupt):
+        experiment_pack.unpack(parts, layout, log_fn=None)
+    monkeypatch.undo()
+    assert old_run.read_text() == old_ship.read_text() == "old"
+    layout.runs.rename(layout.runs.with_name("experiments.replaced"))  # cut between renames
+    experiment_pack.unpack(parts, layout, log_fn=None)
+    assert (layout.run_dir("b", 0) / "y.txt").read_bytes() == b"new"
+    assert (layout.ship_dir("b", 0) / "eval.json").read_bytes() == b"new"
+    assert not old_run.exists() and not old_ship.exists()
+    left = sorted(p.name for p in layout.runs.parent.iterdir())
+    assert left == ["experiments"], left

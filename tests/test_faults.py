@@ -99,6 +99,11 @@ BAD_VALUES = [
     ("collect_images", [str(TEACHER), "--out", "{out}", "--render-every", "0"], "render_every"),
     ("collect_images", [str(TEACHER), "--out", "{out}", "--env", "ball_speed=-1"], "ball_speed"),
     ("collect_images", [str(TEACHER), "--out", "{out}", "--env", "speed=1"], "NAME one of"),
+    # an --out that holds work is never overwritten without being asked (issue 29)
+    ("train_teacher", ["--out", str(TEACHER)], "already holds a teacher run; go on with --resume"),
+    ("distill_student", ["{out}/d", "--out", str(STUDENT)], "already holds a student"),
+    ("distill_student", ["{out}/d", "--out", str(TEACHER)], "already holds a teacher run"),
+    ("collect_images", [str(TEACHER), "--out", str(TEACHER)], "holds a teacher run, not images"),
     ("evaluate", [str(TEACHER), "--json", "{file}", "--env", "fov_deg=0"], "fov_deg"),
     ("evaluate", [str(STUDENT), "--json", "{file}", "--env", "history_length=0"], "history_len"),
     ("evaluate", [str(TEACHER), "--json", "{file}", "--episodes", "0"], "--episodes must be"),
@@ -335,3 +340,24 @@ def test_kills_lose_no_checkpoint_and_no_shard(tiny_runs, tmp_path):
     resumed = trainer.train(cfg, run, resume=True, log_fn=lines.append)
     assert [r["iteration"] for r in resumed.history] == [iteration + 1]
     assert not any("not exact" in line for line in lines), lines
+
+
+def test_an_overwrite_moves_the_old_run_aside_and_deletes_nothing(tmp_path, capsys):
+    """--overwrite lets a command replace an --out that holds a run: the run moves to
+    OUT.old whole; a second overwrite is refused while OUT.old is there (issue 29)."""
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "checkpoint.msgpack").write_bytes(b"old")
+    (run / "metrics.jsonl").write_text("{}\n" * 1286)
+    assert cli.holds(run) == "a teacher run" and cli.holds(tmp_path / "none") is None
+    with pytest.raises(cli.OutputError, match="already holds a teacher run; go on"):
+        cli.refuse_occupied(run, "--out", "go on with --resume")
+    cli.refuse_occupied(run, "--out", "go on", overwrite=True)  # allowed
+    old = cli.move_aside(run)
+    assert old == tmp_path / "run.old" and not run.exists()
+    assert (old / "metrics.jsonl").read_text().count("\n") == 1286
+    run.mkdir()
+    (run / "checkpoint.msgpack").write_bytes(b"newer")
+    assert run_main("train_teacher", ["--out", str(run), "--overwrite"]) == cli.BAD_INPUT
+    assert "run.old, which exists" in one_line(capsys)
+    assert (run / "checkpoint.msgpack").read_bytes() == b"newer"

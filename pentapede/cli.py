@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import errno
+import json
 import os
 import platform
 import shutil
@@ -166,6 +167,21 @@ def move_aside(path: str | os.PathLike) -> Path | None:
         return None
     path.rename(_aside(path))
     return _aside(path)
+
+
+def write_json(path: str | os.PathLike, data) -> None:
+    """``data`` as indented JSON at ``path``, atomically (a temporary file in the same folder,
+    then ``os.replace``): a full disk leaves the old file or none, never half of one."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(data, f, indent=1)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
 
 
 def _writable(folder: Path) -> bool:

@@ -7,6 +7,7 @@ report compares or one of its future-work items.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 from collections.abc import Callable
 
@@ -174,6 +175,13 @@ class EnvConfig:
 
     def __post_init__(self):
         need = requirement("EnvConfig")
+        for f in dataclasses.fields(self):  # inf or nan would overflow or poison the steps
+            value = getattr(self, f.name)
+            values = value if isinstance(value, tuple) else (value,)
+            finite = all(
+                math.isfinite(v) for v in values if isinstance(v, float | int) and v is not None
+            )
+            need(finite, f"{f.name} must be finite, got {value}")
         need(self.reward in REWARDS, f"reward must be one of {REWARDS}, got {self.reward!r}")
         need(
             self.action_mode in ACTION_MODES,
@@ -301,10 +309,12 @@ def parse_overrides(items: list[str]) -> dict:
     out = {}
     for item in items:
         name, sep, text = item.partition("=")
-        if not sep or name not in types:
-            raise ValueError(
-                f"env override must be NAME=VALUE with NAME one of {sorted(types)}, got {item!r}"
-            )
+        if not sep:
+            raise ValueError(f"env override {item!r} must be NAME=VALUE")
+        if name not in types:
+            close = difflib.get_close_matches(name, list(types), n=3)
+            hint = f"did you mean {', '.join(close)}?" if close else "see pentapede/config.py"
+            raise ValueError(f"env override {item!r}: no EnvConfig field {name!r}; {hint}")
         kind, low = types[name], text.strip().lower()
         try:
             if kind == "bool":
@@ -312,7 +322,10 @@ def parse_overrides(items: list[str]) -> dict:
                     raise ValueError("not a bool")
                 out[name] = low in ("true", "1")
             elif kind == "int":
-                out[name] = int(float(text))
+                number = float(text)
+                if not number.is_integer():
+                    raise ValueError("not a whole number")
+                out[name] = int(number)
             elif kind in ("float", "float | None"):
                 out[name] = None if low == "none" else float(text)
             elif kind.startswith("tuple"):

@@ -15,7 +15,6 @@ checkpoint), plus --env overrides. Seed 2000 by default: not a reporting seed.
 
 from __future__ import annotations
 
-import json
 import sys
 
 from pentapede import cli
@@ -60,10 +59,10 @@ def main(argv=None) -> int:
     print(episode_outcomes.format_tables(table))
     if args.json:
         try:
-            with open(args.json, "w") as f:
-                json.dump(table, f, indent=2)
+            cli.write_json(args.json, table)
         except OSError as e:
-            return cli.refuse(PROG, f"cannot write {args.json}: {e.strerror or e}", cli.FAILED)
+            return cli.refuse(PROG, f"cannot write {args.json}: {e.strerror or e}; the tables "
+                              "are printed above", cli.FAILED)  # fmt: skip
     return 0
 
 

@@ -88,8 +88,8 @@ def parse_args(argv=None):
         help="a teacher run directory (checkpoint.msgpack + config.json) or a student's "
         "(student.msgpack + config.json)",
     )
-    p.add_argument("--episodes", type=int, default=256)
-    p.add_argument("--seed", type=int, default=1000)
+    p.add_argument("--episodes", type=int, help="default 256")
+    p.add_argument("--seed", type=int, help="default 1000")
     p.add_argument("--json", help="write the metrics here")
     p.add_argument(
         "--latent",
@@ -126,6 +126,23 @@ def parse_args(argv=None):
         help=f"re-evaluate as POLICY_DIR/{REFERENCE} says; exit 1 if below its tolerance",
     )
     args = p.parse_args(argv)
+    if args.check_reference:  # the reference says how to evaluate: nothing else may
+        given = [
+            flag
+            for flag, value in (
+                ("--episodes", args.episodes),
+                ("--seed", args.seed),
+                ("--json", args.json),
+                ("--env", args.env or None),
+                ("--latent", None if args.latent == "oracle" else args.latent),
+                ("--renderer", args.renderer),
+                ("--image-randomization", None if args.image_randomization == "none" else 1),
+            )
+            if value is not None
+        ]
+        p.need(not given, f"--check-reference evaluates as the reference says; leave out {given}")
+    args.episodes = 256 if args.episodes is None else args.episodes
+    args.seed = 1000 if args.seed is None else args.seed
     p.need(args.episodes >= 1, f"--episodes must be >= 1, got {args.episodes}")
     p.need(args.seed >= 0, f"--seed must be >= 0, got {args.seed}")
     p.need(args.workers >= 0, f"--workers must be >= 0, got {args.workers}")
@@ -173,8 +190,11 @@ def main(argv=None) -> int:
         )
     metrics = run(loaded, args.episodes, args.seed, overrides, args.workers, frames=frames)
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(metrics, indent=1))
+        try:
+            cli.write_json(args.json, metrics)
+        except OSError as e:
+            return cli.refuse(PROG, f"cannot write {args.json}: {e.strerror or e}; the figures "
+                              "are printed above", cli.FAILED)  # fmt: skip
         say(f"wrote {args.json}")
     if args.reference:
         path = write_reference(args.policy_dir, metrics, args.episodes, argv)
@@ -386,9 +406,16 @@ def read_reference(policy_dir) -> dict:
     """``policy_dir``/reference.json, refused (ValueError, saying what to do) when it is missing
     or was recorded for another checkpoint than the one now in ``policy_dir``."""
     path = Path(policy_dir) / REFERENCE
+    if not Path(policy_dir).is_dir():
+        raise ValueError(f"{policy_dir}: no such folder")
     if not path.is_file():
         raise ValueError(f"no {path}; record it with --reference (see --help)")
-    reference = json.loads(path.read_text())
+    try:
+        reference = json.loads(path.read_text())
+    except (OSError, ValueError) as e:
+        raise ValueError(
+            f"{path} is unreadable ({cli.one_line(e)}); record it again with --reference --force"
+        ) from None
     if reference["checkpoint_sha256"] != checkpoint_sha256(policy_dir):
         raise ValueError(
             f"{path} was recorded for another checkpoint than the one in {policy_dir}; "
@@ -404,6 +431,8 @@ def check_reference(policy_dir, workers: int = 0, log_fn=say) -> int:
     from pentapede import provenance
 
     try:
+        if Path(policy_dir).is_dir():
+            load(policy_dir, {})  # a corrupt checkpoint is named as one, before the reference
         reference = read_reference(policy_dir)
         overrides = reference["env_overrides"]
         loaded = load(policy_dir, overrides)

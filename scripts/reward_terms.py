@@ -18,7 +18,6 @@ gradient there). Seed 2000 by default: not a reporting seed.
 
 from __future__ import annotations
 
-import json
 import sys
 
 from pentapede import cli
@@ -95,8 +94,11 @@ def main(argv=None) -> int:
     )
     print(reward_breakdown.format_table(result))
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(result, f, indent=2)
+        try:
+            cli.write_json(args.json, result)
+        except OSError as e:
+            return cli.refuse(PROG, f"cannot write {args.json}: {e.strerror or e}; the table is "
+                              "printed above", cli.FAILED)  # fmt: skip
     return 0
 
 

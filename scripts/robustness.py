@@ -74,6 +74,7 @@ def main(argv=None) -> int:
         overrides = parse_overrides(args.env)
         result = start(args, overrides, sys.argv[1:] if argv is None else argv)
         lines = [line for d in args.policy_dirs for line in policy_lines(d, args, overrides)]
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)  # not at the first save
     except (ValueError, FileNotFoundError) as e:
         return cli.refuse(PROG, e)
     except RuntimeError as e:  # a missing, corrupt or mismatched checkpoint
@@ -138,6 +139,11 @@ def policy_lines(policy_dir: str, args, overrides: dict) -> list[dict]:
         from teacher import checkpoint
 
         roa = checkpoint.read_config(policy_dir).roa.enabled
+        if not roa and "oracle" not in args.latent:
+            raise ValueError(
+                f"--latent {' '.join(args.latent)}: {policy_dir} was trained without ROA and "
+                "acts on its observation alone; add oracle to --latent for its line"
+            )
         latents = args.latent if roa else ["oracle"]
         policies = [("teacher", lat if roa else None, teacher.load_policy(policy_dir, latent=lat))
                     for lat in latents]  # fmt: skip

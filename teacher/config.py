@@ -510,6 +510,11 @@ def validate(cfg: Config, num_devices: int = 1) -> None:
             raise ConfigError(f"{name}={show(value)}: must {rule}")
 
     n, p, t = cfg.network, cfg.ppo, cfg.train
+    for section in ("network", "ppo", "train", "roa"):  # inf or nan: an overflow, or NaNs later
+        for f in dataclasses.fields(getattr(cfg, section)):
+            value = getattr(getattr(cfg, section), f.name)
+            if isinstance(value, float):
+                need(math.isfinite(value), f"{section}.{f.name}", "be finite")
     for name in ("actor_hidden", "critic_hidden"):
         widths = getattr(n, name)
         need(len(widths) > 0 and min(widths) > 0, f"network.{name}", "have widths >= 1, e.g. 64,64")

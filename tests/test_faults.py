@@ -98,7 +98,11 @@ BAD_VALUES = [
     ("distill_student", ["--resume", "{out}", "--lr", "1"], "--resume takes the saved run's"),
     ("collect_images", [str(TEACHER), "--out", "{out}", "--render-every", "0"], "render_every"),
     ("collect_images", [str(TEACHER), "--out", "{out}", "--env", "ball_speed=-1"], "ball_speed"),
-    ("collect_images", [str(TEACHER), "--out", "{out}", "--env", "speed=1"], "NAME one of"),
+    ("collect_images", [str(TEACHER), "--out", "{out}", "--env", "speed=1"], "mean push_speed,"),
+    ("evaluate", [str(TEACHER), "--env", "episode_seconds=inf"], "must be finite, got inf"),
+    ("evaluate", [str(TEACHER), "--check-reference", "--seed", "3"], "leave out ['--seed']"),
+    ("train_teacher", ["--out", "{out}", "env.episode_seconds=inf"], "must be finite, got inf"),
+    ("reward_terms", [str(TEACHER), "--env", "history_length=1.5"], "'1.5' is not a int"),
     # an --out that holds work is never overwritten without being asked (issue 29)
     ("train_teacher", ["--out", str(TEACHER)], "already holds a teacher run; go on with --resume"),
     ("distill_student", ["{out}/d", "--out", str(STUDENT)], "already holds a student"),
@@ -111,6 +115,7 @@ BAD_VALUES = [
     ("robustness", [str(TEACHER), "--out", "{file}", "--episodes", "0"], "--episodes must be"),
     ("robustness", [str(TEACHER), "--out", "{file}", "--factors", "mass"], "--factors must be"),
     ("robustness", [str(STUDENT) + "x", "--out", "{file}"], "neither a teacher"),
+    ("robustness", [str(TEACHER), "--out", "{file}", "--latent", "adapted"], "without ROA"),
     # eval_video refuses --out in a missing folder first: this row's video is beside {out}
     ("eval_video", [str(TEACHER), "--out", "{out}.mp4", "--env", "ctrl_dt=0"], "ctrl_dt must be"),
     ("eval_video", [str(TEACHER), "--out", "{file}", "--seconds", "0"], "--seconds must be"),
@@ -265,6 +270,23 @@ def test_a_disk_that_fills_mid_run_loses_no_checkpoint(tiny_runs, tmp_path):
     assert [r["iteration"] for r in resumed.history] == [5, 6]
 
 
+@pytest.mark.slow
+def test_a_full_disk_at_the_last_write_keeps_the_result_on_the_screen(tmp_path):
+    """reward_terms.py --json past a 1 kB file-size limit (as on a full disk): the table is on
+    stdout, one line says the file could not be written, exit 1, no half file (it was a
+    traceback after the whole rollout: issue 29)."""
+    out = tmp_path / "terms.json"
+    argv = ["stand", "--num-envs", "2", "--steps", "5", "--json", str(out)]
+    reward_terms = str(ROOT / "scripts" / "reward_terms.py")
+    proc = real_process(["-c", WITH_FILE_SIZE_LIMIT, str(1 << 10), reward_terms, *argv])
+    assert proc.returncode == cli.FAILED, proc.stderr[-2000:]
+    line = proc.stderr.strip().splitlines()[-1]
+    assert "Traceback" not in proc.stderr and line.startswith("reward_terms.py: cannot write")
+    assert "File too large; the table is printed above" in line, line
+    assert "| alive |" in proc.stdout or "| position |" in proc.stdout
+    assert not out.exists() and not list(tmp_path.glob(".terms.json.*"))
+
+
 # -------------------------------------------------------------------------- input faults
 def test_directories_of_the_wrong_kind_are_named(tmp_path, capsys):
     out = str(tmp_path / "out")
@@ -361,3 +383,23 @@ def test_an_overwrite_moves_the_old_run_aside_and_deletes_nothing(tmp_path, caps
     assert run_main("train_teacher", ["--out", str(run), "--overwrite"]) == cli.BAD_INPUT
     assert "run.old, which exists" in one_line(capsys)
     assert (run / "checkpoint.msgpack").read_bytes() == b"newer"
+
+
+def test_check_reference_names_what_is_wrong(tmp_path, capsys):
+    """--check-reference on a missing folder, a corrupt checkpoint and a corrupt reference:
+    each named for what it is (they read "record it with --reference", "recorded for another
+    checkpoint" and "Expecting value: line 1 column 1"), exit 1, nothing run (issue 29)."""
+    evaluate = script("evaluate")
+    assert evaluate.check_reference(tmp_path / "none", log_fn=None) == cli.FAILED
+    assert "none: no such folder" in one_line(capsys)
+    run = tmp_path / "teacher"
+    shutil.copytree(TEACHER, run)
+    good = (run / "checkpoint.msgpack").read_bytes()
+    (run / "checkpoint.msgpack").write_bytes(good[: len(good) // 2])
+    assert evaluate.check_reference(run, log_fn=None) == cli.FAILED
+    assert "corrupt checkpoint" in one_line(capsys)
+    (run / "checkpoint.msgpack").write_bytes(good)
+    (run / "reference.json").write_text("{")
+    assert evaluate.check_reference(run, log_fn=None) == cli.FAILED
+    line = one_line(capsys)
+    assert "reference.json is unreadable" in line and "--reference --force" in line, line

@@ -186,10 +186,13 @@ def save_checkpoint(
     meta: dict,
     env_state: Any | None = None,
 ) -> None:
-    """Write config.json, env_state.msgpack (if given) and checkpoint.msgpack atomically."""
+    """Write env_state.msgpack (if given), checkpoint.msgpack and config.json, each atomically.
+    The checkpoint holds its config too, and the loader reads that one: a kill between the
+    files can leave an older config.json (the readable copy), never a config beside params
+    it was not saved with."""
     directory = Path(directory)
     directory.mkdir(parents=True, exist_ok=True)
-    atomic_write(directory / CONFIG, config_lib.to_json(cfg).encode())
+    text = config_lib.to_json(cfg)
     if env_state is not None:
         leaves = jax.tree.leaves(_to_host(env_state))
         payload = {
@@ -214,9 +217,11 @@ def save_checkpoint(
             ),
         },
         "meta": meta,
+        "config": text,
     }
     atomic_write(directory / CHECKPOINT, flax.serialization.msgpack_serialize(payload))
     (directory / ENV_STATE_PREV).unlink(missing_ok=True)
+    atomic_write(directory / CONFIG, text.encode())
 
 
 def _set_aside_env_state(directory: Path) -> None:
@@ -248,8 +253,6 @@ def load_checkpoint(directory: str | os.PathLike) -> Checkpoint:
         raise CheckpointError(
             f"no checkpoint at {path}{kind}; give a teacher run directory (checkpoint.msgpack)"
         )
-    if not (directory / CONFIG).is_file():
-        raise CheckpointError(f"no {CONFIG} next to {path}")
     try:
         raw = flax.serialization.msgpack_restore(path.read_bytes())
         counters = raw["counters"]
@@ -260,10 +263,13 @@ def load_checkpoint(directory: str | os.PathLike) -> Checkpoint:
         raise CheckpointError(f"corrupt checkpoint {path}: {type(e).__name__}: {e}") from None
     if version != FORMAT_VERSION:
         raise CheckpointError(f"checkpoint {path} has format {version}, expected {FORMAT_VERSION}")
+    if "config" not in raw and not (directory / CONFIG).is_file():  # saved before it held one
+        raise CheckpointError(f"no {CONFIG} next to {path}")
+    source = path if "config" in raw else directory / CONFIG
     try:
-        cfg = config_lib.from_json((directory / CONFIG).read_text())
+        cfg = config_lib.from_json(raw["config"] if "config" in raw else source.read_text())
     except Exception as e:
-        raise CheckpointError(f"unreadable {directory / CONFIG}: {e}") from None
+        raise CheckpointError(f"unreadable config in {source}: {e}") from None
     counters = {
         "iteration": int(counters["iteration"]),
         "env_steps": int(counters["env_steps"]),

@@ -95,3 +95,39 @@ def test_atomic_write_leaves_no_temp_files(tmp_path):
         checkpoint.atomic_write(tmp_path / "x.bin", None)
     assert (tmp_path / "x.bin").read_bytes() == b"defg"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["x.bin"]
+
+
+def test_a_kill_between_the_files_never_pairs_a_config_with_other_params(tmp_path, monkeypatch):
+    """The checkpoint holds its config: a save killed after checkpoint.msgpack, before
+    config.json, loads the new params with the new config (config.json, the readable copy,
+    is the old one until the next save); one killed before the checkpoint loads the old pair
+    (issue 29: config.json was written first, so a kill between left a new config beside old
+    params)."""
+    from teacher import config as config_lib
+
+    old_cfg = config_lib.make_config("smoke")
+    new_cfg = config_lib.apply_overrides(old_cfg, ["train.total_steps=99999"])
+    meta = {"action_mask": [1.0]}
+    counters = {"iteration": 1, "env_steps": 8, "phase": 2}
+    checkpoint.save_checkpoint(tmp_path, old_cfg, {"w": np.zeros(2)}, counters, meta)
+    real = checkpoint.atomic_write
+
+    def killed_at(name):
+        def write(path, data):
+            if path.name == name:
+                raise KeyboardInterrupt
+            real(path, data)
+
+        return write
+
+    monkeypatch.setattr(checkpoint, "atomic_write", killed_at(checkpoint.CONFIG))
+    with pytest.raises(KeyboardInterrupt):
+        checkpoint.save_checkpoint(tmp_path, new_cfg, {"w": np.ones(2)}, counters, meta)
+    saved = checkpoint.load_checkpoint(tmp_path)
+    assert saved.config == new_cfg and np.array_equal(saved.training_state["w"], np.ones(2))
+    assert checkpoint.read_config(tmp_path) == old_cfg  # the readable copy, one save behind
+    monkeypatch.setattr(checkpoint, "atomic_write", killed_at(checkpoint.CHECKPOINT))
+    with pytest.raises(KeyboardInterrupt):
+        checkpoint.save_checkpoint(tmp_path, old_cfg, {"w": np.zeros(2)}, counters, meta)
+    saved = checkpoint.load_checkpoint(tmp_path)
+    assert saved.config == new_cfg and np.array_equal(saved.training_state["w"], np.ones(2))

@@ -189,6 +189,8 @@ class PentapedeEnv:
             self.randomization = dr.DynamicsRandomization.from_model(config, m, self.substeps)
             self.observation_sizes["extrinsics"] = self.randomization.extrinsics_size
         self._noise_scales = dr.noise_scales(PRIVILEGED_BLOCKS)
+        if config.observation_noise > 0:  # the critic's: noise is the actor's and phi's alone
+            self.observation_sizes["privileged_exact"] = PRIVILEGED_SIZE
         if config.proprio_history_length > 0:
             width = PROPRIO.stop - PROPRIO.start
             self.observation_sizes["proprio_history"] = width * config.proprio_history_length
@@ -265,7 +267,12 @@ class PentapedeEnv:
         action = jnp.clip(action, -1.0, 1.0) * self.action_mask
         key, key_target, key_noise, key_push = jax.random.split(state.info["rng"], len(STEP_KEYS))
         dynamics = state.info.get("dynamics")
-        prev_targets = self.joint_targets(state.info["prev_action"])
+        # what the motors were holding: at an episode's first step the stand (the reset's
+        # prev_action 0 is the stand only in offset mode; in absolute mode it is 0 rad)
+        first = state.info["step"] == 0
+        prev_targets = jnp.where(
+            first, self.home_targets, self.joint_targets(state.info["prev_action"])
+        )
         data, sim = self.simulate(state.data, self.joint_targets(action), dynamics, prev_targets)
         if dynamics is not None and self.randomization.pushes:
             data = self.randomization.push(data, dynamics, state.info["step"] + 1, key_push)
@@ -425,7 +432,8 @@ class PentapedeEnv:
     # ---------------------------------------------------------------- helpers
     def _sim_to_real_obs(self, obs: dict, key: jax.Array, dynamics, previous=None) -> dict:
         """``obs`` with what the sim-to-real fields add, each only where the config asks:
-        observation noise on the proprioceptive blocks, ``extrinsics`` (the normalised draws)
+        observation noise on the proprioceptive blocks (``privileged_exact`` keeps the
+        exact values, for the critic), ``extrinsics`` (the normalised draws)
         and ``proprio_history`` [L * 63] (the noisy proprioception, newest first;
         ``previous``: the last step's obs, None at a reset)."""
         cfg = self.config
@@ -434,7 +442,11 @@ class PentapedeEnv:
             privileged = dr.add_noise(
                 key, obs["privileged"], self._noise_scales, cfg.observation_noise
             )
-            obs.update(privileged=privileged, state=privileged[BALL_SIZE:])
+            obs.update(
+                privileged=privileged,
+                state=privileged[BALL_SIZE:],
+                privileged_exact=obs["privileged"],
+            )
         if dynamics is not None:
             obs["extrinsics"] = self.randomization.extrinsics(dynamics)
         if cfg.proprio_history_length > 0:

@@ -307,7 +307,9 @@ ROA_ENV = {
     "proprio_history_length": 32,
 }
 ROA_ACTOR_OBS = "privileged+extrinsics+proprio_history"  # what teacher/roa.py's actor splits
-ROA_CRITIC_OBS = "privileged+extrinsics"  # the critic sees everything
+# the critic sees everything, exactly: the observation noise is the actor's and phi's alone
+# (legged_gym's asymmetric critic), its bootstrap on final_obs included
+ROA_CRITIC_OBS = "privileged_exact+extrinsics"
 
 
 def with_roa(base: Config, preset: str) -> Config:

@@ -5,12 +5,13 @@ import dataclasses
 import os
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 import test_train_teacher
 
 import pentapede
-from teacher import checkpoint, load_policy, ppo, trainer
+from teacher import acting, checkpoint, load_policy, ppo, trainer
 from teacher.checkpoint import CheckpointError, CheckpointMismatchError
 
 tiny_runs = test_train_teacher.tiny_runs  # the session fixture of the training tests
@@ -39,11 +40,23 @@ def test_load_policy_from_directory(tiny_runs):
     assert policy.obs_key == "privileged"
     vec = pentapede.VecEnv(env, 3)
     state = jax.jit(vec.reset)(jax.random.PRNGKey(0))
-    a1 = policy.policy_fn(state.obs)
-    a2 = policy(state.obs)
-    assert a1.shape == (3, 18)
-    assert np.all(np.isfinite(a1)) and np.all(np.abs(a1) <= 1.0)
-    np.testing.assert_array_equal(a1, a2)
+    loaded = policy(state.obs)
+    assert loaded.shape == (3, 18) and np.all(np.isfinite(loaded)) and np.all(np.abs(loaded) <= 1)
+    # the trained actor itself (the run's final training state, never saved or loaded) on
+    # the same observations: the loaded policy acts as it does
+    cfg, trained = tiny_runs["cfg"], tiny_runs["whole"].training_state
+    actor, _ = ppo.make_networks(cfg, ppo.env_spec(env, cfg))
+    own = acting.deterministic_action(
+        actor.apply,
+        trained.params["actor"],
+        trained.obs_stats["actor"],
+        state.obs["privileged"],
+        jnp.asarray(ppo.env_spec(env, cfg).active_mask),
+        cfg.ppo.normalize_obs,
+        cfg.ppo.obs_clip,
+    )
+    np.testing.assert_allclose(loaded, own, rtol=1e-6, atol=1e-6)
+    assert np.abs(np.asarray(own)).max() > 1e-3  # not a policy that acts 0 everywhere
     assert dataclasses.asdict(env.config)["moving_ball"] is True
 
 

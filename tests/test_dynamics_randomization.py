@@ -267,6 +267,24 @@ def test_a_delay_of_k_substeps_delays_the_torque_by_k(rollouts, envs):
         assert errors[k] < 0.1 * np.delete(errors, k).min(), (k, errors)
 
 
+def test_an_absolute_action_env_delays_from_the_stand_at_an_episode_start():
+    """With absolute targets the reset's prev_action 0 is 0 rad, not the stand: the first
+    step's delayed substeps must still hold the stand the robot starts in (issue 27), as C
+    MuJoCo delayed by 4 substeps does (they aimed at 0 rad before, 0.1+ rad off)."""
+    env = pentapede.make_env(**{**BASE, "action_mode": "absolute"}, randomize_dynamics=True,
+                             action_delay=(0.0, 0.02))  # fmt: skip
+    one = env.randomization.nominal()
+    one["action_delay"] = jnp.asarray(env.substeps, jnp.int32)
+    dyn = jax.tree.map(lambda x: x[None], one)
+    first = dr.fix_dynamics(jax.vmap(env.reset)(jax.random.PRNGKey(0)[None]), env.randomization,
+                            dyn)  # fmt: skip
+    action = jnp.asarray(ACTION, jnp.float32)[None]
+    out = jax.jit(jax.vmap(env.step))(first, action)
+    mjx_state = np.concatenate([out.data.qpos[0], out.data.qvel[0]])
+    reference = _c_mujoco_step(env, env.substeps)
+    assert np.abs(reference - mjx_state).max() < 1e-3, np.abs(reference - mjx_state).max()
+
+
 def test_a_push_changes_the_base_velocity_by_its_draw(rollouts):
     """Env 8 is kicked by 0.7 m/s at step 25 (after its physics): until then it equals env 0,
     then its horizontal velocity differs by exactly a 0.7 m/s vector."""
@@ -332,6 +350,19 @@ def test_observation_noise_touches_the_proprioception_only():
     assert (diff[:, scales == 0] == 0).all()
     for name, scale in dr.NOISE_SCALES.items():
         assert diff[:, privileged_slices()[name]].max() > 0.5 * scale, name
+    # the critic's observation keeps the exact values, its bootstrap (final_obs) too
+    state = jax.jit(jax.vmap(noisy_env.reset))(keys)
+    assert np.array_equal(np.asarray(state.obs["privileged_exact"]), np.asarray(clean))
+    stepped = jax.jit(jax.vmap(noisy_env.step))(state, jnp.zeros((32, 18)))
+    final = stepped.info["final_obs"]
+    assert not np.array_equal(
+        np.asarray(final["privileged"]), np.asarray(final["privileged_exact"])
+    )
+    from teacher import config as config_lib
+
+    assert config_lib.make_config("teacher-roa").train.critic_obs_key.startswith(
+        "privileged_exact+"
+    )
 
 
 @pytest.mark.parametrize(

@@ -14,7 +14,6 @@ import json
 from pathlib import Path
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -81,20 +80,19 @@ def _evaluate_script():
 
 
 def test_a_teacher_with_weaker_actions_fails_its_reference():
-    """The shipped teacher with its actions scaled by 0.7 (the clipped action the env
-    applies, so each joint's offset from the stand is cut by 30 %) plays its reference's
+    """The shipped teacher with its actions scaled by 0.7 (its deterministic action is clipped
+    to [-1, 1]: each joint's offset from the stand cut by 30 %) plays its reference's
     episodes and falls below it: the reference (256 episodes, 3 standard errors of a
     difference of means: 11 % of the return) is tight enough to see a policy that got
-    worse. Measured on this CPU: 510 against 627 (-19 %; the floor is 567), in view 0.853
-    against 0.916 (floor 0.888); the 0.7 before the clip moved the return by -3 % on 32
-    episodes, its actions being often beyond 1. The old 4-episode reference let it pass
-    (issue 32)."""
+    worse. Measured on this CPU: 510 against 627 (-19 %; the floor is 567, 4 standard
+    errors of the weak teacher's mean away), in view 0.853 against 0.916 (floor 0.888). On
+    32 episodes the same weak teacher measured 485 and 573 in two programs (the jitted
+    wrapper alone moves the chaotic rollouts): why a reference needs many episodes. The old
+    4-episode reference let it pass (issue 32)."""
     evaluate = _evaluate_script()
     reference = evaluate.read_reference(DATA / "teacher")
     directory, kind, policy, env = evaluate.load(DATA / "teacher", reference["env_overrides"])
-    weak = dataclasses.replace(
-        policy, policy_fn=jax.jit(lambda obs: 0.7 * jnp.clip(policy.policy_fn(obs), -1.0, 1.0))
-    )
+    weak = dataclasses.replace(policy, policy_fn=jax.jit(lambda obs: 0.7 * policy.policy_fn(obs)))
     metrics = evaluate.run(
         (directory, kind, weak, env),
         reference["episodes"],

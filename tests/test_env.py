@@ -484,8 +484,10 @@ def test_env_overrides_parse_by_field_type():
         "history_length": 3,
         "s_dir": None,
     }
-    with pytest.raises(ValueError, match="one of"):
+    with pytest.raises(ValueError, match="no EnvConfig field 'obstacle'; did you mean obstacles"):
         parse_overrides(["obstacle=false"])
+    with pytest.raises(ValueError, match="'1.5' is not a int"):  # it was read as 1
+        parse_overrides(["history_length=1.5"])
     with pytest.raises(ValueError, match="is not a bool"):
         parse_overrides(["obstacles=maybe"])
 

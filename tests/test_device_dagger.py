@@ -86,3 +86,8 @@ def test_train_loops_agree():
     np.testing.assert_allclose(m_scan["loss/total"], m_loop["loss/total"], rtol=1e-5)
     for a, b in zip(jax.tree.leaves(p_scan), jax.tree.leaves(p_loop), strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-6)
+    # and both train: the three steps moved the params (two loops that did nothing agree too)
+    start = networks.init_params(NET, jax.random.PRNGKey(0))
+    moved = [float(np.abs(np.asarray(a) - np.asarray(b)).max()) for a, b in
+             zip(jax.tree.leaves(p_scan), jax.tree.leaves(start), strict=True)]  # fmt: skip
+    assert max(moved) > 1e-4, moved

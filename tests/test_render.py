@@ -8,6 +8,9 @@ compiled, so the file runs in seconds.
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 import types
 
 import jax
@@ -287,10 +290,23 @@ def test_tracking_renderer_shares_code(clear_env):
     assert frame.shape == (72, 96, 3) and frame.std() > 1.0
 
 
-def test_backend_is_chosen_before_mujoco():
+@pytest.mark.parametrize("first", ["pentapede", "mujoco"])
+def test_backend_is_chosen_before_mujoco(first):
+    """In a fresh process without MUJOCO_GL, importing pentapede picks the backend and
+    mujoco's GL context is that backend's, whether mujoco was imported after pentapede (it
+    reads MUJOCO_GL then) or before it (pentapede.gl replaces the context class)."""
     from pentapede import gl
 
     assert gl.BACKEND in ("egl", "osmesa", "glfw")
     assert "MUJOCO_GL=" in gl.describe()
     with pytest.raises(ValueError, match="no camera"):
         render.CameraRenderer(mujoco.MjModel.from_xml_string("<mujoco/>"), "nope")
+    second = "mujoco" if first == "pentapede" else "pentapede"
+    code = (
+        f"import os, {first}, {second}; import mujoco; "
+        "print(os.environ['MUJOCO_GL'], mujoco.GLContext.__module__)"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    backend, module = out.stdout.split()[-2:]
+    assert backend in ("egl", "osmesa") and module == f"mujoco.{backend}", out.stdout

@@ -39,6 +39,10 @@ def test_shipped_teacher_loads_and_acts():
     obs = jax.tree.map(lambda x: x[None], state.obs)
     action = np.asarray(policy.policy_fn(obs))
     assert action.shape == (1, env.action_size) and np.isfinite(action).all()
+    # it reads the ball: the ball values moved (2 m to the side) move its action
+    moved = {**obs, "privileged": obs["privileged"].at[:, :7].set(
+        np.array([1.0, 0.0, 2.0, 0.5, 0.0, 2.0, 0.5]))}  # fmt: skip
+    assert np.abs(np.asarray(policy.policy_fn(moved)) - action).max() > 1e-3
     assert _eval(DATA / "teacher" / "eval.json")["episodes"] == 256
 
 
@@ -49,10 +53,14 @@ def test_shipped_student_loads_and_acts():
     student.check_env(env)
     h, w, c = student.network.image_shape
     images = np.zeros((2, h, w, c), np.uint8)
+    images[1, h // 3 : h // 2, w // 3 : w // 2, 0::3] = 220  # a red patch (every frame's R)
     state = np.zeros((2, student.network.state_size), np.float32)
     action, ball = student.infer(images, state)
     assert action.shape == (2, env.action_size) and ball.shape == (2, 7)
     assert np.isfinite(np.asarray(action)).all()
+    # it reads its pixels: the red patch moves its ball estimate and its action
+    assert np.abs(np.asarray(ball[1]) - np.asarray(ball[0])).max() > 1e-3
+    assert np.abs(np.asarray(action[1]) - np.asarray(action[0])).max() > 1e-3
     _eval(DATA / "student" / "eval.json")
 
 

@@ -248,10 +248,12 @@ def test_onnx_parity(tmp_path, cfg, image_dtype):
     path = export.export_onnx(student, tmp_path / "student.onnx", image_dtype)
     diff = export.parity(student, path, batch=6, image_dtype=image_dtype)
     assert diff["action"] <= 1e-4 and diff["ball"] <= 1e-4, diff
-    # The graph takes any batch size, batch 1 included.
+    # The graph takes any batch size, batch 1 included, and agrees there too.
     session = export.make_session(path)
     inputs = export.random_inputs(cfg, 1, seed=3)
     out = session.run(
         None, {"image": inputs["image"].astype(image_dtype), "state": inputs["state"]}
     )
     assert [o.shape for o in out] == [(1, 18), (1, 7), (1, 1)]
+    diff = export.parity(student, path, batch=1, image_dtype=image_dtype)
+    assert diff["action"] <= 1e-4 and diff["ball"] <= 1e-4, diff

@@ -189,7 +189,9 @@ class PentapedeEnv:
             self.randomization = dr.DynamicsRandomization.from_model(config, m, self.substeps)
             self.observation_sizes["extrinsics"] = self.randomization.extrinsics_size
         self._noise_scales = dr.noise_scales(PRIVILEGED_BLOCKS)
-        if config.observation_noise > 0:  # the critic's: noise is the actor's and phi's alone
+        # the critic's privileged observation, without the noise (the actor's and phi's alone)
+        self._exact = config.observation_noise > 0 or config.randomize_dynamics
+        if self._exact:
             self.observation_sizes["privileged_exact"] = PRIVILEGED_SIZE
         if config.proprio_history_length > 0:
             width = PROPRIO.stop - PROPRIO.start
@@ -433,20 +435,19 @@ class PentapedeEnv:
     def _sim_to_real_obs(self, obs: dict, key: jax.Array, dynamics, previous=None) -> dict:
         """``obs`` with what the sim-to-real fields add, each only where the config asks:
         observation noise on the proprioceptive blocks (``privileged_exact`` keeps the
-        exact values, for the critic), ``extrinsics`` (the normalised draws)
+        exact values for the critic, with randomized dynamics or noise),
+        ``extrinsics`` (the normalised draws)
         and ``proprio_history`` [L * 63] (the noisy proprioception, newest first;
         ``previous``: the last step's obs, None at a reset)."""
         cfg = self.config
         obs = dict(obs)
+        if self._exact:
+            obs["privileged_exact"] = obs["privileged"]
         if cfg.observation_noise > 0:
             privileged = dr.add_noise(
                 key, obs["privileged"], self._noise_scales, cfg.observation_noise
             )
-            obs.update(
-                privileged=privileged,
-                state=privileged[BALL_SIZE:],
-                privileged_exact=obs["privileged"],
-            )
+            obs.update(privileged=privileged, state=privileged[BALL_SIZE:])
         if dynamics is not None:
             obs["extrinsics"] = self.randomization.extrinsics(dynamics)
         if cfg.proprio_history_length > 0:

@@ -2,20 +2,21 @@
 
 A population is K configs that differ only in `train.seed` (purejaxrl's vmap over seeds),
 `network.init_log_std` and the reward scales (`SCALE_FIELDS`: the env state carries each
-term's scale, so recipe variants that differ in them share one program; scripts/
-screen_recipes.py screens them so). Every array of the training state and of the env state gets a leading [K] axis, and the
-jitted iteration is `ppo.make_epoch_fn` vmapped over that axis inside the trainer's
-shard_map over local devices (each member's env batch is split along axis 1). On a GPU
-that one run leaves half idle, K runs fill it: `scripts/bench_population.py` measures it.
+term's scale, so recipe variants that differ in them share one program, as
+scripts/screen_recipes.py screens them). Every array of the training state and of the env
+state gets a leading [K] axis, and the jitted iteration is `ppo.make_epoch_fn` vmapped over
+that axis inside the trainer's shard_map over local devices (each member's env batch is
+split along axis 1). On a GPU that one run leaves half idle, K runs fill it:
+`scripts/bench_population.py` measures it.
 
 Each member keeps its own run directory in the trainer's layout (checkpoint.msgpack,
 env_state.msgpack, config.json, metrics.jsonl with the trainer's records), so a member
 can be resumed alone by `trainer.train`, in another population that has reached the same
 iteration, or evaluated by scripts/evaluate.py. Its keys derive from its own seed exactly
 as in `trainer.train`, so it computes what it would compute trained alone
-(tests/test_experiments.py and tests/test_screening.py check this). A population of one *is* `trainer.train`.
-A member's records hold its own share: `train/env_steps_per_s` is num_envs x horizon over
-the population's iteration time (the process does K times that).
+(tests/test_experiments.py and tests/test_screening.py check this). A population of one
+*is* `trainer.train`. A member's records hold its own share: `train/env_steps_per_s` is
+num_envs x horizon over the population's iteration time (the process does K times that).
 
 Limits: one process (several local devices are fine); phases switch on the budget alone
 (`train.phase1_reward` must be None, or the members would switch apart); no periodic
@@ -67,15 +68,17 @@ def _scales(env: dict) -> dict[str, float]:
     return {"s_dir": s_dir, "s_pos": s_pos, **out}
 
 
+def without_seed(cfg: config_lib.Config) -> config_lib.Config:
+    """`cfg` with train.seed zeroed: what runs of one cell share (their envs act alike)."""
+    return dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, seed=0))
+
+
 def without_variation(cfg: config_lib.Config) -> config_lib.Config:
     """`cfg` less what members of one population may differ in: train.seed,
     network.init_log_std (only the initial params) and the reward scales."""
     env = {k: v for k, v in cfg.env.items() if k not in SCALE_FIELDS}
     return dataclasses.replace(
-        cfg,
-        env=env,
-        network=dataclasses.replace(cfg.network, init_log_std=0.0),
-        train=dataclasses.replace(cfg.train, seed=0),
+        without_seed(cfg), env=env, network=dataclasses.replace(cfg.network, init_log_std=0.0)
     )
 
 

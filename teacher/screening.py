@@ -388,4 +388,3 @@ def run(
     if not train(screen, out, max_minutes, log_fn, **kwargs):
         return None
     return write_ranking(screen, out, evaluate_variants(screen, out, log_fn))
-

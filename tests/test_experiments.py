@@ -409,9 +409,14 @@ def test_tiny_table_end_to_end(tiny, capsys):
             assert r["run"]["env_steps"] == 128 and r["run"]["calls"][0]["population"] == 2
             # the run's wall time is its calls' (one here), not the last logged time_s
             assert r["run"]["wall_s"] == r["run"]["calls"][0]["wall_s"]
+        shipped = [
+            json.loads((layout.ship_dir(cell["name"], seed) / "eval.json").read_text())
+            for seed in (0, 1)
+        ]
         for m in experiment_table.METRICS:
             s = cell["summary"][m]
             assert s["n"] == 2 and s["estimate"] == pytest.approx(np.mean(s["values"]))
+            assert s["values"] == [e[m] for e in shipped], m  # the runs' own eval.json
     # each hypothesis against scipy on the shipped values, then Holm over the 3 of them
     hyps = {h["name"]: h for h in doc["hypotheses"]}
     values = {
@@ -671,11 +676,8 @@ def test_an_undefined_xy_distance_refuses_the_verdict(tiny, tmp_path):
     experiment_report.write_report(table, layout)
     doc = json.loads((layout.docs / "experiments.json").read_text())
     a = doc["cells"][0]["summary"]
-    assert a["xy_distance"] == {
-        "undefined": 1,
-        "n": 2,
-        "values": [a["xy_distance"]["values"][0], None],
-    }
+    seed0 = json.loads((layout.ship_dir("a", 0) / "eval.json").read_text())
+    assert a["xy_distance"] == {"undefined": 1, "n": 2, "values": [seed0["xy_distance"], None]}
     assert a["settled_share"]["values"] == [1.0, 0.0]
     hyps = {h["name"]: h for h in doc["hypotheses"]}
     h = hyps["a-closer"]

@@ -166,8 +166,8 @@ def test_a_tiny_screen_ranks_its_variants_and_each_computes_what_it_computes_alo
         for m, o in zip(mine, own, strict=True):
             assert m["train/learning_rate"] == pytest.approx(o["train/learning_rate"], rel=1e-6)
             assert m["loss/kl"] == pytest.approx(o["loss/kl"], rel=1e-2)
-        for key in ("loss/total", "train/reward", "train/in_view"):
-            assert mine[0][key] == pytest.approx(own[0][key], rel=1e-4), key
+        for key in ("loss/total", "train/reward", "train/in_view"):  # one rollout: drift only
+            assert mine[0][key] == pytest.approx(own[0][key], rel=1e-3), key
         assert any(m["train/reward"] != o["train/reward"] for m, o in zip(mine, other, strict=True))
         state = checkpoint.load_checkpoint(out / screen.variants[k].name).training_state
         ref_own, ref_other = (

@@ -1,18 +1,28 @@
-"""Pentapede: ANYmal C + WidowX-250s learning to track a ball with an eye-in-hand camera."""
+"""Pentapede: ANYmal C + WidowX-250s learning to track a ball with an eye-in-hand camera.
+
+The env's names below load on first use (PEP 562), so that a script's ``--help`` and its
+argument refusals answer before JAX and MJX are imported (about 5 s on 2 cores).
+"""
+
+import importlib
 
 # First: pick MuJoCo's OpenGL backend (MUJOCO_GL) before anything imports mujoco.
 from pentapede import gl  # noqa: F401  isort: skip
-from pentapede.config import EnvConfig, make_config
-from pentapede.env import PRIVILEGED_SIZE, PentapedeEnv, State, make_env, privileged_slices
-from pentapede.vec_env import VecEnv
 
-__all__ = [
-    "EnvConfig",
-    "PRIVILEGED_SIZE",
-    "PentapedeEnv",
-    "State",
-    "VecEnv",
-    "make_config",
-    "make_env",
-    "privileged_slices",
-]
+_LAZY = {
+    "EnvConfig": "pentapede.config",
+    "make_config": "pentapede.config",
+    "PRIVILEGED_SIZE": "pentapede.env",
+    "PentapedeEnv": "pentapede.env",
+    "State": "pentapede.env",
+    "make_env": "pentapede.env",
+    "privileged_slices": "pentapede.env",
+    "VecEnv": "pentapede.vec_env",
+}
+__all__ = sorted(_LAZY)
+
+
+def __getattr__(name: str):
+    if name not in _LAZY:
+        raise AttributeError(f"module 'pentapede' has no attribute {name!r}")
+    return getattr(importlib.import_module(_LAZY[name]), name)

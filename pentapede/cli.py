@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import errno
-import json
 import os
 import platform
 import shutil
@@ -77,6 +76,10 @@ class Parser(argparse.ArgumentParser):
 
 class OutputError(ValueError):
     """An output path that cannot be written (one line, saying what to do)."""
+
+
+class InputFault(RuntimeError):
+    """A missing or corrupt input (a checkpoint, a dataset): one line, and `FAILED`."""
 
 
 def check_output_dir(path: str | os.PathLike, flag: str = "--out") -> Path:
@@ -167,21 +170,6 @@ def move_aside(path: str | os.PathLike) -> Path | None:
         return None
     path.rename(_aside(path))
     return _aside(path)
-
-
-def write_json(path: str | os.PathLike, data) -> None:
-    """``data`` as indented JSON at ``path``, atomically (a temporary file in the same folder,
-    then ``os.replace``): a full disk leaves the old file or none, never half of one."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(data, f, indent=1)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _writable(folder: Path) -> bool:

@@ -17,9 +17,9 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
 
 from pentapede import geometry, model
+from pentapede.quiet_mjx import mjx
 
 # The leg capsules that meet the trees only here (the shanks have tree pairs).
 LEG_TREE_GEOMS = model.HIP_GEOMS + model.THIGH_GEOMS + model.KNEE_GEOMS

@@ -33,10 +33,10 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
 
 from pentapede import actuators, model
 from pentapede.config import EnvConfig
+from pentapede.quiet_mjx import mjx
 
 HAND_BODY = "gripper_link"  # where the hand payload goes
 

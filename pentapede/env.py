@@ -15,12 +15,12 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 from flax import struct
-from mujoco import mjx
 
 from pentapede import actuators, geometry, model, rewards
 from pentapede import dynamics_randomization as dr
 from pentapede.collisions import GeometricContacts
 from pentapede.config import EnvConfig, make_config
+from pentapede.quiet_mjx import mjx
 
 # Privileged observation blocks, in order: (name, width). All vectors in the base frame.
 PRIVILEGED_BLOCKS = (
@@ -65,6 +65,21 @@ def privileged_slices() -> dict[str, slice]:
         out[name] = slice(start, start + width)
         start += width
     return out
+
+
+def state_slices() -> dict[str, slice]:
+    """Name -> slice of each block in ``obs["state"]``: the privileged obs after the ball's
+    ``BALL_SIZE`` values (the student's state)."""
+    return {
+        name: slice(s.start - BALL_SIZE, s.stop - BALL_SIZE)
+        for name, s in privileged_slices().items()
+        if s.start >= BALL_SIZE
+    }
+
+
+# The blocks of obs["state"] that are privileged truth a robot does not measure: the trees'
+# positions (a robot finds them in its pixels) and the base's linear velocity (it estimates it).
+UNMEASURED = ("trees_from_base", "base_linvel")
 
 
 @struct.dataclass

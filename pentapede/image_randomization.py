@@ -1,6 +1,6 @@
 """Image randomization of the ray camera: looks drawn per env, in JAX, off by default.
 
-``ImageRandomization`` holds the ranges (a frozen dataclass; all zero: off). Each draw
+``ImageRandomization`` (``pentapede.image_ranges``) holds the ranges; all zero: off. Each draw
 of a quantity is a magnitude uniform in ``band`` x its range (band (0, 1): up to the
 range), with a random sign where it has one:
   - lights: each directional light's direction tilted by up to ``light_angle_deg`` about
@@ -10,9 +10,13 @@ range), with a random sign where it has one:
   - colours: the floor's, the trees' and the body's (every other visible geom but the
     ball) scaled per class and channel by 1 +- ``colour``; the ball's hue turned by up to
     ``ball_hue_deg``, its saturation and value scaled by 1 +- ``ball_saturation``,
-    ``ball_value``, so it stays red within +-``BALL_HUE_BAND`` deg of hue;
+    ``ball_value``, so it stays red within +-``BALL_HUE_BAND`` deg of hue; a gain on what is
+    already 1 (a full colour channel, the ball's saturation and value) only lowers it,
+    since an upward one would clip back to the model's own;
   - textures (the floor's checker): scaled by 1 +- ``texture_scale`` (both axes) and
-    shifted by up to ``texture_offset`` (texture periods, per axis);
+    shifted by up to ``texture_offset`` (texture periods, per axis; a shift wraps each period,
+    and a checker is the same shifted by half a period on both axes, so the training range
+    keeps well inside a quarter period and the held-out one outside it);
   - the camera: its mount moved by up to ``mount_m`` per axis and turned by up to
     ``mount_deg`` about a random axis; its field of view changed by +-``fov_deg``;
   - the sensor: exposure 1 +- ``exposure``, Gaussian noise of std up to ``noise`` (of full
@@ -24,13 +28,12 @@ compile. A quantity whose range is 0 stays None in the Looks, so the camera read
 model's own: zero ranges give today's frames bit for bit. Draw at reset and keep the
 draw for the episode (``redraw``).
 
-``TRAINING`` are the ranges student v2 trains on; ``VISUAL_SHIFT`` draws every quantity
-outside them (band 1-1.5 x), a held-out set for evaluation only.
+The ranges and their named sets (``TRAINING``, ``VISUAL_SHIFT``) are in
+``pentapede.image_ranges``.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import jax
@@ -40,122 +43,11 @@ import numpy as np
 
 from pentapede import model
 from pentapede.camera_setup import render_model
-from pentapede.config import requirement
+from pentapede.image_ranges import ImageRandomization
 from pentapede.raycam import HAND_CAMERA, Looks, RayCamera
 
-BALL_HUE_BAND = 15.0  # deg: the ball's hue stays within this of its own (red) in every set
 # Geom classes whose colours are drawn apart (the rest of the visible geoms: the body).
 CLASSES = ("body", "floor", "trees", "ball")
-WELDED_REACH_M = 0.15  # the farthest a geom welded to the camera lies from it (the hand), m
-
-
-@dataclasses.dataclass(frozen=True)
-class ImageRandomization:
-    """Ranges of the ray camera's per-env looks (see the module); 0 leaves a quantity alone."""
-
-    light_angle_deg: float = 0.0
-    """Directional lights: tilt of the direction, deg."""
-    light_intensity: float = 0.0
-    """Each light's diffuse and specular gain: 1 +- this."""
-    light_colour: float = 0.0
-    """Each light's per-channel gain: 1 +- this."""
-    ambient: float = 0.0
-    """Gain of every ambient term: 1 +- this."""
-    colour: float = 0.0
-    """Per-channel gain of the floor's, the trees' and the body's colours: 1 +- this."""
-    ball_hue_deg: float = 0.0
-    """The ball's hue turned by up to this, deg (at most BALL_HUE_BAND x band)."""
-    ball_saturation: float = 0.0
-    """The ball's saturation gain: 1 +- this (clipped to 1)."""
-    ball_value: float = 0.0
-    """The ball's value (brightness) gain: 1 +- this (clipped to 1)."""
-    texture_scale: float = 0.0
-    """Gain of textures' repeat: 1 +- this."""
-    texture_offset: float = 0.0
-    """Shift of textures, periods per axis: +- this."""
-    mount_m: float = 0.0
-    """Camera mount offset per axis of the camera's frame, m: +- this."""
-    mount_deg: float = 0.0
-    """Camera mount rotation about a random axis, deg: up to this."""
-    fov_deg: float = 0.0
-    """Vertical field of view, deg: the model's +- this."""
-    noise: float = 0.0
-    """Sensor noise std (of full scale, drawn per frame): up to this."""
-    exposure: float = 0.0
-    """Exposure gain: 1 +- this."""
-    gamma: float = 0.0
-    """Gamma: 1 +- this (out = in ** (1 / gamma))."""
-    band: tuple[float, float] = (0.0, 1.0)
-    """Each magnitude is uniform in [band[0], band[1]] x its range: (0, 1) up to the range,
-    (1, 1.5) outside it (the visual-shift set)."""
-
-    def __post_init__(self):
-        need = requirement("ImageRandomization")
-        lo, hi = self.band
-        need(0 <= lo <= hi, f"band must be 0 <= low <= high, got {self.band}")
-        for f in dataclasses.fields(self):
-            if f.name != "band":
-                value = getattr(self, f.name)
-                need(value >= 0, f"{f.name} must be >= 0, got {value}")
-        for name in ("light_intensity", "light_colour", "ambient", "colour", "ball_saturation"):
-            need(getattr(self, name) * hi < 1, f"{name} x band must stay below 1 (a gain > 0)")
-        for name in ("ball_value", "texture_scale", "exposure", "gamma"):
-            need(getattr(self, name) * hi < 1, f"{name} x band must stay below 1 (a gain > 0)")
-        need(
-            self.ball_hue_deg * hi <= BALL_HUE_BAND,
-            f"ball_hue_deg x band must be <= {BALL_HUE_BAND} deg (the ball stays red)",
-        )
-        need(self.fov_deg * hi < 30, f"fov_deg x band must be < 30 deg, got {self.fov_deg}")
-        need(self.mount_deg * hi <= 10, f"mount_deg x band must be <= 10 deg, got {self.mount_deg}")
-        need(self.mount_m * hi <= 0.05, f"mount_m x band must be <= 0.05 m, got {self.mount_m}")
-
-    @property
-    def enabled(self) -> bool:
-        return any(getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "band")
-
-    def near_margin(self) -> float:
-        """m: how far the mount may move a point welded to the camera along its axis (what
-        ``RayCamera(near_margin=...)`` must allow for)."""
-        hi = self.band[1]
-        turn = math.sin(math.radians(self.mount_deg * hi)) * WELDED_REACH_M
-        return math.sqrt(3) * self.mount_m * hi + turn
-
-
-NONE = ImageRandomization()
-TRAINING = ImageRandomization(
-    light_angle_deg=30.0,
-    light_intensity=0.3,
-    light_colour=0.1,
-    ambient=0.4,
-    colour=0.25,
-    ball_hue_deg=10.0,
-    ball_saturation=0.2,
-    ball_value=0.3,
-    texture_scale=0.3,
-    texture_offset=0.5,
-    mount_m=0.01,
-    mount_deg=2.0,
-    fov_deg=2.0,
-    noise=0.02,
-    exposure=0.3,
-    gamma=0.2,
-)
-VISUAL_SHIFT = dataclasses.replace(TRAINING, band=(1.0, 1.5))
-PRESETS = {"none": NONE, "training": TRAINING, "visual-shift": VISUAL_SHIFT}
-
-
-def preset(name: str) -> ImageRandomization:
-    """The ranges of a preset name (``PRESETS``); ValueError naming the choices."""
-    if name not in PRESETS:
-        raise ValueError(f"image randomization {name!r} is not one of {sorted(PRESETS)}")
-    return PRESETS[name]
-
-
-def check_choice(need, name: str, on_raycam: bool, give: str) -> None:
-    """A config's check of its ``randomization`` field with ``need(ok, message)``: a preset
-    name, and "none" unless the frames are the ray camera's (``give``: what makes them so)."""
-    need(name in PRESETS, f"randomization must be one of {sorted(PRESETS)}, got {name!r}")
-    need(name == "none" or on_raycam, f"image randomization is the ray camera's: give {give}")
 
 
 def make_randomizer(
@@ -224,19 +116,19 @@ class ImageRandomizer:
         ambient = 1.0
         if r.ambient:
             ambient = 1.0 + self._signed(next(keys), (), r.ambient)
-            out["light_ambient"] = nominal.light_ambient * ambient
+            if not self.camera.light_directional.all():  # the directional lights' ambient
+                out["light_ambient"] = nominal.light_ambient * ambient  # is in ``base``
         if r.colour or r.ball_hue_deg or r.ball_saturation or r.ball_value or r.ambient:
             rgb = nominal.rgb
             if r.colour:
                 gains = 1.0 + self._signed(next(keys), (len(CLASSES), 3), r.colour)
-                rgb = jnp.where(
-                    self._ball[:, None], rgb, jnp.clip(rgb * gains[self._classes], 0, 1)
-                )
+                gains = _downward_at_one(gains[self._classes], rgb)
+                rgb = jnp.where(self._ball[:, None], rgb, jnp.clip(rgb * gains, 0, 1))
             if r.ball_hue_deg or r.ball_saturation or r.ball_value:
                 h, s, v = _rgb_to_hsv(rgb)
                 turn = self._signed(next(keys), (), r.ball_hue_deg / 360.0)
-                sat = 1.0 + self._signed(next(keys), (), r.ball_saturation)
-                val = 1.0 + self._signed(next(keys), (), r.ball_value)
+                sat = _downward_at_one(1.0 + self._signed(next(keys), (), r.ball_saturation), s)
+                val = _downward_at_one(1.0 + self._signed(next(keys), (), r.ball_value), v)
                 ball = _hsv_to_rgb(
                     (h + turn) % 1.0, jnp.clip(s * sat, 0, 1), jnp.clip(v * val, 0, 1)
                 )
@@ -283,6 +175,13 @@ class ImageRandomizer:
         if r.gamma:
             out["gamma"] = 1.0 + self._signed(next(keys), (), r.gamma)
         return Looks(**out)
+
+
+def _downward_at_one(gain, nominal):
+    """``gain`` (1 +- x) turned into 1 - |x| where ``nominal`` is already 1 (a full colour
+    channel, the ball's saturation and value): an upward gain there only clips back to the
+    nominal, so half of the draws would change nothing, in training and held out alike."""
+    return jnp.where(nominal >= 1.0, 1.0 - jnp.abs(gain - 1.0), gain)
 
 
 def _rotation(axis, angle) -> jax.Array:

@@ -62,6 +62,17 @@ def sha256_file(path: str | Path, chunk: int = 1 << 20) -> str:
     return digest.hexdigest()
 
 
+PARAMS_FILES = ("student.msgpack", "checkpoint.msgpack")  # a student's, a teacher's
+
+
+def params_sha256(policy_dir: str | Path) -> str:
+    """sha256 of the file that holds a policy directory's parameters (``PARAMS_FILES``)."""
+    for name in PARAMS_FILES:
+        if (Path(policy_dir) / name).is_file():
+            return sha256_file(Path(policy_dir) / name)
+    raise FileNotFoundError(f"{policy_dir} holds no {' or '.join(PARAMS_FILES)}")
+
+
 def describe(
     mj_model: mujoco.MjModel,
     checkpoint_sha256: str,

@@ -24,10 +24,12 @@ import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import jax.numpy as jnp
+import numpy as np
 
-from pentapede.dynamics_randomization import DynamicsRandomization
+if TYPE_CHECKING:  # the scripts read FACTORS before they import JAX
+    from pentapede.dynamics_randomization import DynamicsRandomization
 
 SHOWN = ("return", "fall_rate", "in_view")  # the table's and the plot's metrics
 KEPT = (*SHOWN, "xy_distance", "settled_share", "tree_collision_rate", "arm_hit_rate",
@@ -93,7 +95,7 @@ def env_overrides(policy_env: dict) -> dict:
 def cell_dynamics(rand: DynamicsRandomization, factor: str, value: float) -> dict:
     """One env's dynamics for a cell: the model's own, ``factor`` set to ``value``."""
     dyn = rand.nominal()
-    scalar = jnp.asarray(value, jnp.float32)
+    scalar = np.float32(value)
     if factor == "friction":
         dyn["ground_friction"] = scalar
     elif factor in ("base_payload", "hand_payload"):
@@ -101,7 +103,7 @@ def cell_dynamics(rand: DynamicsRandomization, factor: str, value: float) -> dic
     elif factor == "motor_strength":
         dyn.update(kp_scale=scalar, kd_scale=scalar, torque_scale=scalar)
     elif factor == "delay":
-        dyn["action_delay"] = jnp.asarray(round(value / 1000 / rand.substep_s), jnp.int32)
+        dyn["action_delay"] = np.int32(round(value / 1000 / rand.substep_s))
     elif factor == "push":
         dyn["push_speed"] = scalar
     elif factor != NOMINAL:

@@ -11,15 +11,21 @@ are the same computation rounded differently in the last bits.
 XLA_FLAGS is left as it is where it names the option already (the user's choice), on a host
 with a CUDA plugin (the option is for CPU code), and where this jaxlib does not know the
 option: XLA ends a process whose XLA_FLAGS holds an unknown flag, so that is asked of a short
-child process first (about 2 s, once: children inherit XLA_FLAGS).
+child process first (about 2 s). Its answer is kept in ``~/.cache/pentapede/xla_cpu.json`` (or
+under ``$XDG_CACHE_HOME``), keyed by the Python, the jaxlib and the flags, so that a script's
+``--help`` and argument refusals answer at once after the first run (children inherit
+XLA_FLAGS).
 """
 
 from __future__ import annotations
 
+import importlib.metadata
 import importlib.util
+import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 OPTION = "xla_cpu_use_fusion_emitters"
 FLAG = f"--{OPTION}=false"
@@ -37,13 +43,45 @@ def use_fast_cpu_flags(environ=os.environ) -> bool:
     ):
         return False
     wanted = f"{flags} {FLAG}".strip()
-    probe = subprocess.run(
-        [sys.executable, "-c", PROBE],
-        env={**environ, "XLA_FLAGS": wanted, "JAX_PLATFORMS": "cpu"},
-        capture_output=True,
-        timeout=120,
-    )
-    if probe.returncode != 0:
+    if not _xla_accepts(wanted, environ):
         return False
     environ["XLA_FLAGS"] = wanted
     return True
+
+
+def _cache_path() -> Path:
+    root = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(root) / "pentapede" / "xla_cpu.json"
+
+
+def _xla_accepts(flags: str, environ) -> bool:
+    """Whether a CPU JAX process starts with XLA_FLAGS=``flags``: the cached answer for this
+    Python, jaxlib and flags, else a child process's (then cached; a cache that cannot be
+    read or written only costs the probe)."""
+    try:
+        jaxlib = importlib.metadata.version("jaxlib")
+    except importlib.metadata.PackageNotFoundError:
+        return False
+    key = f"{sys.executable} jaxlib=={jaxlib} {flags}"
+    path = _cache_path()
+    try:
+        known = json.loads(path.read_text())
+    except (OSError, ValueError):
+        known = {}
+    if isinstance(known, dict) and isinstance(known.get(key), bool):
+        return known[key]
+    probe = subprocess.run(
+        [sys.executable, "-c", PROBE],
+        env={**environ, "XLA_FLAGS": flags, "JAX_PLATFORMS": "cpu"},
+        capture_output=True,
+        timeout=120,
+    )
+    ok = probe.returncode == 0
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+        tmp.write_text(json.dumps({**(known if isinstance(known, dict) else {}), key: ok}))
+        os.replace(tmp, path)
+    except OSError:
+        pass
+    return ok

@@ -31,10 +31,10 @@ from concurrent.futures import ThreadPoolExecutor
 import jax
 import jax.numpy as jnp
 import numpy as np
-from mujoco import mjx
 
 import pentapede
 from pentapede import actuators, cli
+from pentapede.quiet_mjx import mjx
 from teacher import config, trainer
 
 PROG = "bench_env_costs.py"

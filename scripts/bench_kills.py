@@ -228,7 +228,7 @@ class StandInCollector:
 
     def __init__(self, num_shards: int):
         from pentapede.config import EnvConfig
-        from student.collect import CollectConfig
+        from student.collect_config import CollectConfig
 
         self.config = CollectConfig(
             num_shards=num_shards,

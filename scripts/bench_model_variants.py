@@ -42,11 +42,11 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
 
 from pentapede import actuators, cli
 from pentapede import model as pm
 from pentapede.env import ARM_SCALE, LEG_SCALE
+from pentapede.quiet_mjx import mjx
 
 PROG = "bench_model_variants.py"
 

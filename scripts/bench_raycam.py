@@ -19,7 +19,7 @@ for each image size and, for the ray camera, each variant: ``tiled`` (the defaul
 geoms culled per 8 x 8 tile), ``tiled-big`` (4x the default chunk of envs drawn at
 once), ``tiled-reduce`` (each type's tests as a reduction, not a chain of minimums),
 ``dense`` (every geom tested at every pixel), ``randomized`` (``tiled`` with student
-v2's image randomization, ``pentapede.image_randomization.TRAINING``: each call redraws
+v2's image randomization, ``pentapede.image_ranges.TRAINING``: each call redraws
 the looks of the envs that start an episode and draws a new sensor noise, as the
 device DAgger rollout does; beside ``tiled`` it is randomization's cost; it has a fused
 row too). ``overflow`` is the fraction of chunks that fell back from tiles to all geoms.

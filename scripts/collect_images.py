@@ -26,7 +26,7 @@ PROG = "collect_images.py"
 
 
 def parse_args(argv=None) -> argparse.Namespace:
-    from student.collect import CollectConfig
+    from student.collect_config import CollectConfig
 
     d = CollectConfig()
     p = cli.Parser(__doc__, prog=PROG)
@@ -85,12 +85,10 @@ def main(argv=None) -> int:
         )
         return 0
 
-    import teacher
     from pentapede.config import parse_overrides
-    from student.collect import CollectConfig, Collector, checkpoint_hash, collect
-    from student.policy import check_env_overrides
+    from student.collect_config import CollectConfig
 
-    try:
+    try:  # the arguments first, before JAX and MJX load
         cfg = CollectConfig(
             num_shards=args.num_shards,
             num_envs=args.num_envs,
@@ -105,15 +103,24 @@ def main(argv=None) -> int:
             renderer=args.renderer,
             randomization=args.randomization,
         )
-        overrides = check_env_overrides(args.policy_dir, parse_overrides(args.env))
+        env_overrides = parse_overrides(args.env)
         cli.check_output_dir(args.out)
         held = cli.holds(args.out)  # an image dataset goes on; anything else stays as it is
         if held in cli.MARKERS.values() and held != cli.MARKERS["manifest.json"]:
             raise cli.OutputError(f"--out {args.out} holds {held}, not images; choose another")
+    except ValueError as err:  # a bad value (cli.OutputError is one)
+        return cli.refuse(PROG, err)
+
+    import teacher
+    from student.collect import Collector, checkpoint_hash, collect
+    from student.policy import check_env_overrides
+
+    try:
+        overrides = check_env_overrides(args.policy_dir, env_overrides)
         policy = teacher.load_policy(args.policy_dir)
         env = policy.make_env(**overrides)
         policy.check_env(env)
-    except (ValueError, KeyError) as err:  # a bad value (cli.OutputError is one)
+    except (ValueError, KeyError) as err:  # a bad value
         return cli.refuse(PROG, err)
     except (OSError, RuntimeError) as err:  # a missing, corrupt or mismatched checkpoint
         return cli.refuse(PROG, err, cli.FAILED)

@@ -54,7 +54,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     )
     p.add_argument("--resume", metavar="STUDENT_DIR", help="go on with the run saved in DIR")
     p.add_argument(
-        "--preset", help="run a whole recipe from --teacher into --out: student-v2, student-v2-tiny"
+        "--preset",
+        help="run a whole recipe from --teacher into --out: student-v2, student-v2-deployable, "
+        "student-v2-tiny",
     )
     p.add_argument(
         "--max-minutes",

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import sys
 
-from pentapede import cli
+from pentapede import atomic_files, cli
 
 PROG = "episode_outcomes.py"
 
@@ -59,7 +59,7 @@ def main(argv=None) -> int:
     print(episode_outcomes.format_tables(table))
     if args.json:
         try:
-            cli.write_json(args.json, table)
+            atomic_files.write_json(args.json, table)
         except OSError as e:
             return cli.refuse(PROG, f"cannot write {args.json}: {e.strerror or e}; the tables "
                               "are printed above", cli.FAILED)  # fmt: skip

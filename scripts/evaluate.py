@@ -56,8 +56,13 @@ import sys
 import time
 from pathlib import Path
 
-from pentapede import cli
+from pentapede import atomic_files, cli
 
+# Why a printed metric has no value (JSON null), each in its own words.
+NO_VALUE = {
+    "xy_distance": "no episode lasted 5 s",
+    "ball_position_rmse": "the ball was never in the picture",
+}
 PROG = "evaluate.py"
 REFERENCE = "reference.json"
 CHECKED = ("return", "in_view")  # the figures a reference holds a policy to: not lower
@@ -191,13 +196,16 @@ def main(argv=None) -> int:
     metrics = run(loaded, args.episodes, args.seed, overrides, args.workers, frames=frames)
     if args.json:
         try:
-            cli.write_json(args.json, metrics)
+            atomic_files.write_json(args.json, metrics)
         except OSError as e:
             return cli.refuse(PROG, f"cannot write {args.json}: {e.strerror or e}; the figures "
                               "are printed above", cli.FAILED)  # fmt: skip
         say(f"wrote {args.json}")
     if args.reference:
-        path = write_reference(args.policy_dir, metrics, args.episodes, argv)
+        drawn = {"renderer": None, "randomization": None}  # a teacher sees no frames
+        if loaded[1] == "student":  # what the check draws its frames with again
+            drawn = {**frames, "renderer": args.renderer or loaded[2].renderer}
+        path = write_reference(args.policy_dir, metrics, args.episodes, argv, drawn)
         say(f"wrote {path}")
     return 0
 
@@ -255,9 +263,13 @@ def run(
         provenance=provenance_of(loaded, metrics),
     )
     for key in keys:
-        value = metrics[key]
-        log_fn(f"  {key:24s} {'n/a (ball never visible)' if value is None else f'{value:.4f}'}")
+        log_fn(metric_line(key, metrics[key]))
     return metrics
+
+
+def metric_line(key: str, value: float | None) -> str:
+    """One printed metric: its value, or why it has none."""
+    return f"  {key:24s} {f'n/a ({NO_VALUE[key]})' if value is None else f'{value:.4f}'}"
 
 
 def _evaluate_student(
@@ -293,15 +305,6 @@ def _evaluate_student(
     return metrics
 
 
-def checkpoint_sha256(policy_dir) -> str:
-    """sha256 of the file that holds the policy's params (student.msgpack or checkpoint.msgpack)."""
-    from pentapede import provenance
-    from student import policy as student_policy
-
-    name = "student.msgpack" if student_policy.is_student_dir(policy_dir) else "checkpoint.msgpack"
-    return provenance.sha256_file(Path(policy_dir) / name)
-
-
 def provenance_of(loaded: tuple, metrics: dict) -> dict:
     """What an evaluation of a `load`-ed policy was measured on (``pentapede.provenance``): a
     student's renderer and picture labels from its metrics (``ClosedLoopStudent.summary``)."""
@@ -310,7 +313,7 @@ def provenance_of(loaded: tuple, metrics: dict) -> dict:
     policy_dir, _, _, env = loaded
     renderer = metrics.pop("renderer", None)
     labels = metrics.pop("labels", None)
-    return provenance.describe(env.mj_model, checkpoint_sha256(policy_dir), renderer, labels)
+    return provenance.describe(env.mj_model, provenance.params_sha256(policy_dir), renderer, labels)
 
 
 def tolerances(metrics: dict, episodes: int) -> dict:
@@ -328,22 +331,25 @@ def tolerances(metrics: dict, episodes: int) -> dict:
     return out
 
 
-def write_reference(policy_dir, metrics: dict, episodes: int, argv) -> Path:
+def write_reference(policy_dir, metrics: dict, episodes: int, argv, frames: dict) -> Path:
     """Write ``policy_dir``/reference.json atomically: the figures, tolerances and how they
-    were made."""
+    were made (``frames``: a student's renderer and image randomization, None for a
+    teacher's, which the check draws its frames with again)."""
     import jax
 
-    from teacher.checkpoint import atomic_write
+    from pentapede import provenance
+    from pentapede.atomic_files import atomic_write
 
     argv = sys.argv[1:] if argv is None else list(argv)
     reference = {
         "policy": metrics["policy"],
-        "checkpoint_sha256": checkpoint_sha256(policy_dir),
+        "checkpoint_sha256": provenance.params_sha256(policy_dir),
         "model_hash": metrics["provenance"]["model_hash"],
         "provenance": metrics["provenance"],
         "episodes": episodes,
         "seed": metrics["seed"],
         "workers": metrics.get("workers"),
+        "frames": dict(frames),
         "env": dict(metrics["env"]),
         "env_overrides": _given_env(argv),
         **{key: metrics[key] for key in (*CHECKED, *CHECKED_RATES)},
@@ -405,6 +411,8 @@ def compare(reference: dict, metrics: dict) -> list[str]:
 def read_reference(policy_dir) -> dict:
     """``policy_dir``/reference.json, refused (ValueError, saying what to do) when it is missing
     or was recorded for another checkpoint than the one now in ``policy_dir``."""
+    from pentapede import provenance
+
     path = Path(policy_dir) / REFERENCE
     if not Path(policy_dir).is_dir():
         raise ValueError(f"{policy_dir}: no such folder")
@@ -416,7 +424,7 @@ def read_reference(policy_dir) -> dict:
         raise ValueError(
             f"{path} is unreadable ({cli.one_line(e)}); record it again with --reference --force"
         ) from None
-    if reference["checkpoint_sha256"] != checkpoint_sha256(policy_dir):
+    if reference["checkpoint_sha256"] != provenance.params_sha256(policy_dir):
         raise ValueError(
             f"{path} was recorded for another checkpoint than the one in {policy_dir}; "
             f"record it again: {reference['command']}"
@@ -438,17 +446,34 @@ def check_reference(policy_dir, workers: int = 0, log_fn=say) -> int:
         loaded = load(policy_dir, overrides)
     except (ValueError, KeyError, RuntimeError) as e:  # JSONDecodeError is a ValueError
         return cli.refuse(PROG, e, cli.FAILED)
+    path = Path(policy_dir) / REFERENCE
     now = provenance.model_hash(loaded[3].mj_model)
-    if reference.get("model_hash") != now:
+    recorded = {reference.get("model_hash"), reference.get("provenance", {}).get("model_hash")}
+    if recorded != {now}:  # both copies: the top level's and the provenance block's
         return cli.refuse(
             PROG,
-            f"{Path(policy_dir) / REFERENCE} was recorded on another robot model (model hash "
-            f"{str(reference.get('model_hash'))[:12]}..., now {now[:12]}...); record it again: "
+            f"{path} was recorded on another robot model (model hash "
+            f"{' and '.join(sorted(map(str, recorded)))}, now {now}); record it again: "
+            f"{reference['command']}",
+            cli.FAILED,
+        )
+    frames = reference.get("frames")
+    if frames is None:
+        again = f"record it again: {reference['command']}"
+        return cli.refuse(PROG, f"{path} does not say what drew its frames; {again}", cli.FAILED)
+    if loaded[1] == "student" and frames["renderer"] != loaded[2].renderer:
+        return cli.refuse(
+            PROG,
+            f"{path} was measured on {frames['renderer']} frames, but the student in "
+            f"{policy_dir} now draws {loaded[2].renderer} frames; record it again: "
             f"{reference['command']}",
             cli.FAILED,
         )
     workers = reference.get("workers") or workers  # the reference's: pixels depend on it
-    metrics = run(loaded, reference["episodes"], reference["seed"], overrides, workers, log_fn)
+    frames = {} if loaded[1] == "teacher" else frames
+    metrics = run(
+        loaded, reference["episodes"], reference["seed"], overrides, workers, log_fn, frames
+    )
     problems = compare(reference, metrics)
     if problems:
         return cli.refuse(PROG, f"{policy_dir} fell below its reference: " + "; ".join(problems), 1)

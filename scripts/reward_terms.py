@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import sys
 
-from pentapede import cli
+from pentapede import atomic_files, cli
 
 PROG = "reward_terms.py"
 
@@ -95,7 +95,7 @@ def main(argv=None) -> int:
     print(reward_breakdown.format_table(result))
     if args.json:
         try:
-            cli.write_json(args.json, result)
+            atomic_files.write_json(args.json, result)
         except OSError as e:
             return cli.refuse(PROG, f"cannot write {args.json}: {e.strerror or e}; the table is "
                               "printed above", cli.FAILED)  # fmt: skip

@@ -162,7 +162,7 @@ def sweep_policy(line: dict, args, result: dict) -> None:
     import jax
     import jax.numpy as jnp
 
-    from pentapede import dynamics_randomization, evaluation, robustness
+    from pentapede import dynamics_randomization, evaluation, provenance, robustness
 
     env, policy, episodes = line["env"], line["policy"], args.episodes
     entry = result["policies"].setdefault(
@@ -170,6 +170,11 @@ def sweep_policy(line: dict, args, result: dict) -> None:
         {"dir": line["dir"], "kind": line["kind"], "latent": line["latent"], "cells": {}},
     )
     entry["env"] = json.loads(json.dumps(dataclasses.asdict(env.config)))
+    entry["provenance"] = provenance.describe(
+        env.mj_model,
+        provenance.params_sha256(line["dir"]),
+        None if line["kind"] == "teacher" else policy.renderer,
+    )
     todo = [tuple(c) for c in result["cells"]]
     left = sum(robustness.cell_key(*c) not in entry["cells"] for c in todo)
     print(f"{line['label']}: {left} of {len(todo)} cells to run, {episodes} episodes each "
@@ -216,7 +221,7 @@ def sweep_policy(line: dict, args, result: dict) -> None:
 
 def save(result: dict, prefix: str, with_plot: bool = False) -> None:
     from pentapede import robustness
-    from teacher.checkpoint import atomic_write
+    from pentapede.atomic_files import atomic_write
 
     atomic_write(prefix + ".json", (json.dumps(result, indent=1) + "\n").encode())
     atomic_write(prefix + ".md", robustness.markdown(result).encode())

@@ -8,13 +8,13 @@ python scripts/train_teacher.py --preset fast --out runs/fast \
     --coordinator host0:1234 --num-processes 2 --process-id I   # on each host I (MULTI_GPU.md)
 """
 
+import argparse
+import os
 import sys
 from pathlib import Path
 
-import jax
-
 from pentapede import cli
-from teacher import checkpoint, config, distributed, trainer
+from teacher import config
 
 PROG = "train_teacher.py"
 
@@ -34,7 +34,7 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="--out may hold a run: it moves to OUT.old (nothing is deleted) and a new one starts",
     )
-    distributed.add_flags(ap)
+    add_distributed_flags(ap)
     args = ap.parse_args(argv)
     ap.need(not (args.resume and args.init_from), "--resume and --init-from exclude each other")
     ap.need(
@@ -56,11 +56,16 @@ def main(argv: list[str] | None = None) -> int:
         cfg, out = resolve(args)
     except (config.ConfigError, cli.OutputError) as e:
         return cli.refuse(PROG, e)
-    except checkpoint.CheckpointError as e:
+    except cli.InputFault as e:
         return cli.refuse(PROG, e, cli.FAILED)
     if args.print_config:
         print(config.to_json(cfg))
         return 0
+    # JAX, MJX and the trainer load only now, so that the refusals above answer at once
+    import jax
+
+    from teacher import checkpoint, distributed, trainer
+
     try:
         distributed.initialize(
             args.coordinator, args.num_processes, args.process_id, args.auto_distributed
@@ -107,6 +112,19 @@ def resolve(args) -> tuple[config.Config, Path | None]:
     """The run's whole config and directory, checked before anything is written or compiled:
     every section's values (the env's through its EnvConfig), the checkpoints read
     (--resume, --init-from) and a writable --out."""
+    if args.resume or args.init_from:
+        from teacher import checkpoint
+
+        try:
+            return _resolve_from_checkpoints(args, checkpoint)
+        except checkpoint.CheckpointError as e:
+            raise cli.InputFault(e) from e
+    cfg, out = config.make_config(args.preset, args.overrides), args.out
+    _check_out(args, out)
+    return cfg, out
+
+
+def _resolve_from_checkpoints(args, checkpoint) -> tuple[config.Config, Path | None]:
     if args.resume:
         saved = checkpoint.load_checkpoint(args.resume)
         cfg, out = config.apply_overrides(saved.config, args.overrides), args.resume
@@ -116,17 +134,54 @@ def resolve(args) -> tuple[config.Config, Path | None]:
     if args.init_from:
         source = checkpoint.load_checkpoint(args.init_from).config
         checkpoint.check_network(source, cfg, f"--init-from {args.init_from}")
+    _check_out(args, out)
+    return cfg, out
+
+
+def _check_out(args, out: Path | None) -> None:
     if out is not None and not args.print_config:
         cli.check_output_dir(out, "--resume" if args.resume else "--out")
         if not args.resume:
             cli.refuse_occupied(
                 out, "--out", f"go on with --resume {out}, or pass --overwrite", args.overwrite
             )
-    return cfg, out
+
+
+def add_distributed_flags(parser: argparse.ArgumentParser) -> None:
+    """--coordinator, --num-processes, --process-id (defaults from JAX_* env vars), --auto."""
+    env = os.environ.get
+    group = parser.add_argument_group("several processes (jax.distributed; docs/MULTI_GPU.md)")
+    group.add_argument(
+        "--coordinator",
+        default=env("JAX_COORDINATOR_ADDRESS"),
+        metavar="HOST:PORT",
+        help="process 0's address, the same on every process [JAX_COORDINATOR_ADDRESS]",
+    )
+    group.add_argument(
+        "--num-processes",
+        type=int,
+        default=env("JAX_NUM_PROCESSES"),
+        metavar="N",
+        help="processes in the run [JAX_NUM_PROCESSES]",
+    )
+    group.add_argument(
+        "--process-id",
+        type=int,
+        default=env("JAX_PROCESS_ID"),
+        metavar="I",
+        help="this process, 0 .. N-1; 0 writes the files [JAX_PROCESS_ID]",
+    )
+    group.add_argument(
+        "--auto-distributed",
+        action="store_true",
+        help="let JAX read the cluster (SLURM, Open MPI, ...) for what is not given",
+    )
 
 
 def resume_hint(out: Path) -> str:
     """How to go on after a write failed in ``out``: from its last intact checkpoint, if any."""
+    from teacher import checkpoint
+
     try:
         iteration = checkpoint.load_checkpoint(out).counters["iteration"]
     except checkpoint.CheckpointError:

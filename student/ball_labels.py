@@ -38,11 +38,11 @@ import math
 import jax
 import jax.numpy as jnp
 import mujoco
-from mujoco import mjx
 
 from pentapede import model
 from pentapede.camera_setup import render_model
-from pentapede.env import BALL_SIZE, privileged_slices
+from pentapede.env import BALL_SIZE, state_slices
+from pentapede.quiet_mjx import mjx
 from pentapede.raycam import RayCamera
 
 MIN_BALL_PIXELS = 4  # the student sees the ball where its frame shows at least this many
@@ -61,10 +61,7 @@ LABELS = {
 }
 
 # The 18 joint angles' columns in the student's state (obs["state"]: privileged after the ball)
-JOINT_POS = slice(
-    privileged_slices()["joint_pos"].start - BALL_SIZE,
-    privileged_slices()["joint_pos"].stop - BALL_SIZE,
-)
+JOINT_POS = state_slices()["joint_pos"]
 
 
 def pack_mask(mask: jax.Array) -> jax.Array:

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pentapede import image_randomization
+from pentapede import image_ranges
 from pentapede.config import requirement
 from student import dataset as dataset_lib
 from student import networks, policy
@@ -78,7 +78,7 @@ class DaggerConfig:
         need(self.workers >= 0, f"workers must be >= 0, got {self.workers}")
         need(self.backend in BACKENDS, f"backend must be one of {BACKENDS}, got {self.backend!r}")
         need(self.buffer_frames >= 0, f"buffer_frames must be >= 0, got {self.buffer_frames}")
-        image_randomization.check_choice(
+        image_ranges.check_choice(
             need, self.randomization, self.backend == "device", "backend device"
         )
 
@@ -134,7 +134,7 @@ class DaggerCollector:
         episode_base: int,
     ) -> tuple[dict[str, np.ndarray], dict]:
         """``steps`` control steps from a fresh reset: (samples dict as a shard, stats)."""
-        from student.collect import EPISODE_STRIDE
+        from student.collect_config import EPISODE_STRIDE
 
         net = self.net_cfg
         key_reset, key_mix = jax.random.split(key)

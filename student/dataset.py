@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from pentapede.atomic_files import atomic_write
 from pentapede.provenance import sha256_file
-from teacher.checkpoint import atomic_write
 
 FORMAT_VERSION = 2  # 2: the ball's truth unmasked and its pixels (the picture's labels)
 MANIFEST = "manifest.json"

@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from pentapede import image_randomization
+from pentapede import image_randomization, image_ranges
 from pentapede.env import BALL_SIZE
 from student import networks, training
 from student.ball_labels import BallPictures
@@ -304,7 +304,7 @@ def make_train_fn(
 def make_camera(env, net_cfg: networks.NetworkConfig, randomization: str = "none"):
     """(the student's hand camera in JAX, set up as the GL renderer sets up its model; its
     ``ImageRandomizer`` of the ``randomization`` preset, or None)."""
-    ranges = image_randomization.preset(randomization)
+    ranges = image_ranges.preset(randomization)
     h, w = net_cfg.image_height, net_cfg.image_width
     if not ranges.enabled:
         return BallPictures.for_env(env, h, w).camera, None
@@ -322,7 +322,7 @@ def round_arrays(
 ) -> dict[str, np.ndarray]:
     """The round's samples as a ``student.dataset`` shard (its newest frame of each stack),
     read from the buffer rows it wrote from ``start`` on: one device-to-host copy."""
-    from student.collect import EPISODE_STRIDE
+    from student.collect_config import EPISODE_STRIDE
 
     meta = {k: np.asarray(v)[::record_every] for k, v in jax.device_get(meta).items()}
     steps, num_envs = meta["step"].shape

@@ -6,7 +6,9 @@ outputs ``action`` [N, 18], ``ball`` [N, 7] (alpha probability, ball - camera,
 ball - base; base frame, m) and ``alpha_logit`` [N, 1]. The image is transposed to
 NCHW once for the convs (flax kernels HWIO -> ONNX OIHW) and back to NHWC before the
 flatten, so the dense layer sees flax's (h, w, c) order. The state normaliser is
-Sub / Div / Clip with the checkpoint's statistics as initialisers.
+Sub / Div / Clip with the checkpoint's statistics as initialisers; a ``measured`` student
+multiplies the columns it does not read (the trees, the base's linear velocity) by 0, so a
+robot passes any finite value there (0).
 """
 
 from __future__ import annotations
@@ -75,6 +77,8 @@ def build_model(
     s = g.op("Div", [s, g.const("state_std", np.asarray(normalizer["std"], np.float32))])
     clip = np.float32(config.state_clip)
     s = g.op("Clip", [s, g.const("clip_lo", np.array(-clip)), g.const("clip_hi", np.array(clip))])
+    if config.state_input != "privileged":  # the columns it does not read: 0
+        s = g.op("Mul", [s, g.const("state_mask", config.state_mask)])
 
     joint = g.op("Concat", [latent, s], axis=1)
     y = joint
@@ -112,7 +116,7 @@ def build_model(
 
 def export_onnx(student, path: str | Path, image_dtype: str = "uint8") -> Path:
     """Write ``student`` (a ``policy.StudentPolicy``) to ``path`` as ONNX; return the path."""
-    from teacher.checkpoint import atomic_write
+    from pentapede.atomic_files import atomic_write
 
     model = build_model(student.network, student.params, student.normalizer, image_dtype)
     path = Path(path)

@@ -23,10 +23,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pentapede.env import UNMEASURED, state_slices
+
 # Sizes of the env's observation (pentapede.env; tests pin them equal). Spelled out here
 # so the network and its export need JAX and ONNX only, not MuJoCo.
 BALL_SIZE = 7  # alpha, ball - camera (3), ball - base (3)
 STATE_SIZE = 93  # obs["state"]: the privileged 100 without the 7 ball values
+STATE_INPUTS = ("privileged", "measured")  # NetworkConfig.state_input
 ACTION_SIZE = 18
 ACTIVATIONS = {"elu": nn.elu, "relu": nn.relu}
 
@@ -61,6 +64,11 @@ class NetworkConfig:
     """Width of the action."""
     state_clip: float = 10.0
     """Normalised state is clipped to [-clip, clip]."""
+    state_input: str = "privileged"
+    """What of obs["state"] the network reads: ``privileged``, all of it (the report's
+    student: the trees' true positions and the true base velocity too), or ``measured``,
+    only what a robot measures (``pentapede.env.UNMEASURED`` blocks multiplied by 0: the
+    deployable student, which must find the trees in its pixels)."""
 
     def __post_init__(self):
         def need(ok, message):
@@ -82,11 +90,29 @@ class NetworkConfig:
         need(self.aux_hidden >= 0, f"aux_hidden must be >= 0 (0: linear), got {self.aux_hidden}")
         need(self.state_clip > 0, f"state_clip must be > 0, got {self.state_clip}")
         need(
+            self.state_input in STATE_INPUTS,
+            f"state_input must be one of {STATE_INPUTS}, got {self.state_input!r}",
+        )
+        need(
+            self.state_input == "privileged" or self.state_size == STATE_SIZE,
+            f"state_input measured needs obs['state'] of {STATE_SIZE}, got {self.state_size}",
+        )
+        need(
             self.activation in ACTIVATIONS,
             f"activation must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}",
         )
         object.__setattr__(self, "conv_channels", tuple(int(c) for c in self.conv_channels))
         object.__setattr__(self, "policy_hidden", tuple(int(c) for c in self.policy_hidden))
+
+    @property
+    def state_mask(self) -> np.ndarray:
+        """[state_size] float32: 1 where the network reads obs["state"], 0 where it does not."""
+        mask = np.ones(self.state_size, np.float32)
+        if self.state_input == "measured":
+            blocks = state_slices()
+            for name in UNMEASURED:
+                mask[blocks[name]] = 0.0
+        return mask
 
     @property
     def image_channels(self) -> int:
@@ -182,6 +208,8 @@ class StudentNetwork(nn.Module):
 
     def __call__(self, image: jax.Array, state: jax.Array) -> tuple[jax.Array, jax.Array]:
         latent = self.encoder(image)
+        if self.config.state_input != "privileged":  # what it does not read is 0 (export too)
+            state = state * jnp.asarray(self.config.state_mask)
         return self.policy(latent, state), self.aux(latent, state)
 
     def policy(self, latent: jax.Array, state: jax.Array) -> jax.Array:

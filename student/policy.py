@@ -184,13 +184,13 @@ class StudentPolicy:
         seed: int = 0,
     ):
         """Its hand camera at its image size, drawn by ``renderer`` (default: its own); with
-        image ``randomization`` (a ``pentapede.image_randomization`` preset; the ray camera's
+        image ``randomization`` (a ``pentapede.image_ranges`` preset; the ray camera's
         only) drawn per env at each episode's start from ``seed``."""
-        from pentapede import image_randomization
+        from pentapede import image_randomization, image_ranges
 
         renderer = renderer or self.renderer
         net = self.network
-        ranges = image_randomization.preset(randomization)
+        ranges = image_ranges.preset(randomization)
         if renderer == "raycam":
             from pentapede.raycam import RayRenderer
 

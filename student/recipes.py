@@ -9,6 +9,9 @@ picture"; stage 3 of the GPU queue), from a teacher directory:
   2. ``OUT/student``: behaviour cloning on those frames, then DAgger rounds on the device
      (``student.device_dagger``: ray-cast, randomized frames; occlusion on), the labels
      from each frame's segmentation (``student.ball_labels``).
+``student-v2-deployable``: student v2 whose state input holds only what a robot measures
+(proprioception; no tree positions, no true base velocity): it finds the trees in its
+pixels. Distilled from the same teacher, so its images can be shared (``OUT/images``).
 ``student-v2-tiny``: the same at a size that runs in minutes on a CPU (a 32 x 32 camera,
 a few envs and steps, a small network): the recipe's test.
 
@@ -26,7 +29,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from student.collect import CollectConfig
+from student.collect_config import CollectConfig
 from student.dagger import DaggerConfig, DistillError
 from student.training import TrainConfig
 
@@ -104,7 +107,19 @@ def student_v2_tiny() -> Recipe:
     )
 
 
-RECIPES = {"student-v2": student_v2, "student-v2-tiny": student_v2_tiny}
+def student_v2_deployable() -> Recipe:
+    """``student_v2`` that reads only what a robot measures of its state: no tree positions,
+    no true base velocity (``NetworkConfig.state_input="measured"``); it finds the trees in
+    its pixels."""
+    v2 = student_v2()
+    return dataclasses.replace(v2, network={**v2.network, "state_input": "measured"})
+
+
+RECIPES = {
+    "student-v2": student_v2,
+    "student-v2-deployable": student_v2_deployable,
+    "student-v2-tiny": student_v2_tiny,
+}
 
 
 def recipe(name: str) -> Recipe:
@@ -139,10 +154,10 @@ def run_recipe(
     ``out_dir`` (see the module). Returns ``{"finished": bool, "stage": "images" or
     "student", ...}``; not finished: ``max_minutes`` ran out, run it again."""
     import teacher as teacher_lib
+    from pentapede.atomic_files import atomic_write
     from student import collect as collect_lib
     from student import policy
     from student import train as train_lib
-    from teacher.checkpoint import atomic_write
 
     start = time.monotonic()
     rec = recipe(name)

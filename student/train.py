@@ -18,6 +18,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pentapede.atomic_files import atomic_write
 from pentapede.env import config_dict
 from student import dataset as dataset_lib
 from student import networks, policy
@@ -44,7 +45,6 @@ from student.training import (
     make_train_step,
     validate,
 )
-from teacher.checkpoint import atomic_write
 
 __all__ = [
     "DAGGER_EPISODE_OFFSET",

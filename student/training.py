@@ -24,7 +24,7 @@ import numpy as np
 import optax
 
 from pentapede.config import requirement
-from pentapede.env import BALL_SIZE, privileged_slices
+from pentapede.env import state_slices
 from student import networks
 from student.ball_labels import ShiftedLabels, mask_pixels, picture_labels, unpack_mask
 from student.samples import Samples
@@ -32,10 +32,7 @@ from teacher.checkpoint import restore_into
 
 PROBE_ROWS = 1024  # training rows scored at every log (train/ metrics)
 # prev_action's columns in the student's state (obs["state"]: the privileged obs after the ball)
-PREV_ACTION = slice(
-    privileged_slices()["prev_action"].start - BALL_SIZE,
-    privileged_slices()["prev_action"].stop - BALL_SIZE,
-)
+PREV_ACTION = state_slices()["prev_action"]
 
 
 @dataclasses.dataclass(frozen=True)

@@ -6,21 +6,25 @@ Public API:
   load_policy(dir, env=None) -> TeacherPolicy     deterministic policy_fn(obs) -> [B, 18]
 """
 
-from teacher.checkpoint import CheckpointError, CheckpointMismatchError
-from teacher.config import Config, ConfigError, apply_overrides, make_config
-from teacher.policy import TeacherPolicy, load_policy
-from teacher.trainer import TrainingDiverged, TrainResult, train
+import importlib
 
-__all__ = [
-    "CheckpointError",
-    "CheckpointMismatchError",
-    "Config",
-    "ConfigError",
-    "TeacherPolicy",
-    "TrainResult",
-    "TrainingDiverged",
-    "apply_overrides",
-    "load_policy",
-    "make_config",
-    "train",
-]
+_LAZY = {  # name: its module, loaded on first use (PEP 562): a script's refusals skip JAX
+    "CheckpointError": "teacher.checkpoint",
+    "CheckpointMismatchError": "teacher.checkpoint",
+    "Config": "teacher.config",
+    "ConfigError": "teacher.config",
+    "apply_overrides": "teacher.config",
+    "make_config": "teacher.config",
+    "TeacherPolicy": "teacher.policy",
+    "load_policy": "teacher.policy",
+    "TrainingDiverged": "teacher.trainer",
+    "TrainResult": "teacher.trainer",
+    "train": "teacher.trainer",
+}
+__all__ = sorted(_LAZY)
+
+
+def __getattr__(name: str):
+    if name not in _LAZY:
+        raise AttributeError(f"module 'teacher' has no attribute {name!r}")
+    return getattr(importlib.import_module(_LAZY[name]), name)

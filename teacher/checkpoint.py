@@ -18,7 +18,6 @@ so a kill between the two renames still leaves the env state of the checkpoint o
 """
 
 import dataclasses
-import glob
 import json
 import os
 from pathlib import Path
@@ -28,6 +27,7 @@ import flax.serialization
 import jax
 import numpy as np
 
+from pentapede.atomic_files import atomic_write
 from teacher import config as config_lib
 
 FORMAT_VERSION = 1
@@ -66,55 +66,6 @@ class Checkpoint(NamedTuple):
     training_state: dict  # raw state dict of TrainingState
     counters: dict  # iteration, env_steps, phase, recent_rewards
     meta: dict  # see make_meta
-
-
-def atomic_write(path: str | Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and ``os.replace``:
-    a crash leaves the old file or the new one, never half. A failed write (a full disk)
-    removes its temporary file; one left by a killed process (``.NAME.PID.tmp``, never read)
-    is removed by the next write of the same file. The file gets the usual permissions (the
-    umask's), as ``open`` gives."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    _fsync_dir(path.parent)
-    for stale in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):
-        pid = stale.name[len(path.name) + 2 : -len(".tmp")]
-        if pid.isdigit() and not _alive(int(pid)):
-            stale.unlink(missing_ok=True)
-
-
-def _fsync_dir(directory: Path) -> None:
-    """Make a rename in ``directory`` durable (a power cut after it keeps the new file)."""
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass  # some file systems cannot sync a directory; the rename itself is atomic
-    finally:
-        os.close(fd)
-
-
-def _alive(pid: int) -> bool:
-    """Whether process ``pid`` exists (its temporary file may still be in use)."""
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def make_meta(cfg: config_lib.Config, env: Any, spec: Any) -> dict:
@@ -356,6 +307,17 @@ def read_config(directory: str | os.PathLike) -> config_lib.Config:
     if not path.is_file():
         raise CheckpointError(f"no {CONFIG} in {directory}")
     return config_lib.from_json(path.read_text())
+
+
+def start_fresh(directory: str | os.PathLike) -> None:
+    """Make ``directory`` ready for a run from iteration 0: FileExistsError if it holds a
+    checkpoint (a run, which only a resume may go on with); a metrics.jsonl without one is
+    the log of a run killed before its first save, and goes."""
+    directory = Path(directory)
+    if (directory / CHECKPOINT).exists():
+        raise FileExistsError(f"{directory} holds a run: resume it, or train into another folder")
+    directory.mkdir(parents=True, exist_ok=True)
+    (directory / METRICS).unlink(missing_ok=True)
 
 
 def truncate_metrics(directory: str | os.PathLike, iteration: int) -> None:

@@ -11,6 +11,7 @@ checked against the env's own config dataclass.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import json
 import math
 import types
@@ -455,6 +456,13 @@ def _env_hints() -> dict[str, Any] | None:
     return {f.name: hints.get(f.name, type(f.default)) for f in dataclasses.fields(cls)}
 
 
+def _unknown(key: str, field: str, names, where: str) -> ConfigError:
+    """The refusal of an unknown override: the closest names, not all of them."""
+    close = difflib.get_close_matches(field, list(names), n=3)
+    hint = f"did you mean {', '.join(close)}?" if close else "--print-config lists the fields"
+    return ConfigError(f"unknown override {key!r}: no {where} field {field!r}; {hint}")
+
+
 def apply_overrides(cfg: Config, overrides: Sequence[str]) -> Config:
     """Return `cfg` with each `section.field=value` applied; raise ConfigError if bad."""
     sections = {f.name for f in dataclasses.fields(cfg) if f.name not in ("preset", "env")}
@@ -474,9 +482,7 @@ def apply_overrides(cfg: Config, overrides: Sequence[str]) -> Config:
                 env_hints = _env_hints() or {}
             if env_hints:
                 if field not in env_hints:
-                    raise ConfigError(
-                        f"unknown env override {field!r}; EnvConfig fields: {sorted(env_hints)}"
-                    )
+                    raise _unknown(key, field, env_hints, "EnvConfig")
                 env[field] = _coerce(text, env_hints[field], key)
             else:
                 env[field] = _guess(text)
@@ -489,10 +495,7 @@ def apply_overrides(cfg: Config, overrides: Sequence[str]) -> Config:
         sub = getattr(cfg, section)
         hints = typing.get_type_hints(type(sub))
         if field not in hints:
-            raise ConfigError(
-                f"unknown key {key!r}; {section} fields: "
-                + ", ".join(f.name for f in dataclasses.fields(sub))
-            )
+            raise _unknown(key, field, [f.name for f in dataclasses.fields(sub)], section)
         changes.setdefault(section, {})[field] = _coerce(text, hints[field], key)
     new = {s: dataclasses.replace(getattr(cfg, s), **c) for s, c in changes.items()}
     out = dataclasses.replace(cfg, env=env, **new)

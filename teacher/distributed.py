@@ -7,45 +7,12 @@ values (params, metrics) are the same on every process; only process 0 writes fi
 With one process (the default) nothing here costs anything.
 """
 
-import argparse
 import hashlib
-import os
 from typing import Any
 
 import jax
 import numpy as np
 from jax.experimental import multihost_utils
-
-
-def add_flags(parser: argparse.ArgumentParser) -> None:
-    """--coordinator, --num-processes, --process-id (defaults from JAX_* env vars), --auto."""
-    env = os.environ.get
-    group = parser.add_argument_group("several processes (jax.distributed; docs/MULTI_GPU.md)")
-    group.add_argument(
-        "--coordinator",
-        default=env("JAX_COORDINATOR_ADDRESS"),
-        metavar="HOST:PORT",
-        help="process 0's address, the same on every process [JAX_COORDINATOR_ADDRESS]",
-    )
-    group.add_argument(
-        "--num-processes",
-        type=int,
-        default=env("JAX_NUM_PROCESSES"),
-        metavar="N",
-        help="processes in the run [JAX_NUM_PROCESSES]",
-    )
-    group.add_argument(
-        "--process-id",
-        type=int,
-        default=env("JAX_PROCESS_ID"),
-        metavar="I",
-        help="this process, 0 .. N-1; 0 writes the files [JAX_PROCESS_ID]",
-    )
-    group.add_argument(
-        "--auto-distributed",
-        action="store_true",
-        help="let JAX read the cluster (SLURM, Open MPI, ...) for what is not given",
-    )
 
 
 def initialize(

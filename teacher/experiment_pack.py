@@ -15,6 +15,7 @@ import zlib
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from pentapede import atomic_files
 from teacher import checkpoint
 from teacher.experiment_table import ExperimentError, Table
 from teacher.experiments import Layout, table_states
@@ -81,7 +82,7 @@ def pack(
     parts = []
     for i in range(0, max(len(data), 1), PART_BYTES):
         path = out_dir / f"{PACK}.{i // PART_BYTES:02d}"
-        checkpoint.atomic_write(path, data[i : i + PART_BYTES])
+        atomic_files.atomic_write(path, data[i : i + PART_BYTES])
         parts.append(path)
     for old in out_dir.glob(f"{PACK}.*"):
         if old not in parts:
@@ -183,7 +184,7 @@ def unpack(parts: Sequence[str | Path], layout: Layout, log_fn=print) -> None:
             top, rest = m.name.split("/", 1)
             dest = staged.get(top, roots[top]) / rest
             dest.parent.mkdir(parents=True, exist_ok=True)
-            checkpoint.atomic_write(dest, tar.extractfile(m).read())
+            atomic_files.atomic_write(dest, tar.extractfile(m).read())
         for top in ("runs", "data"):  # every file is written: now the trees change places
             _swap_in(staged[top], roots[top])
     if log_fn:

@@ -614,7 +614,7 @@ def _draw(ax, curves: list[dict], key: str, label: str) -> bool:
 # ---------------------------------------------------------------------------- all
 def write_report(table: Table, layout: Layout) -> list[Path]:
     """Write the JSON, the markdown and the plot into layout.docs; returns their paths."""
-    from teacher.checkpoint import atomic_write
+    from pentapede.atomic_files import atomic_write
 
     doc = collect(table, layout)
     layout.docs.mkdir(parents=True, exist_ok=True)

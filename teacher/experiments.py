@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from pentapede import atomic_files, provenance
 from teacher import checkpoint, population, report
 from teacher import config as config_lib
 from teacher.experiment_table import Cell, ExperimentError, Table, cell_config, env_steps_per_run
@@ -323,7 +324,13 @@ def make_evaluator(table: Table) -> Callable[[Path], dict]:
             env, act_fn, table.eval_episodes, table.eval_seed, params=arrays
         )
         metrics.update(
-            seed=table.eval_seed, env=policy.env_overrides, wall_seconds=time.perf_counter() - t0
+            seed=table.eval_seed,
+            env=policy.env_overrides,
+            wall_seconds=time.perf_counter() - t0,
+            # the checkpoint hash is the run's here; ship_run names the shipped file's
+            provenance=provenance.describe(
+                env.mj_model, provenance.sha256_file(run_dir / checkpoint.CHECKPOINT)
+            ),
         )
         return metrics
 
@@ -363,13 +370,15 @@ def ship_run(table: Table, layout: Layout, cell: Cell, seed: int, metrics: dict)
     tmp = ship.with_name(f".{ship.name}.tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     checkpoint.save_checkpoint(tmp, ckpt.config, policy, ckpt.counters, ckpt.meta)
+    shipped_sha = provenance.sha256_file(tmp / checkpoint.CHECKPOINT)  # the actor's params
     metrics = {**metrics, "policy_dir": str(ship)}
+    metrics["provenance"] = {**metrics["provenance"], "checkpoint_sha256": shipped_sha}
     for name, payload in (
         ("eval.json", metrics),
         ("run.json", summary),
         ("curve.json", downsample_curve(records, calls=calls)),
     ):
-        checkpoint.atomic_write(tmp / name, json.dumps(payload, indent=1).encode())
+        atomic_files.atomic_write(tmp / name, json.dumps(payload, indent=1).encode())
     if ship.exists():
         shutil.rmtree(ship)
     ship.parent.mkdir(parents=True, exist_ok=True)
@@ -412,7 +421,7 @@ def _groups(states: Sequence[RunState], size: int) -> list[list[RunState]]:
 
 def _mark_diverged(run_dir: Path, message: str) -> None:
     run_dir.mkdir(parents=True, exist_ok=True)
-    checkpoint.atomic_write(run_dir / DIVERGED, json.dumps({"message": message}).encode())
+    atomic_files.atomic_write(run_dir / DIVERGED, json.dumps({"message": message}).encode())
 
 
 def _train_cell(table, layout, cell, size, budget, max_iterations, log_fn) -> bool:

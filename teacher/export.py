@@ -107,7 +107,7 @@ def build_model(policy):
 
 def export_onnx(policy, path: str | Path) -> Path:
     """Write ``policy`` (see ``build_model``) to ``path`` as ONNX; return the path."""
-    from teacher.checkpoint import atomic_write
+    from pentapede.atomic_files import atomic_write
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -336,8 +336,7 @@ class _Population:
             self.env_state = self._reset_all(self.phase.number)
             for d in dirs:
                 if d is not None:
-                    d.mkdir(parents=True, exist_ok=True)
-                    (d / checkpoint.METRICS).unlink(missing_ok=True)
+                    checkpoint.start_fresh(d)
 
     def _reset_all(self, phase: int) -> Any:
         keys = jnp.stack([trainer._env_key(cfg, phase) for cfg in self.cfgs])

@@ -27,7 +27,7 @@ from typing import Any
 
 import jax.numpy as jnp
 
-from pentapede import evaluation, provenance
+from pentapede import atomic_files, evaluation, provenance
 from teacher import checkpoint, policy, population
 from teacher import config as config_lib
 from teacher.trainer import phase_env_overrides
@@ -274,7 +274,7 @@ def evaluate_variants(screen: Screen, out: Path, log_fn=print) -> dict[str, dict
             env_steps=teacher.counters["env_steps"],
             provenance=provenance.describe(env.mj_model, sha),
         )
-        checkpoint.atomic_write(path, json.dumps(metrics, indent=2).encode())
+        atomic_files.atomic_write(path, json.dumps(metrics, indent=2).encode())
         results[variant.name] = metrics
         if log_fn:
             log_fn(f"{variant.name}: " + ", ".join(_cells(metrics)))
@@ -374,8 +374,10 @@ def write_ranking(screen: Screen, out: Path, results: dict[str, dict]) -> list[d
         "winner": rows[0]["variant"],
         "winner_command": winner_command(screen, out, rows[0]["variant"]),
     }
-    checkpoint.atomic_write(out / "ranking.json", json.dumps(doc, indent=2).encode())
-    checkpoint.atomic_write(out / "ranking.md", (format_ranking(screen, rows, out) + "\n").encode())
+    atomic_files.atomic_write(out / "ranking.json", json.dumps(doc, indent=2).encode())
+    atomic_files.atomic_write(
+        out / "ranking.md", (format_ranking(screen, rows, out) + "\n").encode()
+    )
     return rows
 
 

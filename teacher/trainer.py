@@ -275,6 +275,8 @@ def train(
     batch = cfg.train.num_envs * cfg.train.horizon
     total_it = config_lib.iterations(cfg)
 
+    if not resume and out is not None and distributed.is_main():
+        checkpoint.start_fresh(out)
     saved = checkpoint.load_checkpoint(out) if resume else None
     counters = (
         dict(saved.counters)
@@ -323,9 +325,6 @@ def train(
                 lr=jnp.asarray(lr, jnp.float32),
             )
         env_state = phase.reset_fn(_env_key(cfg, phase.number))
-        if out is not None and distributed.is_main():
-            out.mkdir(parents=True, exist_ok=True)
-            (out / checkpoint.METRICS).unlink(missing_ok=True)
     ts = ppo.replicate(ts, mesh)
 
     history: list[dict] = []

@@ -2,6 +2,7 @@
 refused. Uses the runs made in test_train_teacher.py (session fixture)."""
 
 import dataclasses
+import json
 import os
 
 import jax
@@ -11,6 +12,7 @@ import pytest
 import test_train_teacher
 
 import pentapede
+from pentapede import atomic_files
 from teacher import acting, checkpoint, load_policy, ppo, trainer
 from teacher.checkpoint import CheckpointError, CheckpointMismatchError
 
@@ -97,17 +99,19 @@ def test_missing_and_corrupt_refused(tiny_runs, tmp_path):
 
 
 def test_atomic_write_leaves_no_temp_files(tmp_path):
-    checkpoint.atomic_write(tmp_path / "x.bin", b"abc")
-    checkpoint.atomic_write(tmp_path / "x.bin", b"defg")
+    atomic_files.atomic_write(tmp_path / "x.bin", b"abc")
+    atomic_files.atomic_write(tmp_path / "x.bin", b"defg")
     assert (tmp_path / "x.bin").read_bytes() == b"defg"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["x.bin"]
     umask = os.umask(0)
     os.umask(umask)
     assert (tmp_path / "x.bin").stat().st_mode & 0o777 == 0o666 & ~umask  # as open() gives
     with pytest.raises(TypeError):  # a write that fails: the old file stays, no temporary
-        checkpoint.atomic_write(tmp_path / "x.bin", None)
+        atomic_files.atomic_write(tmp_path / "x.bin", None)
     assert (tmp_path / "x.bin").read_bytes() == b"defg"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["x.bin"]
+    atomic_files.write_json(tmp_path / "new" / "x.json", {"a": [1, 2]})  # its folder is made
+    assert json.loads((tmp_path / "new" / "x.json").read_text()) == {"a": [1, 2]}
 
 
 def test_a_kill_between_the_files_never_pairs_a_config_with_other_params(tmp_path, monkeypatch):

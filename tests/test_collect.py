@@ -20,10 +20,11 @@ from pentapede import render
 from pentapede.config import parse_overrides
 from student import collect as collect_lib
 from student import dataset
+from student.collect_config import CollectConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 OVERRIDES = {"obstacles": False}
-CONFIG = collect_lib.CollectConfig(
+CONFIG = CollectConfig(
     num_shards=2,
     num_envs=3,
     steps_per_shard=4,
@@ -180,13 +181,13 @@ def test_checkpoint_hash(tmp_path):
 
 def test_config_is_validated_and_overrides_parse():
     with pytest.raises(ValueError, match="multiple of render_every"):
-        collect_lib.CollectConfig(steps_per_shard=7, render_every=5)
+        CollectConfig(steps_per_shard=7, render_every=5)
     with pytest.raises(ValueError, match="renderer must be one of"):
-        collect_lib.CollectConfig(renderer="vulkan")
+        CollectConfig(renderer="vulkan")
     with pytest.raises(ValueError, match="give renderer raycam"):
-        collect_lib.CollectConfig(randomization="training")
+        CollectConfig(randomization="training")
     with pytest.raises(ValueError, match="randomization must be one of"):
-        collect_lib.CollectConfig(renderer="raycam", randomization="wild")
+        CollectConfig(renderer="raycam", randomization="wild")
     assert parse_overrides(["obstacles=false", "ball_speed=1.0", "reward=eq3"]) == {
         "obstacles": False,
         "ball_speed": 1.0,

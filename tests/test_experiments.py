@@ -28,6 +28,7 @@ import scipy.stats
 import test_train_teacher
 
 import teacher
+from pentapede import provenance
 from teacher import (
     checkpoint,
     experiment_pack,
@@ -417,6 +418,13 @@ def test_tiny_table_end_to_end(tiny, capsys):
             s = cell["summary"][m]
             assert s["n"] == 2 and s["estimate"] == pytest.approx(np.mean(s["values"]))
             assert s["values"] == [e[m] for e in shipped], m  # the runs' own eval.json
+        for seed, e in zip((0, 1), shipped, strict=True):  # what each figure was measured on
+            ship = layout.ship_dir(cell["name"], seed)
+            block = e["provenance"]
+            assert block["checkpoint_sha256"] == provenance.sha256_file(ship / "checkpoint.msgpack")
+            robot = teacher.load_policy(ship).make_env().mj_model
+            assert block["model_hash"] == provenance.model_hash(robot)
+            assert block["commit"] == provenance.commit() and block["renderer"] is None
     # each hypothesis against scipy on the shipped values, then Holm over the 3 of them
     hyps = {h["name"]: h for h in doc["hypotheses"]}
     values = {
@@ -823,7 +831,7 @@ def test_unpack_keeps_the_old_runs_until_the_new_ones_are_whole(tmp_path, monkey
     assert old_run.read_text() == old_ship.read_text() == "old"
     new = {"runs/b/0/y.txt": b"new", "data/b/0/eval.json": b"new", "docs/E.md": b"d"}
     parts = _pack_of(new, tmp_path / "p1")
-    real = experiment_pack.checkpoint.atomic_write
+    real = experiment_pack.atomic_files.atomic_write
     written = []
 
     def killed(path, data):
@@ -832,7 +840,7 @@ def test_unpack_keeps_the_old_runs_until_the_new_ones_are_whole(tmp_path, monkey
             raise KeyboardInterrupt  # a kill after the first file
         real(path, data)
 
-    monkeypatch.setattr(experiment_pack.checkpoint, "atomic_write", killed)
+    monkeypatch.setattr(experiment_pack.atomic_files, "atomic_write", killed)
     with pytest.raises(KeyboardInterrupt):
         experiment_pack.unpack(parts, layout, log_fn=None)
     monkeypatch.undo()

@@ -138,6 +138,7 @@ BAD_VALUES = [
     ("check_raycam", ["--states", "0", "--json", "{file}"], "--states must be >= 1"),
     ("bench_xla_cpu", ["--num-envs", "0", "--json", "{file}"], "--num-envs must be >= 1"),
     ("bench_dagger", ["--size", "8", "--json", "{file}"], "--size must be >= 16"),
+    ("bench_copycat", ["{out}/d", "--out", "{out}", "--bc-steps", "0"], "--bc-steps must be >= 1"),
     ("bench_population", ["--iterations", "0", "--json", "{file}"], "--iterations must be"),
     ("experiments", ["--population", "0", "--pack", "{out}"], "--population must be >= 1"),
     ("experiments", ["--root", "{out}", "--steps", "0"], "--steps must be >= 1"),
@@ -179,6 +180,57 @@ def test_the_issues_command_in_a_real_process(tmp_path):
     assert (
         proc.stderr.strip() == "train_teacher.py: EnvConfig: ball_speed must be >= 0 m/s, got -1.0"
     )
+    assert not out.exists()
+
+
+# A refusal of each user-facing script, in a fresh process: it answers before JAX or MJX is
+# imported (issue 28: an argument error took 8 s, 18-35 s on a loaded machine). evaluate.py
+# and distill_student.py check their env and config values on the policy's own config,
+# after loading it; their argument errors are here.
+FAST_REFUSALS = {
+    "train_teacher": ["--out", "{out}", "env.ball_sped=1"],
+    "collect_images": [str(TEACHER), "--out", "{out}", "--render-every", "0"],
+    "distill_student": ["--resume", "{out}", "--lr", "1"],
+    "evaluate": [str(TEACHER), "--episodes", "0"],
+    "eval_video": [str(TEACHER), "--out", "{file}", "--seconds", "0"],
+    "export_onnx": [str(STUDENT), "--out", "{file}", "--check-batch", "0"],
+    "robustness": [str(TEACHER), "--out", "{file}", "--episodes", "0"],
+    "experiments": ["--root", "{out}", "--steps", "0"],
+    "reward_terms": ["stand", "--num-envs", "0"],
+    "episode_outcomes": [str(TEACHER), "--episodes", "0"],
+    "screen_recipes": [str(SCREEN), "--out", "{out}", "--max-minutes", "0"],
+}
+HEAVY = ("jax", "mujoco.mjx", "flax")
+IMPORTS_AFTER = """
+import runpy, sys
+sys.argv = sys.argv[1:]
+try:
+    runpy.run_path(sys.argv[0], run_name="__main__")
+except SystemExit as e:
+    print("status", e.code, file=sys.stderr)
+print("heavy", [m for m in {heavy!r} if m in sys.modules], file=sys.stderr)
+"""
+
+
+def test_a_metric_without_a_value_says_why():
+    """evaluate.py printed "n/a (ball never visible)" for any None, xy_distance's too."""
+    line = script("evaluate").metric_line
+    assert line("xy_distance", None).endswith("n/a (no episode lasted 5 s)")
+    assert line("ball_position_rmse", None).endswith("n/a (the ball was never in the picture)")
+    assert line("xy_distance", 0.25).endswith("0.2500")
+
+
+def test_help_and_argument_refusals_answer_before_jax_loads(tmp_path):
+    out = tmp_path / "out"
+    code = IMPORTS_AFTER.format(heavy=HEAVY)
+    for name, argv in FAST_REFUSALS.items():
+        path = str(ROOT / "scripts" / f"{name}.py")
+        for args in (["--help"], [a.format(out=out, file=out / "x.json") for a in argv]):
+            proc = real_process(["-c", code, path, *args])
+            lines = proc.stderr.strip().splitlines()
+            assert lines[-1] == "heavy []", (name, args, proc.stderr)
+            status = 0 if args == ["--help"] else cli.BAD_INPUT
+            assert lines[-2] == f"status {status}", (name, args, proc.stderr)
     assert not out.exists()
 
 

@@ -46,7 +46,7 @@ def test_overrides_are_coerced():
 @pytest.mark.parametrize(
     "override, message",
     [
-        ("ppo.learnin_rate=1", "unknown key 'ppo.learnin_rate'"),
+        ("ppo.learnin_rate=1", "no ppo field 'learnin_rate'; did you mean learning_rate"),
         ("foo.bar=1", "unknown config section 'foo'"),
         ("ppo.learning_rate=fast", "expected a float"),
         ("train.num_envs=1.5", "expected an int"),
@@ -54,7 +54,8 @@ def test_overrides_are_coerced():
         ("learning_rate=1", "needs a section"),
         ("ppo.learning_rate", "section.field=value"),
         ("ppo.minibatch_size=1000", "must divide the rollout"),
-        ("env.no_such_field=1", "unknown env override 'no_such_field'"),
+        ("env.no_such_field=1", "no EnvConfig field 'no_such_field'; --print-config lists"),
+        ("env.ball_sped=1", "no EnvConfig field 'ball_sped'; did you mean ball_speed"),
     ],
 )
 def test_bad_overrides_raise(override, message):

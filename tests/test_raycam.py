@@ -6,6 +6,7 @@ minute on 2 cores.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import jax
@@ -16,7 +17,7 @@ import pytest
 from mujoco import mjx
 
 import pentapede
-from pentapede import camera_setup, image_randomization, raycam, raycheck, render
+from pentapede import camera_setup, image_randomization, image_ranges, raycam, raycheck, render
 from pentapede import model as pmodel
 
 SIZE = 64
@@ -229,11 +230,11 @@ def test_unsupported_visible_geom_raises():
 def randomizers(env, ref_model):
     """{"training", "visual-shift"}: ImageRandomizers over one RayCamera (its near margin
     the wider set's), so the tests below share its compiled programs."""
-    shift = image_randomization.VISUAL_SHIFT
+    shift = image_ranges.VISUAL_SHIFT
     camera = raycam.RayCamera(
         ref_model, SIZE, SIZE, raycam.HAND_CAMERA, near_margin=shift.near_margin()
     )
-    sets = {"training": image_randomization.TRAINING, "visual-shift": shift}
+    sets = {"training": image_ranges.TRAINING, "visual-shift": shift}
     return {
         k: image_randomization.ImageRandomizer(camera, r, env.mj_model) for k, r in sets.items()
     }
@@ -257,7 +258,7 @@ def test_zero_ranges_and_nominal_looks_give_todays_frames(env, ref_model, camera
     states = raycheck.random_states(env.mj_model, np.random.default_rng(9), 6)
     stacked = raycam.stack_poses(_poses(ref_model, states))
     plain = np.asarray(jax.jit(camera.render_batch)(stacked))
-    off = image_randomization.ImageRandomizer(camera, image_randomization.NONE, env.mj_model)
+    off = image_randomization.ImageRandomizer(camera, image_ranges.NONE, env.mj_model)
     looks = off.draw(jax.random.PRNGKey(0), 6)
     assert all(field is None for field in looks)
     drawn = jax.jit(lambda p, lk: camera.render_segment_batch(p, lk))(stacked, looks)
@@ -272,12 +273,15 @@ def test_zero_ranges_and_nominal_looks_give_todays_frames(env, ref_model, camera
 
 def test_draws_stay_in_their_ranges_and_differ_per_env_and_reset(env, randomizers):
     m = env.mj_model
-    r = image_randomization.TRAINING
+    r = image_ranges.TRAINING
     randomizer = randomizers["training"]
     camera, n = randomizer.camera, 64
     looks = jax.tree.map(np.asarray, randomizer.draw(jax.random.PRNGKey(1), n))
     nominal = camera.nominal_looks()
     for name, value in looks._asdict().items():  # every quantity drawn, per env
+        if name == "light_ambient":  # the lights are directional: their ambient is in base
+            assert value is None
+            continue
         assert value is not None and value.shape[0] == n, name
         assert np.ptp(value.reshape(n, -1), axis=0).max() > 0, f"{name} the same in every env"
     assert np.abs(looks.mount_pos).max() <= r.mount_m + 1e-7
@@ -335,7 +339,7 @@ def test_draws_stay_in_their_ranges_and_differ_per_env_and_reset(env, randomizer
 
 
 def test_visual_shift_draws_lie_outside_the_training_ranges(randomizers):
-    r = image_randomization.TRAINING
+    r = image_ranges.TRAINING
     randomizer = randomizers["visual-shift"]
     looks = jax.tree.map(np.asarray, randomizer.draw(jax.random.PRNGKey(4), 64))
     assert np.abs(looks.mount_pos).min() >= r.mount_m - 1e-7
@@ -344,9 +348,75 @@ def test_visual_shift_draws_lie_outside_the_training_ranges(randomizers):
     assert looks.noise.min() >= r.noise - 1e-7
     ball = randomizer._classes == image_randomization.CLASSES.index("ball")
     hue = np.abs(_hue_deg(looks.rgb[:, ball]))
-    assert (
-        hue.min() >= r.ball_hue_deg - 1e-3 and hue.max() <= image_randomization.BALL_HUE_BAND + 1e-3
+    assert hue.min() >= r.ball_hue_deg - 1e-3 and hue.max() <= image_ranges.BALL_HUE_BAND + 1e-3
+
+
+QUANTITIES = [f.name for f in dataclasses.fields(image_ranges.ImageRandomization)][:-1]  # not band
+
+
+def _filled(looks, camera, n):
+    """``looks`` [n] with every None field the model's own (one structure: one compile)."""
+    nominal = camera.nominal_looks()
+    return raycam.Looks(*(
+        jnp.broadcast_to(jnp.asarray(own), (n, *np.shape(own))) if drawn is None else drawn
+        for drawn, own in zip(looks, nominal, strict=True)
+    ))  # fmt: skip
+
+
+def test_held_out_looks_lie_outside_the_training_support(env, ahead, randomizers):
+    """Each of the 16 quantities alone (issue 28): every held-out draw changes the frame (an
+    upward gain on the ball's full saturation and value clipped back to the model's own in
+    half of the draws, training's and held-out alike); a held-out texture offset has no
+    equivalent in the training range (an offset wraps each period, and the checker repeats
+    at half a period on both axes: +0.6 drew -0.4's frame); and every Looks field a
+    training draw sets changes the frame alone (light_ambient changed nothing: both lights
+    are directional, their ambient is in ``base``)."""
+    camera = randomizers["training"].camera
+    n = 8
+    draw = jax.jit(camera.render_segment_batch)
+    keys = jax.random.split(jax.random.PRNGKey(5), n)
+    poses = type(ahead)(*(x[:n] for x in ahead))
+
+    def frame(looks):
+        return np.asarray(draw(poses, _filled(looks, camera, n), keys)[0])
+
+    plain = frame(raycam.Looks())
+    assert len(QUANTITIES) == 16
+    for q in QUANTITIES:
+        ranges = image_ranges.ImageRandomization(**{q: getattr(image_ranges.TRAINING, q)})
+        held = dataclasses.replace(ranges, band=image_ranges.VISUAL_SHIFT.band)
+        looks = image_randomization.ImageRandomizer(camera, held, env.mj_model).draw(
+            jax.random.PRNGKey(6), n
+        )
+        change = np.abs(frame(looks).astype(int) - plain).max(axis=(1, 2, 3))
+        assert change.min() >= 1, (q, change)  # no held-out draw renders the model's frame
+    # the texture offset: a held-out draw, then its equivalents one period and half a period
+    # (both axes) away, which render its frame; none of them lies in the training range
+    r = image_ranges.TRAINING.texture_offset
+    held = image_ranges.ImageRandomization(texture_offset=r, band=image_ranges.VISUAL_SHIFT.band)
+    looks = image_randomization.ImageRandomizer(camera, held, env.mj_model).draw(
+        jax.random.PRNGKey(7), n
     )
+    textured = np.asarray(camera.textured)
+    offset = np.asarray(looks.texture)[:, textured][:, 0, 2:]  # [n, 2] periods
+    base = frame(looks)
+    for shift in ((1.0, 0.0), (0.0, -1.0), (0.5, 0.5), (-0.5, 0.5)):
+        moved = np.asarray(looks.texture).copy()
+        moved[:, textured, 2:] += np.asarray(shift, np.float32)
+        same = frame(looks._replace(texture=jnp.asarray(moved)))
+        assert np.abs(same.astype(int) - base).mean() < 0.5, shift  # the renderer's symmetry
+    for dx in (-1.0, -0.5, 0.0, 0.5, 1.0):
+        for dy in {0.0: (-1.0, 0.0, 1.0), 0.5: (-0.5, 0.5)}[abs(dx) % 1.0]:
+            inside = np.all(np.abs(offset + [dx, dy]) <= r, axis=1)
+            assert not inside.any(), (dx, dy, offset[inside])
+    # every field a training draw sets acts on the frame by itself
+    drawn = randomizers["training"].draw(jax.random.PRNGKey(8), n)
+    for name, value in drawn._asdict().items():
+        if value is None:
+            continue
+        alone = frame(raycam.Looks(**{name: value}))
+        assert np.abs(alone.astype(int) - plain).max() >= 1, f"Looks.{name} changes nothing"
+    assert drawn.light_ambient is None  # directional lights only: ``base`` carries it
 
 
 def test_randomized_frames_keep_the_ball_red_and_compile_once(env, ahead, randomizers):

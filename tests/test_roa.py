@@ -12,6 +12,7 @@ import optax
 import pytest
 
 import teacher
+from pentapede import provenance
 from teacher import checkpoint, config, roa, trainer
 from teacher import export as teacher_export
 from teacher.losses import LossSettings, ppo_loss
@@ -249,24 +250,30 @@ def test_the_adapted_policy_exports_to_onnx(roa_runs, tmp_path):
 
 @pytest.mark.slow
 def test_the_sweep_script_on_both_latents(roa_runs, tmp_path):
-    """scripts/robustness.py: a line per latent, the cells' JSON, table and plot; run again it
+    """scripts/robustness.py: a line per latent, the cells' JSON, table and plot, into a
+    folder that did not exist (it was a traceback at the first save: issue 29); run again it
     has nothing left to do."""
     from test_faults import run_main
 
-    out = str(tmp_path / "sweep")
+    folder = tmp_path / "new" / "folder"
+    out = str(folder / "sweep")
     argv = [str(roa_runs["b"]), "--out", out, "--episodes", "2", "--factors", "delay",
             "--latent", "oracle", "adapted", "--env", "episode_seconds=0.1"]  # fmt: skip
     assert run_main("robustness", argv) == 0
-    result = json.loads((tmp_path / "sweep.json").read_text())
+    result = json.loads((folder / "sweep.json").read_text())
     labels = [f"{roa_runs['b']} (oracle)", f"{roa_runs['b']} (adapted)"]
     assert list(result["policies"]) == labels
     keys = ["nominal", "delay=5", "delay=10", "delay=15", "delay=20"]
+    sha = provenance.sha256_file(roa_runs["b"] / "checkpoint.msgpack")
     for label in labels:
         assert list(result["policies"][label]["cells"]) == keys
-    assert "| delay | 20 | yes |" in (tmp_path / "sweep.md").read_text()
-    assert (tmp_path / "sweep.png").stat().st_size > 10_000
+        block = result["policies"][label]["provenance"]  # what each line was measured on
+        assert block["checkpoint_sha256"] == sha and block["renderer"] is None
+        assert block["commit"] == provenance.commit() and len(block["model_hash"]) == 64
+    assert "| delay | 20 | yes |" in (folder / "sweep.md").read_text()
+    assert (folder / "sweep.png").stat().st_size > 10_000
     assert run_main("robustness", argv) == 0  # resumes: every cell is done
-    assert json.loads((tmp_path / "sweep.json").read_text())["policies"] == result["policies"]
+    assert json.loads((folder / "sweep.json").read_text())["policies"] == result["policies"]
 
 
 def test_the_student_never_reads_extrinsics():

@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import importlib.util
 import json
+import re
 from pathlib import Path
 
 import jax
@@ -18,6 +19,7 @@ import numpy as np
 import pytest
 
 import teacher
+from pentapede import provenance
 from student import policy as student_policy
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -112,22 +114,66 @@ def test_a_teacher_with_weaker_actions_fails_its_reference():
     assert any(p.startswith("return") for p in problems), (metrics["return"], problems)
 
 
-def test_a_reference_of_another_robot_model_is_refused(tmp_path, capsys):
-    """--check-reference compares the model hash a reference was recorded on with the current
-    model's, and refuses another robot's before anything runs, naming the command that
-    records it again."""
-    spec = importlib.util.spec_from_file_location("evaluate", ROOT / "scripts" / "evaluate.py")
-    evaluate = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(evaluate)
-    directory = tmp_path / "teacher"
+def _copy(source: Path, tmp_path: Path) -> Path:
+    directory = tmp_path / source.name
     directory.mkdir()
-    for f in (DATA / "teacher").iterdir():
+    for f in source.iterdir():
         (directory / f.name).write_bytes(f.read_bytes())
+    return directory
+
+
+@pytest.mark.parametrize("copy", ["top level", "provenance"])
+def test_a_reference_of_another_robot_model_is_refused(copy, tmp_path, capsys):
+    """--check-reference compares both copies of the model hash a reference was recorded on
+    with the current model's, and refuses another robot's before any episode runs, naming
+    the full hashes and the command that records it again."""
+    evaluate = _evaluate_script()
+    directory = _copy(DATA / "teacher", tmp_path)
     reference = json.loads((directory / evaluate.REFERENCE).read_text())
-    assert len(reference["model_hash"]) == 64
-    assert reference["provenance"]["model_hash"] == reference["model_hash"]
-    reference["model_hash"] = "0" * 64
+    now = reference["model_hash"]
+    assert len(now) == 64 and reference["provenance"]["model_hash"] == now
+    if copy == "top level":
+        reference["model_hash"] = "0" * 64
+    else:
+        reference["provenance"]["model_hash"] = "0" * 64
     (directory / evaluate.REFERENCE).write_text(json.dumps(reference))
-    assert evaluate.check_reference(directory, log_fn=lambda line: None) == 1
+    ran = []
+    assert evaluate.check_reference(directory, log_fn=ran.append) == 1
     line = capsys.readouterr().err.strip()
     assert "recorded on another robot model" in line and "--reference" in line, line
+    assert "0" * 64 in line and now in line, line  # whole hashes, not 12 look-alike characters
+    assert ran == [], ran  # nothing was evaluated
+
+
+def test_a_student_reference_replays_its_renderer(tmp_path, capsys):
+    """A reference stores what drew its frames; a student whose default renderer is now
+    another is refused before any episode runs (its figures would not be comparable)."""
+    evaluate = _evaluate_script()
+    reference = json.loads((DATA / "student" / evaluate.REFERENCE).read_text())
+    assert reference["frames"] == {"renderer": "gl", "randomization": "none"}
+    directory = _copy(DATA / "student", tmp_path)
+    reference["frames"]["renderer"] = "raycam"
+    (directory / evaluate.REFERENCE).write_text(json.dumps(reference))
+    ran = []
+    assert evaluate.check_reference(directory, log_fn=ran.append) == 1
+    line = capsys.readouterr().err.strip()
+    assert "measured on raycam frames" in line and "now draws gl frames" in line, line
+    assert ran == [], ran
+
+
+@pytest.mark.parametrize("kind", ["teacher", "student"])
+def test_shipped_figures_say_what_they_were_measured_on(kind):
+    """Each shipped eval.json and reference.json carries the provenance block: the file of
+    these very params, and a commit (40 hex digits) and the current robot's model hash, or
+    null beside the reason it is stale (issue 28: prose stood where the commit belongs)."""
+    robot = provenance.model_hash(teacher.load_policy(DATA / "teacher").make_env().mj_model)
+    for name in ("eval.json", "reference.json"):
+        doc = json.loads((DATA / kind / name).read_text())
+        block = doc["provenance"]
+        assert set(block) >= {"commit", "model_hash", "renderer", "checkpoint_sha256", "labels"}
+        assert block["checkpoint_sha256"] == provenance.params_sha256(DATA / kind), name
+        if block["commit"] is None:
+            assert block["model_hash"] is None and len(doc["stale"]) > 40, name
+        else:
+            assert re.fullmatch(r"[0-9a-f]{40}", block["commit"]), (name, block["commit"])
+            assert block["model_hash"] == robot, name

@@ -28,6 +28,7 @@ import pytest
 import pentapede
 import teacher as teacher_lib
 from pentapede import evaluation
+from pentapede import model as pmodel
 from pentapede.raycam import RayRenderer
 from pentapede.render import HandCameraRenderer, red_mask
 from student import ball_labels, collect, dagger, dataset, device_dagger, networks, policy, video
@@ -306,10 +307,21 @@ def test_closed_loop_evaluation(distilled, renderer):
     student.check_env(env)
     seen = []
 
+    m = env.mj_model
+    ball_mocap, base_body = int(m.body_mocapid[m.body(pmodel.BALL).id]), m.body("base").id
+
     class Recording(policy.ClosedLoopStudent):
+        def __call__(self, state):
+            # the ball's truth by hand, from the state it acts on: ball - base, base frame
+            ball = np.asarray(state.data.mocap_pos)[:, ball_mocap]  # where the ball is now
+            base = np.asarray(state.data.xpos)[:, base_body]
+            rot = np.asarray(state.data.xmat)[:, base_body].reshape(-1, 3, 3)
+            self.ball_base = np.einsum("bi,bij->bj", ball - base, rot)
+            return super().__call__(state)
+
         def observe(self, state, alive):
-            seen.append((self._ball.copy(), self.labels.copy(), np.asarray(alive)))
-            seen[-1] += (self._distance.copy(),)
+            seen.append((self._ball.copy(), self.labels[:, 0].copy(), np.asarray(alive)))
+            seen[-1] += (self._distance.copy(), self.ball_base)
             super().observe(state, alive)
 
     actor = Recording(student, env, renderer=renderer)
@@ -323,15 +335,17 @@ def test_closed_loop_evaluation(distilled, renderer):
     assert (metrics["xy_distance"] is None) == (metrics["settled_share"] == 0)
     if metrics["xy_distance"] is not None:
         assert np.isfinite(metrics["xy_distance"])
-    assert 0.0 <= metrics["ball_alpha_accuracy"] <= 1.0
     # ball_position_rmse by hand: |predicted - true ball - base| on the alive steps with the
-    # ball in the picture (its labels: the frame's ball pixels), and per distance bin.
-    pred, truth, alive, distance = (np.stack(x) for x in zip(*seen, strict=True))
-    visible = (alive > 0) & (truth[..., 0] == 1)
+    # ball in the picture (its labels: the frame's ball pixels), and per distance bin; the
+    # truth from the state's positions, not from the evaluator's own labels.
+    pred, in_picture, alive, distance, ball_base = (np.stack(x) for x in zip(*seen, strict=True))
+    visible = (alive > 0) & (in_picture == 1)
     assert visible.any(), "the seed never shows the ball"
     assert metrics["ball_visible_steps"] == visible.sum()
     assert metrics["ball_in_picture"] == pytest.approx(visible.sum() / (alive > 0).sum())
-    err = np.sum((pred[..., 4:7] - truth[..., 4:7]) ** 2, axis=-1)
+    hit = ((pred[..., 0] > 0.5) == (in_picture > 0.5)) & (alive > 0)
+    assert metrics["ball_alpha_accuracy"] == pytest.approx(hit.sum() / (alive > 0).sum())
+    err = np.sum((pred[..., 4:7] - ball_base) ** 2, axis=-1)
     assert metrics["ball_position_rmse"] == pytest.approx(np.sqrt(err[visible].mean()), rel=1e-5)
     bins = metrics["ball_position_rmse_bins"]
     assert sum(b["steps"] for b in bins.values()) == visible.sum()

@@ -240,7 +240,11 @@ def test_checkpoint_mismatch_and_corruption(tmp_path):
 
 @pytest.mark.parametrize(
     ("cfg", "image_dtype"),
-    [(SMALL, "uint8"), (networks.NetworkConfig(frame_stack=2, activation="relu"), "float32")],
+    [
+        (SMALL, "uint8"),
+        (networks.NetworkConfig(frame_stack=2, activation="relu"), "float32"),
+        (dataclasses.replace(SMALL, state_input="measured"), "uint8"),
+    ],
 )
 def test_onnx_parity(tmp_path, cfg, image_dtype):
     params, norm = perturbed_params(cfg), random_normalizer()
@@ -257,3 +261,41 @@ def test_onnx_parity(tmp_path, cfg, image_dtype):
     assert [o.shape for o in out] == [(1, 18), (1, 7), (1, 1)]
     diff = export.parity(student, path, batch=1, image_dtype=image_dtype)
     assert diff["action"] <= 1e-4 and diff["ball"] <= 1e-4, diff
+
+
+def test_the_deployable_student_reads_only_what_a_robot_measures():
+    """state_input="measured": the trees' true positions and the true base velocity (the
+    privileged truth in obs["state"]) change nothing, in JAX and in ONNX, while the
+    report's student reads them; everything else still counts."""
+    from pentapede.env import UNMEASURED, state_slices
+
+    measured = dataclasses.replace(SMALL, state_input="measured")
+    rng = np.random.default_rng(4)
+    images = rng.integers(0, 256, (3, *SMALL.image_shape), dtype=np.uint8)
+    state = rng.standard_normal((3, SMALL.state_size)).astype(np.float32)
+    blocks = state_slices()
+    truth = np.zeros(SMALL.state_size, bool)
+    for name in UNMEASURED:
+        truth[blocks[name]] = True
+    assert truth.sum() == 33  # 10 trees x 3, the base's linear velocity
+    other = state.copy()
+    other[:, truth] = rng.standard_normal((3, truth.sum())) * 5
+    moved = state.copy()
+    moved[:, blocks["joint_pos"]] += 0.5
+    norm = random_normalizer()
+    for cfg, reads_truth in ((SMALL, True), (measured, False)):
+        apply = jax.jit(networks.make_apply_fn(cfg))
+        params = perturbed_params(cfg)
+        a, b = (np.asarray(apply(params, norm, images, x)[0]) for x in (state, other))
+        assert (np.abs(a - b).max() > 1e-4) == reads_truth, cfg.state_input
+        assert np.abs(a - np.asarray(apply(params, norm, images, moved)[0])).max() > 1e-4
+    with pytest.raises(ValueError, match="state_input must be one of"):
+        networks.NetworkConfig(state_input="robot")
+
+
+def test_the_deployable_recipe_is_student_v2_on_the_measured_state():
+    from student import recipes
+
+    v2, deployable = recipes.recipe("student-v2"), recipes.recipe("student-v2-deployable")
+    assert deployable == dataclasses.replace(v2, network={"state_input": "measured"})
+    assert networks.NetworkConfig(**deployable.network).state_mask.sum() == 60

@@ -146,6 +146,17 @@ def test_nan_params_stop_without_poisoning_checkpoint(tiny_runs, tmp_path):
     assert (tmp_path / "checkpoint.msgpack").read_bytes() == poisoned
 
 
+def test_a_fresh_start_refuses_a_folder_that_holds_a_run(tmp_path):
+    """Through the API as through the CLI: a fresh run never replaces a checkpoint, and the
+    run's log stays whole (it used to be deleted before the first compile)."""
+    (tmp_path / checkpoint.CHECKPOINT).write_bytes(b"a run's parameters")
+    (tmp_path / checkpoint.METRICS).write_text('{"iteration": 1}\n{"iteration": 2}\n')
+    with pytest.raises(FileExistsError, match="holds a run: resume it"):
+        trainer.train(tiny_config(), tmp_path, log_fn=None)
+    assert (tmp_path / checkpoint.CHECKPOINT).read_bytes() == b"a run's parameters"
+    assert len((tmp_path / checkpoint.METRICS).read_text().splitlines()) == 2
+
+
 TWO_DEVICES = textwrap.dedent(
     """
     import sys, jax, numpy as np

@@ -25,28 +25,19 @@ from student import ball_labels, training
 SIZE = 64
 
 
-@pytest.fixture(scope="module")
-def scenes():
-    """(frames [N, 64, 64, 3] uint8, labels [N, 7], states [N, S], MjData copies)."""
-    env = pentapede.make_env(obstacles=False)
-    m = camera_setup.render_model(env.mj_model, SIZE, SIZE)
-    camera = raycam.RayCamera(m, SIZE, SIZE)
-    render_fn = jax.jit(camera.render)
-    seg_fn = jax.jit(camera.segment)
-    masks = []
-    rng = np.random.default_rng(3)
+def _views(m, rng):
+    """Endless random views (MjData posed, ball aim [3] in the camera frame, distance m):
+    the home stand with the arm moved up to 0.6 rad a joint and the base turned, the ball
+    put in the hand camera's view, 0.8-1.4 m away. ``aim(i)`` may set the i-th aim."""
     d = mujoco.MjData(m)
     cam = m.camera(raycam.HAND_CAMERA).id
-    base = m.body("base").id
-    ball = int(m.body_mocapid[m.body(pmodel.BALL).id])
     arm_ids = [m.joint(j).id for j in pmodel.ARM_JOINTS]
-    arm, joints = pmodel.qpos_indices(m, pmodel.ARM_JOINTS), pmodel.qpos_indices(m)
+    arm = pmodel.qpos_indices(m, pmodel.ARM_JOINTS)
     lo, hi = m.jnt_range[arm_ids, 0], m.jnt_range[arm_ids, 1]
     limited = m.jnt_limited[arm_ids].astype(bool)
     root = m.jnt_qposadr[m.body("base").jntadr[0]]  # the free joint: x y z, then w x y z
     quat = slice(root + 3, root + 7)
-    frames, labels, states, datas = [], [], [], []
-    while len(frames) < 7:
+    while True:
         mujoco.mj_resetDataKeyframe(m, d, m.keyframe(pmodel.HOME_KEY).id)
         qpos = d.qpos.copy()
         qpos[arm] = qpos[arm] + rng.uniform(-0.6, 0.6, 6)
@@ -57,16 +48,44 @@ def scenes():
         raycheck.pose(m, d, qpos, d.mocap_pos.copy())
         eye, rot = d.cam_xpos[cam].copy(), d.cam_xmat[cam].reshape(3, 3).copy()
         aim = np.array([rng.uniform(-0.25, 0.25), rng.uniform(-0.25, 0.25), -1.0])
+        distance = rng.uniform(0.8, 1.4)
+        yield d, qpos, eye, rot, aim, distance
+
+
+def _place(m, d, qpos, eye, rot, aim, distance):
+    """``d`` posed with the ball ``distance`` m along ``aim`` (camera frame) from ``eye``."""
+    mocap = d.mocap_pos.copy()
+    mocap[int(m.body_mocapid[m.body(pmodel.BALL).id])] = (
+        eye + rot @ (aim / np.linalg.norm(aim)) * distance
+    )
+    return raycheck.pose(m, d, qpos, mocap), mocap
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    """(frames [N, 64, 64, 3] uint8, labels [N, 7], states [N, S], MjData copies)."""
+    env = pentapede.make_env(obstacles=False)
+    m = camera_setup.render_model(env.mj_model, SIZE, SIZE)
+    camera = raycam.RayCamera(m, SIZE, SIZE)
+    render_fn = jax.jit(camera.render)
+    seg_fn = jax.jit(camera.segment)
+    masks = []
+    cam = m.camera(raycam.HAND_CAMERA).id
+    base = m.body("base").id
+    ball = int(m.body_mocapid[m.body(pmodel.BALL).id])
+    joints = pmodel.qpos_indices(m)
+    frames, labels, states, datas = [], [], [], []
+    for d, qpos, eye, rot, aim, distance in _views(m, np.random.default_rng(3)):
+        if len(frames) == 7:
+            break
         if len(frames) == 6:  # the last: its centre past the frame's left edge, a sliver in
             aim[0] = -1.08 * np.tan(np.radians(m.cam_fovy[cam]) / 2)
-        mocap = d.mocap_pos.copy()
-        distance = rng.uniform(0.8, 1.4)
-        mocap[ball] = eye + rot @ (aim / np.linalg.norm(aim)) * distance
-        frame = np.asarray(render_fn(raycam.poses_of(raycheck.pose(m, d, qpos, mocap))))
+        d, mocap = _place(m, d, qpos, eye, rot, aim, distance)
+        frame = np.asarray(render_fn(raycam.poses_of(d)))
         focal = SIZE / 2 / np.tan(np.radians(m.cam_fovy[cam]) / 2)
         disc = np.pi * (focal * pmodel.BALL_RADIUS / distance) ** 2
         if render.red_mask(frame).sum() < (0.1 if len(frames) == 6 else 0.8) * disc:
-            continue  # partly hidden by the robot's hand
+            continue  # partly hidden by the robot's body (test_a_ball_the_body_hides_...)
         to_base = d.xmat[base].reshape(3, 3).T
         label = np.concatenate(
             [[1.0], to_base @ (mocap[ball] - eye), to_base @ (mocap[ball] - d.xpos[base])]
@@ -81,6 +100,40 @@ def scenes():
     masks = np.asarray(ball_labels.pack_mask(jnp.asarray(np.stack(masks))))
     labels = np.stack(labels).astype(np.float32)
     return np.stack(frames), labels, np.stack(states), datas, masks
+
+
+def test_a_ball_the_body_hides_has_the_picture_label_of_what_shows():
+    """Balls in the camera's cone, behind the robot's own base or legs (what the scenes
+    above skip): the picture label counts only the ball's pixels the frame shows (as many as
+    the frame's red pixels), so a ball the body hides whole is not in the picture, though it
+    is in eq. 1's cone."""
+    env = pentapede.make_env(obstacles=False)
+    m = camera_setup.render_model(env.mj_model, SIZE, SIZE)
+    camera = raycam.RayCamera(m, SIZE, SIZE)
+    render_fn, seg_fn = jax.jit(camera.render), jax.jit(camera.segment)
+    cam = m.camera(raycam.HAND_CAMERA).id
+    ball_geom = m.geom(pmodel.BALL).id
+    robot = {m.body(b).id for b in range(m.nbody)} - {0, m.body(pmodel.BALL).id}
+    focal = SIZE / 2 / np.tan(np.radians(m.cam_fovy[cam]) / 2)
+    hidden, partly = 0, 0
+    views = _views(m, np.random.default_rng(3))
+    for _ in range(120):
+        d, qpos, eye, rot, aim, distance = next(views)
+        d, _ = _place(m, d, qpos, eye, rot, aim, distance)
+        poses = raycam.poses_of(d)
+        frame, seg = np.asarray(render_fn(poses)), np.asarray(seg_fn(poses))
+        row, col = (int(SIZE / 2 - focal * aim[1]), int(SIZE / 2 + focal * aim[0]))
+        front = seg[row, col]
+        if front < 0 or m.geom_bodyid[front] not in robot:
+            continue  # the ball's centre shows, or the floor hides it
+        pixels = int((seg == ball_geom).sum())
+        truth = jnp.zeros((1, 7)).at[0, 0].set(1.0)  # in eq. 1's cone: alpha 1
+        label = float(ball_labels.picture_labels(truth, jnp.asarray([pixels]))[0, 0])
+        assert label == float(pixels >= ball_labels.MIN_BALL_PIXELS)
+        assert abs(pixels - int(render.red_mask(frame).sum())) <= 2, (pixels, frame.shape)
+        hidden += pixels < ball_labels.MIN_BALL_PIXELS
+        partly += pixels >= ball_labels.MIN_BALL_PIXELS
+    assert hidden >= 3, (hidden, partly)  # the body hides whole balls: label 0, cone 1
 
 
 @pytest.fixture(scope="module")

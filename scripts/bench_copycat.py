@@ -12,7 +12,7 @@ when it is blanked; one that reads its image, little. ``copy_mse`` is the error 
 itself: the teacher's last action as the prediction.
 
   python scripts/bench_copycat.py runs/copycat_images --out runs/copycat \\
-      --bc-steps 3000 --dropouts 0,0.5 --json docs/copycat.json
+      --bc-steps 2000 --batch-size 128 --dropouts 0,0.5 --json runs/copycat/copycat.json
 """
 
 from __future__ import annotations

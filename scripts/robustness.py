@@ -169,12 +169,21 @@ def sweep_policy(line: dict, args, result: dict) -> None:
         line["label"],
         {"dir": line["dir"], "kind": line["kind"], "latent": line["latent"], "cells": {}},
     )
-    entry["env"] = json.loads(json.dumps(dataclasses.asdict(env.config)))
-    entry["provenance"] = provenance.describe(
+    block = provenance.describe(
         env.mj_model,
         provenance.params_sha256(line["dir"]),
         None if line["kind"] == "teacher" else policy.renderer,
     )
+    saved = entry.get("provenance", {})
+    if entry["cells"] and (saved.get("checkpoint_sha256"), saved.get("model_hash")) != (
+        block["checkpoint_sha256"],
+        block["model_hash"],
+    ):  # a retrained policy, or another robot: its cells are another policy's
+        print(f"{line['label']}: the saved cells are of another checkpoint or robot model; "
+              "running them again", flush=True)  # fmt: skip
+        entry["cells"] = {}
+    entry["env"] = json.loads(json.dumps(dataclasses.asdict(env.config)))
+    entry["provenance"] = block
     todo = [tuple(c) for c in result["cells"]]
     left = sum(robustness.cell_key(*c) not in entry["cells"] for c in todo)
     print(f"{line['label']}: {left} of {len(todo)} cells to run, {episodes} episodes each "

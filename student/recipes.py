@@ -54,7 +54,8 @@ class Recipe:
 
 def student_v2() -> Recipe:
     """Student v2 on one H100: 614 k frames of 64 x 64, 20 k BC steps, 10 device DAgger rounds
-    of 1024 envs x 200 steps (beta 0.5, halved each round), 3 k gradient steps each."""
+    of 1024 envs x 200 steps (beta 0.5, halved each round), 3 k gradient steps each; the
+    prev_action input blanked in half the samples (the copycat shortcut)."""
     return Recipe(
         env={"occlusion": True},
         collect=CollectConfig(
@@ -67,7 +68,9 @@ def student_v2() -> Recipe:
             randomization="training",
         ),
         network={},
-        train=TrainConfig(bc_steps=20_000, batch_size=512),
+        # prev_action blanked in half the samples: without it the student leans on the
+        # teacher's last action (scripts/bench_copycat.py, docs/BENCHMARKS.md)
+        train=TrainConfig(bc_steps=20_000, batch_size=512, prev_action_dropout=0.5),
         dagger=DaggerConfig(
             rounds=10,
             num_envs=1024,
@@ -95,7 +98,9 @@ def student_v2_tiny() -> Recipe:
             "policy_hidden": (64, 64),
             "aux_hidden": 32,
         },
-        train=TrainConfig(bc_steps=20, batch_size=16, log_every=10, val_fraction=0.25),
+        train=dataclasses.replace(
+            v2.train, bc_steps=20, batch_size=16, log_every=10, val_fraction=0.25
+        ),
         dagger=dataclasses.replace(
             v2.dagger,
             rounds=2,

@@ -274,6 +274,18 @@ def test_the_sweep_script_on_both_latents(roa_runs, tmp_path):
     assert (folder / "sweep.png").stat().st_size > 10_000
     assert run_main("robustness", argv) == 0  # resumes: every cell is done
     assert json.loads((folder / "sweep.json").read_text())["policies"] == result["policies"]
+    # cells saved for another checkpoint (a retrained policy) are run again, not reused
+    stale = json.loads((folder / "sweep.json").read_text())
+    stale["policies"][labels[0]]["provenance"]["checkpoint_sha256"] = "0" * 64
+    stale["policies"][labels[0]]["cells"]["delay=5"]["return"] = -1e9
+    (folder / "sweep.json").write_text(json.dumps(stale))
+    assert run_main("robustness", argv) == 0
+    again = json.loads((folder / "sweep.json").read_text())["policies"][labels[0]]
+    assert again["provenance"]["checkpoint_sha256"] == sha
+    assert (
+        again["cells"]["delay=5"]["return"]
+        == result["policies"][labels[0]]["cells"]["delay=5"]["return"]
+    )
 
 
 def test_the_student_never_reads_extrinsics():

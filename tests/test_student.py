@@ -447,6 +447,7 @@ def test_the_student_v2_recipe(teacher_dirs, tmp_path, capsys):
         assert (r.collect.renderer, r.collect.randomization) == ("raycam", "training")
         assert (r.dagger.backend, r.dagger.randomization) == ("device", "training")
         assert r.dagger.rounds >= 1 and r.train.bc_steps >= 1
+        assert r.train.prev_action_dropout == 0.5  # no copycat (scripts/bench_copycat.py)
     main = _script("distill_student").main
     out = str(tmp_path / "v2")
     teacher = str(teacher_dirs[0])

@@ -27,6 +27,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from pentapede import atomic_files
+
 OPTION = "xla_cpu_use_fusion_emitters"
 FLAG = f"--{OPTION}=false"
 CUDA_PLUGINS = ("jax_cuda12_plugin", "jax_cuda13_plugin")
@@ -78,10 +80,7 @@ def _xla_accepts(flags: str, environ) -> bool:
     )
     ok = probe.returncode == 0
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
-        tmp.write_text(json.dumps({**(known if isinstance(known, dict) else {}), key: ok}))
-        os.replace(tmp, path)
+        atomic_files.write_json(path, {**(known if isinstance(known, dict) else {}), key: ok})
     except OSError:
         pass
     return ok

@@ -68,6 +68,9 @@ def main(argv=None) -> int:
     except dataset.DatasetError as e:
         return cli.refuse(PROG, e, cli.FAILED)
     rows = []
+    val_fraction = TrainConfig().val_fraction  # the students' own held-out episodes
+    _, val = split_episodes(data["episode"], val_fraction, args.seed)
+    images, state, action = data["images"][val], data["state"][val], data["action"][val]
     for rate in args.dropouts:
         cfg = TrainConfig(
             bc_steps=args.bc_steps,
@@ -80,8 +83,6 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         train_lib.distill(args.dataset, out, train_cfg=cfg, dagger_cfg=DaggerConfig(rounds=0))
         student = policy.load_student(out)
-        _, val = split_episodes(data["episode"], cfg.val_fraction, cfg.seed)
-        images, state, action = data["images"][val], data["state"][val], data["action"][val]
         blank = state.copy()
         blank[:, PREV_ACTION] = student.normalizer["mean"][PREV_ACTION]
         row = {"prev_action_dropout": rate, "val_frames": int(len(val))}
@@ -104,7 +105,7 @@ def main(argv=None) -> int:
         "zero_action_mse": zero_mse,
         "students": rows,
         "command": f"python scripts/{PROG} " + " ".join(sys.argv[1:] if argv is None else argv),
-        "machine": f"{cli.cpu_name()}",
+        "machine": cli.cpu_name(),
     }
     print(f"copying the teacher's last action: mse {copy_mse:.4f}; predicting 0: {zero_mse:.4f}")
     for r in rows:
@@ -113,7 +114,7 @@ def main(argv=None) -> int:
             f"{r['mse_blanked']:.4f} (x{r['blanked_over_true']:.2f})"
         )
     if args.json:
-        atomic_files.write_json(args.json, json.loads(json.dumps(result, default=str)))
+        atomic_files.write_json(args.json, result)
     return 0
 
 

@@ -470,7 +470,6 @@ def check_reference(policy_dir, workers: int = 0, log_fn=say) -> int:
             cli.FAILED,
         )
     workers = reference.get("workers") or workers  # the reference's: pixels depend on it
-    frames = {} if loaded[1] == "teacher" else frames
     metrics = run(
         loaded, reference["episodes"], reference["seed"], overrides, workers, log_fn, frames
     )

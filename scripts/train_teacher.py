@@ -113,18 +113,25 @@ def resolve(args) -> tuple[config.Config, Path | None]:
     every section's values (the env's through its EnvConfig), the checkpoints read
     (--resume, --init-from) and a writable --out."""
     if args.resume or args.init_from:
-        from teacher import checkpoint
+        from teacher import checkpoint  # reads the checkpoints: JAX and flax load here
 
         try:
-            return _resolve_from_checkpoints(args, checkpoint)
+            cfg, out = _from_checkpoints(args, checkpoint)
         except checkpoint.CheckpointError as e:
             raise cli.InputFault(e) from e
-    cfg, out = config.make_config(args.preset, args.overrides), args.out
-    _check_out(args, out)
+    else:
+        cfg, out = config.make_config(args.preset, args.overrides), args.out
+    if out is not None and not args.print_config:
+        cli.check_output_dir(out, "--resume" if args.resume else "--out")
+        if not args.resume:
+            cli.refuse_occupied(
+                out, "--out", f"go on with --resume {out}, or pass --overwrite", args.overwrite
+            )
     return cfg, out
 
 
-def _resolve_from_checkpoints(args, checkpoint) -> tuple[config.Config, Path | None]:
+def _from_checkpoints(args, checkpoint) -> tuple[config.Config, Path | None]:
+    """`resolve`'s config and directory where --resume or --init-from names a checkpoint."""
     if args.resume:
         saved = checkpoint.load_checkpoint(args.resume)
         cfg, out = config.apply_overrides(saved.config, args.overrides), args.resume
@@ -134,17 +141,7 @@ def _resolve_from_checkpoints(args, checkpoint) -> tuple[config.Config, Path | N
     if args.init_from:
         source = checkpoint.load_checkpoint(args.init_from).config
         checkpoint.check_network(source, cfg, f"--init-from {args.init_from}")
-    _check_out(args, out)
     return cfg, out
-
-
-def _check_out(args, out: Path | None) -> None:
-    if out is not None and not args.print_config:
-        cli.check_output_dir(out, "--resume" if args.resume else "--out")
-        if not args.resume:
-            cli.refuse_occupied(
-                out, "--out", f"go on with --resume {out}, or pass --overwrite", args.overwrite
-            )
 
 
 def add_distributed_flags(parser: argparse.ArgumentParser) -> None:

@@ -111,12 +111,13 @@ def main(argv=None) -> int:
     except ValueError as err:  # a bad value (cli.OutputError is one)
         return cli.refuse(PROG, err)
 
-    import teacher
-    from student.collect import Collector, checkpoint_hash, collect
-    from student.policy import check_env_overrides
+    from student.saved_env import check_env_overrides
 
     try:
         overrides = check_env_overrides(args.policy_dir, env_overrides)
+        import teacher
+        from student.collect import Collector, checkpoint_hash, collect
+
         policy = teacher.load_policy(args.policy_dir)
         env = policy.make_env(**overrides)
         policy.check_env(env)

@@ -144,14 +144,13 @@ def _coerce(cls, section: str, name: str, text: str):
 
 def build_configs(args):
     """(network overrides, TrainConfig, DaggerConfig), every value checked (ValueError)."""
-    from student import networks
-    from student import train as train_lib
+    from student import configs
 
     sections = {"network": {}, "train": {}, "dagger": {}}
     classes = {
-        "network": networks.NetworkConfig,
-        "train": train_lib.TrainConfig,
-        "dagger": train_lib.DaggerConfig,
+        "network": configs.NetworkConfig,
+        "train": configs.TrainConfig,
+        "dagger": configs.DaggerConfig,
     }
     for item in args.overrides:
         key, sep, value = item.partition("=")
@@ -176,18 +175,14 @@ def build_configs(args):
     for (section, name), value in flags.items():
         if value is not None:
             sections[section][name] = value
-    networks.NetworkConfig(**sections["network"])  # checked now; sized by the dataset later
-    train_cfg = train_lib.TrainConfig(**sections["train"])
-    dagger_cfg = train_lib.DaggerConfig(**sections["dagger"])
+    configs.NetworkConfig(**sections["network"])  # checked now; sized by the dataset later
+    train_cfg = configs.TrainConfig(**sections["train"])
+    dagger_cfg = configs.DaggerConfig(**sections["dagger"])
     return sections["network"], train_cfg, dagger_cfg
 
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    from student import dataset, policy
-    from student import train as train_lib
-    from teacher.checkpoint import CheckpointError, load_checkpoint
-
     out = args.resume or args.out
     try:
         network, train_cfg, dagger_cfg = build_configs(args)
@@ -195,6 +190,10 @@ def main(argv=None) -> int:
         check_out(args)
     except (ValueError, TypeError) as err:
         return cli.refuse(PROG, err)
+    from student import dataset, policy
+    from student import train as train_lib
+    from teacher.checkpoint import CheckpointError, load_checkpoint
+
     try:  # the directories given are of the right kind (cheap: the long reads come later)
         for path in (args.init_from, args.resume):
             if path:

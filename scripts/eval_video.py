@@ -68,15 +68,20 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    import teacher
     from pentapede.config import parse_overrides
+    from student.saved_env import check_env_overrides
+
+    try:
+        overrides = parse_overrides(args.env)
+        check_env_overrides(args.policy_dir, overrides)
+    except ValueError as err:  # a bad value, refused before the policy loads
+        return cli.refuse(PROG, err)
+    import teacher
     from pentapede.render import write_video
     from student import policy as student_lib
 
     is_student = student_lib.is_student_dir(args.policy_dir)
     try:
-        overrides = parse_overrides(args.env)
-        student_lib.check_env_overrides(args.policy_dir, overrides)
         load = student_lib.load_student if is_student else teacher.load_policy
         policy = load(args.policy_dir)
         env = policy.make_env(**overrides)

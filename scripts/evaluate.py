@@ -217,9 +217,11 @@ def say(line: str) -> None:
 def load(policy_dir, overrides: dict, latent: str = "oracle") -> tuple:
     """(policy_dir, kind, policy, env) of a teacher or student directory, the env checked
     (from the saved config, before anything is built); ``latent``: an ROA teacher's."""
+    from student.saved_env import check_env_overrides
+
+    check_env_overrides(policy_dir, overrides)
     from student import policy as student_policy
 
-    student_policy.check_env_overrides(policy_dir, overrides)
     if student_policy.is_student_dir(policy_dir):
         if latent != "oracle":
             raise ValueError(f"--latent {latent}: {policy_dir} is a student (it has no latent)")

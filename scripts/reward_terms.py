@@ -52,7 +52,7 @@ def main(argv=None) -> int:
     from pentapede.config import make_config, parse_overrides
     from teacher import checkpoint, policy
     from teacher import config as config_lib
-    from teacher.trainer import phase_env_overrides
+    from teacher.config import phase_env_overrides
 
     try:
         overrides = parse_overrides(args.env)

@@ -128,10 +128,12 @@ def machine() -> str:
 def policy_lines(policy_dir: str, args, overrides: dict) -> list[dict]:
     """The policy lines of a directory: (label, kind, policy, env) each; an ROA teacher one per
     --latent, anything else one."""
+    from student.saved_env import check_env_overrides
+
+    check_env_overrides(policy_dir, overrides)
     from pentapede import robustness
     from student import policy as student_policy
 
-    student_policy.check_env_overrides(policy_dir, overrides)
     if student_policy.is_student_dir(policy_dir):
         policies = [("student", None, student_policy.load_student(policy_dir))]
     else:

@@ -10,7 +10,6 @@ aggregates the earlier rounds' shards again (``prior_dagger_rounds``).
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import time
@@ -21,70 +20,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pentapede import image_ranges
-from pentapede.config import requirement
 from student import dataset as dataset_lib
 from student import networks, policy
 from student.ball_labels import BallPictures, mask_pixels, picture_labels, unpack_mask
+from student.configs import DaggerConfig
 
 DAGGER_EPISODE_OFFSET = 1 << 44  # DAgger episode ids: (round + 1) * offset + env * 2**20 + local
-BACKENDS = ("host", "device")  # DaggerConfig.backend
 
 
 class DistillError(RuntimeError):
     """A dataset or teacher that cannot be used for distillation (one-line message)."""
-
-
-@dataclasses.dataclass(frozen=True)
-class DaggerConfig:
-    """DAgger rounds after behaviour cloning."""
-
-    rounds: int = 0
-    """Number of rounds (0: behaviour cloning only)."""
-    num_envs: int = 64
-    """Envs the student drives in parallel."""
-    steps_per_round: int = 500
-    """Control steps per env and round (the hand camera is rendered every step)."""
-    record_every: int = 0
-    """Keep every k-th visited state; 0: the network's frame_stride (the dataset's spacing)."""
-    beta: float = 0.5
-    """Probability of executing the teacher's action in round 1 (per env and step)..."""
-    beta_decay: float = 0.5
-    """... multiplied by this each later round (beta_i = beta * decay^(i - 1))."""
-    train_steps: int = 5_000
-    """Gradient steps on the aggregated data after each round."""
-    workers: int = 0
-    """Render processes; 0: ``pentapede.render.default_workers()``, 1 renders in-process."""
-    backend: str = "host"
-    """host: frames from the OpenGL renderer, samples in host memory (the reference data);
-    device: ray-cast frames, a device ring buffer and the gradient steps in jitted loops
-    (``student.device_dagger``)."""
-    buffer_frames: int = 0
-    """device: the ring buffer's capacity, frames; 0: the training samples and every
-    round's frames, nothing overwritten (the host backend's aggregate)."""
-    randomization: str = "none"
-    """device: the ray camera's image randomization (``pentapede.image_randomization``
-    preset), drawn per env at each episode's start."""
-
-    def __post_init__(self):
-        need = requirement("DaggerConfig")
-        need(self.rounds >= 0, f"rounds must be >= 0, got {self.rounds}")
-        need(self.num_envs >= 1, f"num_envs must be >= 1, got {self.num_envs}")
-        need(self.steps_per_round >= 1, f"steps_per_round must be >= 1, got {self.steps_per_round}")
-        need(self.record_every >= 0, f"record_every must be >= 0, got {self.record_every}")
-        need(0 <= self.beta <= 1, f"beta must be in [0, 1], got {self.beta}")
-        need(0 <= self.beta_decay <= 1, f"beta_decay must be in [0, 1], got {self.beta_decay}")
-        need(self.train_steps >= 0, f"train_steps must be >= 0, got {self.train_steps}")
-        need(self.workers >= 0, f"workers must be >= 0, got {self.workers}")
-        need(self.backend in BACKENDS, f"backend must be one of {BACKENDS}, got {self.backend!r}")
-        need(self.buffer_frames >= 0, f"buffer_frames must be >= 0, got {self.buffer_frames}")
-        image_ranges.check_choice(
-            need, self.randomization, self.backend == "device", "backend device"
-        )
-
-    def beta_of(self, round_index: int) -> float:
-        """beta of round ``round_index`` (1-based)."""
-        return self.beta * self.beta_decay ** (round_index - 1)
 
 
 class DaggerCollector:

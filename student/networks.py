@@ -15,7 +15,6 @@ the same activation.
 
 from __future__ import annotations
 
-import dataclasses
 from typing import Any
 
 import flax.linen as nn
@@ -23,124 +22,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pentapede.env import UNMEASURED, state_slices
+from student.configs import BALL_SIZE, STATE_SIZE, NetworkConfig
 
-# Sizes of the env's observation (pentapede.env; tests pin them equal). Spelled out here
-# so the network and its export need JAX and ONNX only, not MuJoCo.
-BALL_SIZE = 7  # alpha, ball - camera (3), ball - base (3)
-STATE_SIZE = 93  # obs["state"]: the privileged 100 without the 7 ball values
-STATE_INPUTS = ("privileged", "measured")  # NetworkConfig.state_input
-ACTION_SIZE = 18
 ACTIVATIONS = {"elu": nn.elu, "relu": nn.relu}
-
-
-@dataclasses.dataclass(frozen=True)
-class NetworkConfig:
-    """Sizes of the student network (stored in the checkpoint's config.json)."""
-
-    image_height: int = 64
-    """Image height, px."""
-    image_width: int = 64
-    """Image width, px."""
-    frame_stack: int = 1
-    """Frames stacked along channels (k); 1 = the current frame only."""
-    frame_stride: int = 1
-    """Control steps between stacked frames (the dataset's render_every)."""
-    conv_channels: tuple[int, ...] = (16, 32, 32, 32)
-    """Output channels of each stride-2 conv."""
-    conv_kernel: int = 3
-    """Square kernel size of every conv (odd; padded by kernel // 2)."""
-    latent_size: int = 64
-    """Width of the image latent (dense layer after the conv stack)."""
-    policy_hidden: tuple[int, ...] = (256, 128)
-    """Hidden widths of the MLP over [latent, normalised state]."""
-    aux_hidden: int = 64
-    """Hidden width of the auxiliary ball head (0: a single linear layer)."""
-    activation: str = "elu"
-    """Hidden activation: elu or relu."""
-    state_size: int = STATE_SIZE
-    """Width of obs["state"]."""
-    action_size: int = ACTION_SIZE
-    """Width of the action."""
-    state_clip: float = 10.0
-    """Normalised state is clipped to [-clip, clip]."""
-    state_input: str = "privileged"
-    """What of obs["state"] the network reads: ``privileged``, all of it (the report's
-    student: the trees' true positions and the true base velocity too), or ``measured``,
-    only what a robot measures (``pentapede.env.UNMEASURED`` blocks multiplied by 0: the
-    deployable student, which must find the trees in its pixels)."""
-
-    def __post_init__(self):
-        def need(ok, message):
-            if not ok:
-                raise ValueError(f"student NetworkConfig: {message}")
-
-        size = f"{self.image_height}x{self.image_width}"
-        need(self.image_height >= 8 and self.image_width >= 8, f"images must be >= 8x8, got {size}")
-        need(self.frame_stack >= 1, f"frame_stack must be >= 1, got {self.frame_stack}")
-        need(self.frame_stride >= 1, f"frame_stride must be >= 1, got {self.frame_stride}")
-        for name in ("conv_channels", "policy_hidden"):
-            widths = tuple(getattr(self, name))
-            need(len(widths) >= 1 and min(widths) >= 1, f"{name} must be widths >= 1, got {widths}")
-        need(
-            self.conv_kernel >= 1 and self.conv_kernel % 2 == 1,
-            f"conv_kernel must be odd and >= 1, got {self.conv_kernel}",
-        )
-        need(self.latent_size >= 1, f"latent_size must be >= 1, got {self.latent_size}")
-        need(self.aux_hidden >= 0, f"aux_hidden must be >= 0 (0: linear), got {self.aux_hidden}")
-        need(self.state_clip > 0, f"state_clip must be > 0, got {self.state_clip}")
-        need(
-            self.state_input in STATE_INPUTS,
-            f"state_input must be one of {STATE_INPUTS}, got {self.state_input!r}",
-        )
-        need(
-            self.state_input == "privileged" or self.state_size == STATE_SIZE,
-            f"state_input measured needs obs['state'] of {STATE_SIZE}, got {self.state_size}",
-        )
-        need(
-            self.activation in ACTIVATIONS,
-            f"activation must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}",
-        )
-        object.__setattr__(self, "conv_channels", tuple(int(c) for c in self.conv_channels))
-        object.__setattr__(self, "policy_hidden", tuple(int(c) for c in self.policy_hidden))
-
-    @property
-    def state_mask(self) -> np.ndarray:
-        """[state_size] float32: 1 where the network reads obs["state"], 0 where it does not."""
-        mask = np.ones(self.state_size, np.float32)
-        if self.state_input == "measured":
-            blocks = state_slices()
-            for name in UNMEASURED:
-                mask[blocks[name]] = 0.0
-        return mask
-
-    @property
-    def image_channels(self) -> int:
-        return 3 * self.frame_stack
-
-    @property
-    def image_shape(self) -> tuple[int, int, int]:
-        """[H, W, 3k] of one network input."""
-        return (self.image_height, self.image_width, self.image_channels)
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-    def differences(self, other: NetworkConfig) -> list[str]:
-        """Fields in which ``other`` is another network: params of one don't serve the other.
-        ``frame_stride`` counts only where frames are stacked (one frame has no spacing)."""
-        a, b = self.to_dict(), other.to_dict()
-        if self.frame_stack == other.frame_stack == 1:
-            del a["frame_stride"], b["frame_stride"]
-        return [k for k in a if a[k] != b[k]]
-
-    @classmethod
-    def from_dict(cls, d: dict) -> NetworkConfig:
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ValueError(f"student NetworkConfig: unknown fields {unknown}")
-        return cls(**d)
 
 
 def make_normalizer(state: np.ndarray, min_std: float = 1e-2) -> dict[str, np.ndarray]:

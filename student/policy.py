@@ -111,24 +111,9 @@ def _read(directory: Path) -> dict:
         ) from None
 
 
-def check_env_overrides(directory: str | Path, overrides: dict) -> dict:
-    """The env config of the policy in ``directory`` (a teacher's, of the phase it was saved in,
-    or a student's) with ``overrides`` on top, checked (ValueError naming the field) from the
-    saved config alone, before anything is built or compiled; returns the merged overrides."""
-    from pentapede.config import make_config
-
-    directory = Path(directory)
-    if is_student_dir(directory):
-        saved = json.loads(_read(directory)["config"]).get("env_overrides", {})
-    else:
-        from teacher.checkpoint import load_checkpoint
-        from teacher.trainer import phase_env_overrides
-
-        ckpt = load_checkpoint(directory)
-        saved = phase_env_overrides(ckpt.config, ckpt.counters["phase"])
-    merged = {**saved, **overrides}
-    make_config(**merged)
-    return merged
+def saved_config(directory: str | Path) -> dict:
+    """The config a student was saved with (its checkpoint file's copy, the one it loads)."""
+    return json.loads(_read(Path(directory))["config"])
 
 
 def load_training(directory: str | Path) -> dict | None:

@@ -30,8 +30,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from student.collect_config import CollectConfig
-from student.dagger import DaggerConfig, DistillError
-from student.training import TrainConfig
+from student.configs import DaggerConfig, TrainConfig
 
 RECIPE = "recipe.json"  # OUT/recipe.json: the recipe and teacher an output directory is for
 
@@ -136,6 +135,8 @@ def recipe(name: str) -> Recipe:
 
 def check_out_dir(out: Path, name: str, teacher_sha256: str) -> None:
     """Refuse an output directory made by another recipe or from another teacher."""
+    from student.dagger import DistillError
+
     path = out / RECIPE
     if not path.is_file():
         return
@@ -161,7 +162,7 @@ def run_recipe(
     import teacher as teacher_lib
     from pentapede.atomic_files import atomic_write
     from student import collect as collect_lib
-    from student import policy
+    from student import policy, saved_env
     from student import train as train_lib
 
     start = time.monotonic()
@@ -170,7 +171,7 @@ def run_recipe(
     teacher_dir = Path(teacher_dir)
     digest = collect_lib.checkpoint_hash(teacher_dir)
     check_out_dir(out, name, digest)
-    overrides = policy.check_env_overrides(teacher_dir, rec.env)
+    overrides = saved_env.check_env_overrides(teacher_dir, rec.env)
     teacher_policy = teacher_lib.load_policy(teacher_dir)
     env = teacher_policy.make_env(**overrides)
     teacher_policy.check_env(env)

@@ -11,7 +11,6 @@ fits them to ``samples.Samples`` (also inside DAgger rounds).
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import time
@@ -23,73 +22,16 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from pentapede.config import requirement
 from pentapede.env import state_slices
 from student import networks
 from student.ball_labels import ShiftedLabels, mask_pixels, picture_labels, unpack_mask
+from student.configs import TrainConfig
 from student.samples import Samples
 from teacher.checkpoint import restore_into
 
 PROBE_ROWS = 1024  # training rows scored at every log (train/ metrics)
 # prev_action's columns in the student's state (obs["state"]: the privileged obs after the ball)
 PREV_ACTION = state_slices()["prev_action"]
-
-
-@dataclasses.dataclass(frozen=True)
-class TrainConfig:
-    """Behaviour cloning (and the retraining inside DAgger rounds)."""
-
-    bc_steps: int = 20_000
-    """Gradient steps of behaviour cloning on the collected dataset."""
-    batch_size: int = 256
-    """Minibatch size (frames)."""
-    learning_rate: float = 3e-4
-    """Adam learning rate (constant)."""
-    max_grad_norm: float = 1.0
-    """Global gradient-norm clip."""
-    aux_weight: float = 1.0
-    """Weight of the auxiliary ball loss (alpha BCE + displacement MSE) against the action MSE."""
-    augment: bool = True
-    """Image augmentation in the training step."""
-    brightness: float = 0.2
-    """Brightness gain drawn from [1 - b, 1 + b] per sample."""
-    color: float = 0.1
-    """Per-channel gain drawn from [1 - c, 1 + c] per sample."""
-    max_shift: int = 4
-    """Random translation of up to this many pixels (edge-padded crop)."""
-    shift_labels: bool = True
-    """Re-aim the ball labels with each frame's shift (``student.ball_labels``), so that they
-    say where the shifted image shows the ball; False keeps them as drawn (each shift is
-    then label noise: 0.2 m at 2 m for 4 px of a 64 px frame). Either way the ball's
-    visibility is counted in the shifted frame."""
-    prev_action_dropout: float = 0.0
-    """Share of training samples whose ``prev_action`` input is blanked (set to its running
-    mean, 0 after normalisation), so that the student cannot copy the teacher's last
-    action instead of reading the image; 0 off. Inference always sees it."""
-    val_fraction: float = 0.05
-    """Share of the dataset's episodes held out for validation."""
-    log_every: int = 500
-    """Steps between progress lines (and validation)."""
-    seed: int = 0
-    """Seeds the init, minibatches, augmentation and DAgger rollouts."""
-
-    def __post_init__(self):
-        need = requirement("TrainConfig")
-        need(self.bc_steps >= 0, f"bc_steps must be >= 0, got {self.bc_steps}")
-        need(self.batch_size >= 1, f"batch_size must be >= 1, got {self.batch_size}")
-        need(self.learning_rate > 0, f"learning_rate must be > 0, got {self.learning_rate}")
-        need(self.max_grad_norm > 0, f"max_grad_norm must be > 0, got {self.max_grad_norm}")
-        need(self.aux_weight >= 0, f"aux_weight must be >= 0, got {self.aux_weight}")
-        need(0 <= self.brightness < 1, f"brightness must be in [0, 1), got {self.brightness}")
-        need(0 <= self.color < 1, f"color must be in [0, 1), got {self.color}")
-        need(0 <= self.val_fraction < 1, f"val_fraction must be in [0, 1), got {self.val_fraction}")
-        need(self.max_shift >= 0, f"max_shift must be >= 0, got {self.max_shift}")
-        need(
-            0 <= self.prev_action_dropout <= 1,
-            f"prev_action_dropout must be in [0, 1], got {self.prev_action_dropout}",
-        )
-        need(self.log_every >= 1, f"log_every must be >= 1, got {self.log_every}")
-        need(self.seed >= 0, f"seed must be >= 0, got {self.seed}")
 
 
 def augment_images(key: jax.Array, x: jax.Array, cfg: TrainConfig) -> tuple[jax.Array, jax.Array]:

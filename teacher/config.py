@@ -583,7 +583,7 @@ def validate(cfg: Config, num_devices: int = 1) -> None:
     for name in ("obs_key", "critic_obs_key"):
         need(bool(getattr(t, name)), f"train.{name}", "be an observation key, e.g. privileged")
     # cfg.env is phase 2's env; phase 1's differs only where no EnvConfig check refuses
-    # (trainer.phase_env_overrides): one check serves both.
+    # (phase_env_overrides): one check serves both.
     from pentapede.config import make_config as make_env_config
 
     try:
@@ -673,6 +673,19 @@ def from_dict(data: Mapping[str, Any]) -> Config:
 
 def from_json(text: str) -> Config:
     return from_dict(json.loads(text))
+
+
+def phase_env_overrides(cfg: Config, phase: int) -> dict[str, Any]:
+    """make_env overrides of a phase: phase 1 holds the ball still (and drops the penalties
+    unless train.phase1_penalties), phase 2 is cfg.env."""
+    from pentapede.config import PENALTY_SCALES
+
+    env = dict(cfg.env)
+    if phase == 1:
+        env["moving_ball"] = False
+        if not cfg.train.phase1_penalties:
+            env.update({name: 0.0 for name in PENALTY_SCALES})
+    return env
 
 
 def iterations(cfg: Config) -> int:

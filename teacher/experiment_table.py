@@ -337,13 +337,13 @@ def check_cell(table: Table, cell: Cell) -> config_lib.Config:
     """Resolve every seed's config, check that they train together and that the env makes
     what the networks read (it builds the env); returns the first seed's config."""
     import pentapede
-    from teacher import ppo, trainer
+    from teacher import ppo
 
     cfgs = [cell_config(table, cell, s) for s in table.seeds]
     try:
         population.check_population(cfgs)
         for phase in (1, 2):
-            env = pentapede.make_env(**trainer.phase_env_overrides(cfgs[0], phase))
+            env = pentapede.make_env(**config_lib.phase_env_overrides(cfgs[0], phase))
             ppo.env_spec(env, cfgs[0])
     except (config_lib.ConfigError, ValueError) as e:
         raise ExperimentError(f"{table.source}: cell {cell.name}: {e}") from None

@@ -64,7 +64,7 @@ def load_policy(
     ``latent`` (an ROA teacher's, teacher/roa.py): ``oracle`` acts on the encoder's z of the
     extrinsics, ``adapted`` on the adaptation module's estimate from the proprioception
     history (what a robot can run); a teacher without ROA takes ``oracle`` only."""
-    from teacher.trainer import phase_env_overrides
+    from teacher.config import phase_env_overrides
 
     ckpt = checkpoint.load_checkpoint(directory)
     cfg, meta = ckpt.config, ckpt.meta

@@ -95,8 +95,10 @@ def shared_config(cfgs: Sequence[config_lib.Config]) -> config_lib.Config:
 def member_scales(cfgs: Sequence[config_lib.Config], phase: int) -> dict[str, jax.Array]:
     """Each term of the shared env's reward -> the members' scales [K] in ``phase`` (0 for a
     term a member does not have): what the env state's info["reward_scales"] holds."""
-    shared = make_env_config(**trainer.phase_env_overrides(shared_config(cfgs), phase))
-    own = [rewards.scales(make_env_config(**trainer.phase_env_overrides(c, phase))) for c in cfgs]
+    shared = make_env_config(**config_lib.phase_env_overrides(shared_config(cfgs), phase))
+    own = [
+        rewards.scales(make_env_config(**config_lib.phase_env_overrides(c, phase))) for c in cfgs
+    ]
     return {
         name: jnp.asarray([s.get(name, 0.0) for s in own], jnp.float32)
         for name in rewards.term_names(shared)
@@ -202,7 +204,7 @@ def _build_phase(cfg, number, size, mesh, make_env_fn, make_vec_fn) -> _Phase:
     if key not in _PHASES:
         if len(_PHASES) >= 4:
             _PHASES.pop(next(iter(_PHASES)))
-        env = make_env_fn(**trainer.phase_env_overrides(cfg, number))
+        env = make_env_fn(**config_lib.phase_env_overrides(cfg, number))
         spec = ppo.env_spec(env, cfg)
         vec = make_vec_fn(env, cfg.train.num_envs // mesh.devices.size)
         _PHASES[key] = _Phase(

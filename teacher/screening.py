@@ -30,7 +30,7 @@ import jax.numpy as jnp
 from pentapede import atomic_files, evaluation, provenance
 from teacher import checkpoint, policy, population
 from teacher import config as config_lib
-from teacher.trainer import phase_env_overrides
+from teacher.config import phase_env_overrides
 
 RANKED = (  # the figures of the ranking table, each a key of pentapede.evaluation's summary
     "xy_distance",

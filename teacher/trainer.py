@@ -29,11 +29,11 @@ import numpy as np
 from jax.sharding import PartitionSpec as P
 
 from pentapede import evaluation
-from pentapede.config import PENALTY_SCALES
 from pentapede.config import make_config as make_env_config
 from pentapede.vec_env import from_integration_state, integration_state
 from teacher import acting, checkpoint, distributed, ppo, report
 from teacher import config as config_lib
+from teacher.config import phase_env_overrides
 from teacher.normalizer import rebase
 from teacher.schedules import mixing_beta, penalty_weight
 
@@ -53,17 +53,6 @@ class TrainResult:
     history: list[dict]
     directory: Path | None
     stopped_early: bool
-
-
-def phase_env_overrides(cfg: config_lib.Config, phase: int) -> dict[str, Any]:
-    """make_env overrides of a phase: phase 1 holds the ball still (and drops the penalties
-    unless train.phase1_penalties), phase 2 is cfg.env."""
-    env = dict(cfg.env)
-    if phase == 1:
-        env["moving_ball"] = False
-        if not cfg.train.phase1_penalties:
-            env.update({name: 0.0 for name in PENALTY_SCALES})
-    return env
 
 
 def _default_env_fns() -> tuple[Callable, Callable]:

@@ -24,7 +24,7 @@ def test_round_trip_restores_training_state(tiny_runs):
     assert ckpt.config == tiny_runs["cfg"]
     assert ckpt.counters["iteration"] == 4 and ckpt.counters["phase"] == 2
     assert ckpt.counters["env_steps"] == 128
-    env = pentapede.make_env(**trainer.phase_env_overrides(ckpt.config, 2))
+    env = pentapede.make_env(**trainer.config_lib.phase_env_overrides(ckpt.config, 2))
     spec = ppo.env_spec(env, ckpt.config)
     template = ppo.init_training_state(ckpt.config, spec, jax.random.PRNGKey(123))
     restored = checkpoint.restore_into(template, ckpt.training_state, "state", ckpt.directory)

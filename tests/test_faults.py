@@ -184,22 +184,28 @@ def test_the_issues_command_in_a_real_process(tmp_path):
 
 
 # A refusal of each user-facing script, in a fresh process: it answers before JAX or MJX is
-# imported (issue 28: an argument error took 8 s, 18-35 s on a loaded machine). evaluate.py
-# and distill_student.py check their env and config values on the policy's own config,
-# after loading it; their argument errors are here.
-FAST_REFUSALS = {
-    "train_teacher": ["--out", "{out}", "env.ball_sped=1"],
-    "collect_images": [str(TEACHER), "--out", "{out}", "--render-every", "0"],
-    "distill_student": ["--resume", "{out}", "--lr", "1"],
-    "evaluate": [str(TEACHER), "--episodes", "0"],
-    "eval_video": [str(TEACHER), "--out", "{file}", "--seconds", "0"],
-    "export_onnx": [str(STUDENT), "--out", "{file}", "--check-batch", "0"],
-    "robustness": [str(TEACHER), "--out", "{file}", "--episodes", "0"],
-    "experiments": ["--root", "{out}", "--steps", "0"],
-    "reward_terms": ["stand", "--num-envs", "0"],
-    "episode_outcomes": [str(TEACHER), "--episodes", "0"],
-    "screen_recipes": [str(SCREEN), "--out", "{out}", "--max-minutes", "0"],
-}
+# imported (issue 28: an argument error took 8 s, 18-35 s on a loaded machine). A wrong env
+# value is checked on the policy's saved config, read without JAX (student.saved_env), and a
+# wrong distillation setting on the light student.configs.
+FAST_REFUSALS = [
+    ("train_teacher", ["--out", "{out}", "env.ball_sped=1"]),
+    ("collect_images", [str(TEACHER), "--out", "{out}", "--render-every", "0"]),
+    ("collect_images", [str(TEACHER), "--out", "{out}", "--env", "ball_speed=-1"]),
+    ("distill_student", ["--resume", "{out}", "--lr", "1"]),
+    ("distill_student", ["data/images", "--out", "{out}", "dagger.beta=2"]),
+    ("distill_student", ["data/images", "--out", "{out}", "network.activation=tanh"]),
+    ("evaluate", [str(TEACHER), "--episodes", "0"]),
+    ("evaluate", [str(TEACHER), "--env", "ball_speed=-1"]),
+    ("evaluate", [str(STUDENT), "--env", "ball_speed=-1"]),
+    ("eval_video", [str(TEACHER), "--out", "{file}", "--seconds", "0"]),
+    ("eval_video", [str(STUDENT), "--out", "{file}", "--env", "ball_speed=-1"]),
+    ("export_onnx", [str(STUDENT), "--out", "{file}", "--check-batch", "0"]),
+    ("robustness", [str(TEACHER), "--out", "{file}", "--episodes", "0"]),
+    ("experiments", ["--root", "{out}", "--steps", "0"]),
+    ("reward_terms", ["stand", "--num-envs", "0"]),
+    ("episode_outcomes", [str(TEACHER), "--episodes", "0"]),
+    ("screen_recipes", [str(SCREEN), "--out", "{out}", "--max-minutes", "0"]),
+]
 HEAVY = ("jax", "mujoco.mjx", "flax")
 IMPORTS_AFTER = """
 import runpy, sys
@@ -223,9 +229,13 @@ def test_a_metric_without_a_value_says_why():
 def test_help_and_argument_refusals_answer_before_jax_loads(tmp_path):
     out = tmp_path / "out"
     code = IMPORTS_AFTER.format(heavy=HEAVY)
-    for name, argv in FAST_REFUSALS.items():
+    helped = set()
+    for name, argv in FAST_REFUSALS:
         path = str(ROOT / "scripts" / f"{name}.py")
-        for args in (["--help"], [a.format(out=out, file=out / "x.json") for a in argv]):
+        runs = [[a.format(out=out, file=out / "x.json") for a in argv]]
+        runs = runs if name in helped else [["--help"], *runs]
+        helped.add(name)
+        for args in runs:
             proc = real_process(["-c", code, path, *args])
             lines = proc.stderr.strip().splitlines()
             assert lines[-1] == "heavy []", (name, args, proc.stderr)

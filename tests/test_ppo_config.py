@@ -88,7 +88,7 @@ def test_teacher_preset_is_teacher_v3_and_v2_keeps_its_name():
 def test_teacher_v2_preset_holds_its_whole_recipe():
     """The teacher-v2 preset holds the whole v2 recipe: no override is needed to reproduce it."""
     from pentapede.config import PENALTY_SCALES, make_config
-    from teacher.trainer import phase_env_overrides
+    from teacher.config import phase_env_overrides
 
     cfg = config.make_config("teacher-v2")
     env = make_config(**cfg.env)  # every env entry is an EnvConfig field with a valid value

@@ -15,7 +15,7 @@ from pentapede import evaluation
 from pentapede.config import PENALTY_SCALES
 from teacher import checkpoint, policy, population, screening, trainer
 from teacher import config as config_lib
-from teacher.trainer import phase_env_overrides
+from teacher.config import phase_env_overrides
 
 ROOT = Path(__file__).resolve().parents[1]
 SCREEN = ROOT / "experiments" / "teacher_v3_screen.toml"

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import pentapede
-from student import export, networks, policy, training
+from student import configs, export, networks, policy, training
 from student import train as train_lib
 
 SMALL = networks.NetworkConfig(image_height=32, image_width=32, conv_channels=(8, 16, 16))
@@ -55,6 +55,8 @@ def test_sizes_match_the_env():
 
     assert networks.BALL_SIZE == env.BALL_SIZE
     assert networks.STATE_SIZE == env.PRIVILEGED_SIZE - env.BALL_SIZE
+    assert configs.ACTION_SIZE == pentapede.make_env().action_size
+    assert set(networks.ACTIVATIONS) == set(configs.ACTIVATIONS)  # the names configs accepts
 
 
 def test_config_is_validated():

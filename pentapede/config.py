@@ -170,8 +170,9 @@ class EnvConfig:
     """Uniform noise on the proprioceptive observations, as a multiple of legged_gym's
     scales (1.0: legged_gym's noise_level 1); the ball and tree blocks stay exact."""
     proprio_history_length: int = 0
-    """Steps of proprioception (the last 63 privileged values: previous action, base
-    velocities, gravity, joints) in obs["proprio_history"], newest first (0: none)."""
+    """Steps of proprioception (``pentapede.env.PROPRIO_BLOCKS``, 60 privileged values:
+    previous action, base angular velocity, gravity, joints; not the base's linear velocity,
+    which no sensor measures) in obs["proprio_history"], newest first (0: none)."""
 
     def __post_init__(self):
         need = requirement("EnvConfig")

@@ -37,9 +37,6 @@ PRIVILEGED_BLOCKS = (
 )
 PRIVILEGED_SIZE = sum(w for _, w in PRIVILEGED_BLOCKS)  # 100
 BALL_SIZE = 7  # alpha + the two ball displacements: what the student must see for itself
-# Proprioception: the last 63 privileged values (prev action, base velocities, gravity,
-# joints), what obs["proprio_history"] stacks.
-PROPRIO = slice(BALL_SIZE + 3 * model.NUM_TREES, PRIVILEGED_SIZE)
 # Every key of a reset, and of a step, is one index of one split of its parent. JAX's
 # threefry gives split(k, n)[i] == fold_in(k, i) for every n, so a longer split keeps the
 # first keys as they were (the default env's draws did not move when the sim-to-real keys
@@ -80,6 +77,23 @@ def state_slices() -> dict[str, slice]:
 # The blocks of obs["state"] that are privileged truth a robot does not measure: the trees'
 # positions (a robot finds them in its pixels) and the base's linear velocity (it estimates it).
 UNMEASURED = ("trees_from_base", "base_linvel")
+# Proprioception, what a robot's joint encoders and IMU measure (and the action it sent):
+# obs["proprio_history"] stacks these 60 privileged values. The base's linear velocity is
+# left out, as DWBC's proprioception leaves it out: no sensor on the robot measures it.
+PROPRIO_BLOCKS = ("prev_action", "base_angvel", "gravity", "joint_pos", "joint_vel")
+
+
+def _indices(blocks) -> np.ndarray:
+    """Indices into obs["privileged"] of ``blocks``, in the privileged order."""
+    return np.concatenate(
+        [np.arange(s.start, s.stop) for name, s in privileged_slices().items() if name in blocks]
+    )
+
+
+PROPRIO = _indices(PROPRIO_BLOCKS)
+# obs["privileged_without_linvel"] (an ROA teacher's state): the privileged values but the
+# base's linear velocity, which a robot would have to estimate
+WITHOUT_LINVEL = _indices([name for name, _ in PRIVILEGED_BLOCKS if name != "base_linvel"])
 
 
 @struct.dataclass
@@ -209,8 +223,8 @@ class PentapedeEnv:
         if self._exact:
             self.observation_sizes["privileged_exact"] = PRIVILEGED_SIZE
         if config.proprio_history_length > 0:
-            width = PROPRIO.stop - PROPRIO.start
-            self.observation_sizes["proprio_history"] = width * config.proprio_history_length
+            self.observation_sizes["proprio_history"] = PROPRIO.size * config.proprio_history_length
+            self.observation_sizes["privileged_without_linvel"] = WITHOUT_LINVEL.size
 
     # ------------------------------------------------------------------ reset
     def reset(self, key: jax.Array) -> State:
@@ -452,8 +466,10 @@ class PentapedeEnv:
         observation noise on the proprioceptive blocks (``privileged_exact`` keeps the
         exact values for the critic, with randomized dynamics or noise),
         ``extrinsics`` (the normalised draws)
-        and ``proprio_history`` [L * 63] (the noisy proprioception, newest first;
-        ``previous``: the last step's obs, None at a reset)."""
+        and, with a history, ``proprio_history`` [L * 60] (the noisy proprioception, newest
+        first; ``previous``: the last step's obs, None at a reset) and
+        ``privileged_without_linvel`` [97] (the noisy privileged values but the base's linear
+        velocity)."""
         cfg = self.config
         obs = dict(obs)
         if self._exact:
@@ -472,6 +488,7 @@ class PentapedeEnv:
             else:
                 history = jnp.concatenate([now, previous["proprio_history"][: -now.size]])
             obs["proprio_history"] = history
+            obs["privileged_without_linvel"] = obs["privileged"][WITHOUT_LINVEL]
         return obs
 
     def _draw_target(self, key, ball):

@@ -31,9 +31,12 @@ import numpy as np
 if TYPE_CHECKING:  # the scripts read FACTORS before they import JAX
     from pentapede.dynamics_randomization import DynamicsRandomization
 
-SHOWN = ("return", "fall_rate", "in_view")  # the table's and the plot's metrics
-KEPT = (*SHOWN, "xy_distance", "settled_share", "tree_collision_rate", "arm_hit_rate",
+# the table's and the plot's metrics, each with a 95 % interval over the cell's episodes
+SHOWN = ("return", "fall_rate", "in_view", "tree_collision_rate", "arm_hit_rate")
+RATES = ("fall_rate", "tree_collision_rate", "arm_hit_rate")  # shares of episodes
+KEPT = (*SHOWN, "return_std", "in_view_std", "xy_distance", "settled_share",
         "falls_per_1000_steps", "episode_length", "joint_speed_within_limit")  # fmt: skip
+Z95 = 1.959964  # the normal quantile of a two-sided 95 % interval
 
 
 @dataclasses.dataclass(frozen=True)
@@ -132,6 +135,16 @@ def run(
     return done
 
 
+def reward_recipe(config) -> dict:
+    """What a policy's return counts (an EnvConfig): the task's equation, each term's scale
+    and the clip at 0; two policies' returns compare only where these are equal."""
+    from pentapede import rewards
+
+    scales = {name: float(v) for name, v in rewards.scales(config).items()}
+    return {"reward": config.reward, "only_positive_rewards": config.only_positive_rewards,
+            **scales}  # fmt: skip
+
+
 def cell_key(factor: str, value: float) -> str:
     return NOMINAL if factor == NOMINAL else f"{factor}={value:g}"
 
@@ -140,34 +153,63 @@ def _fmt(value) -> str:
     return "n/a" if value is None else f"{value:.3f}"
 
 
+def interval(cell: dict, metric: str, episodes: int) -> tuple[float, float] | None:
+    """The 95 % interval of a cell's ``metric`` over its ``episodes``: Wilson's for a share
+    of episodes (falls, tree contacts, arm hits), the normal one of a mean (return, in view:
+    mean +- 1.96 std / sqrt(n)); None where the cell has no value or spread."""
+    value = cell.get(metric)
+    if value is None:
+        return None
+    if metric in RATES:
+        n, z2 = episodes, Z95**2
+        centre = (value + z2 / (2 * n)) / (1 + z2 / n)
+        half = Z95 / (1 + z2 / n) * math.sqrt(value * (1 - value) / n + z2 / (4 * n * n))
+        return max(centre - half, 0.0), min(centre + half, 1.0)
+    std = cell.get(f"{metric}_std")
+    if std is None:
+        return None
+    half = Z95 * std / math.sqrt(episodes)
+    return value - half, value + half
+
+
+def _cell_text(cell: dict | None, metric: str, episodes: int) -> str:
+    if cell is None:
+        return "-"
+    if cell.get(metric) is None:
+        return "n/a"
+    digits = 0 if metric == "return" else 2
+    ci = interval(cell, metric, episodes)
+    span = "" if ci is None else f" [{ci[0]:.{digits}f}, {ci[1]:.{digits}f}]"
+    return f"{cell[metric]:.{digits}f}{span}"
+
+
 def markdown(result: dict) -> str:
-    """The sweep as a table: a row per cell, (return, fall rate, in view) per policy."""
+    """The sweep as tables, one per shown metric: a row per cell, a column per policy, each
+    value with its 95 % interval over the cell's episodes."""
     labels = list(result["policies"])
-    head = "| factor | value | in teacher-roa's range | " + " | ".join(labels) + " |"
-    rows = [head, "|" + "---|" * (3 + len(labels))]
-    for factor, value in result["cells"]:
-        key = cell_key(factor, value)
-        inside = "yes" if in_training_range(factor, value) else "**no**"
-        shown = []
-        for label in labels:
-            m = result["policies"][label]["cells"].get(key)
-            if m is None:
-                shown.append("-")
-                continue
-            shown.append(
-                f"{m['return']:.0f} / {m['fall_rate']:.2f} / {m['in_view']:.2f}"
-                if m["return"] is not None
-                else "n/a"
-            )
-        value_s = "-" if factor == NOMINAL else f"{value:g}"
-        rows.append(f"| {factor} | {value_s} | {inside} | " + " | ".join(shown) + " |")
+    episodes = result["episodes"]
+    parts = []
+    for metric in SHOWN:
+        head = "| factor | value | in teacher-roa's range | " + " | ".join(labels) + " |"
+        rows = [f"### {metric.replace('_', ' ')}", "", head, "|" + "---|" * (3 + len(labels))]
+        for factor, value in result["cells"]:
+            key = cell_key(factor, value)
+            inside = "yes" if in_training_range(factor, value) else "**no**"
+            shown = [
+                _cell_text(result["policies"][label]["cells"].get(key), metric, episodes)
+                for label in labels
+            ]
+            value_s = "-" if factor == NOMINAL else f"{value:g}"
+            rows.append(f"| {factor} | {value_s} | {inside} | " + " | ".join(shown) + " |")
+        parts.append("\n".join(rows))
     overrides = ", ".join(f"{k}={v}" for k, v in result["env"].items()) or "none"
     note = (
-        f"\nEach cell: return / fall rate / in view over {result['episodes']} episodes of "
-        f"seed {result['seed']} (the same episodes in every cell); each policy in its own "
-        f"env, with the cell's dynamics (env overrides: {overrides}).\n"
+        f"\nEach cell over {episodes} episodes of seed {result['seed']} (the same episodes in "
+        "every cell), in brackets its 95 % interval (Wilson's for the shares of episodes, "
+        "mean +- 1.96 std / sqrt(n) for return and in view); each policy in its own env, with "
+        f"the cell's dynamics (env overrides: {overrides}).\n"
     )
-    return "\n".join(rows) + "\n" + note
+    return "\n\n".join(parts) + "\n" + note
 
 
 def plot(result: dict, path: str | Path) -> None:
@@ -187,22 +229,26 @@ def plot(result: dict, path: str | Path) -> None:
             ax = axes[row][col]
             ax.axvspan(*f.trained, color="0.92", zorder=0)
             for label, data in result["policies"].items():
-                xs, ys = [], []
+                xs, ys, lo, hi = [], [], [], []
                 for v in f.values:
                     key = NOMINAL if math.isclose(v, f.nominal) else cell_key(f.name, v)
                     m = data["cells"].get(key)
-                    if m is not None and m[metric] is not None:
+                    if m is not None and m.get(metric) is not None:
+                        ci = interval(m, metric, result["episodes"]) or (m[metric], m[metric])
                         xs.append(v)
                         ys.append(m[metric])
-                ax.plot(xs, ys, marker="o", label=label)
+                        lo.append(ci[0])
+                        hi.append(ci[1])
+                (line,) = ax.plot(xs, ys, marker="o", label=label)
+                ax.fill_between(xs, lo, hi, color=line.get_color(), alpha=0.2, lw=0)
             if row == len(SHOWN) - 1:
                 ax.set_xlabel(f.label)
             if col == 0:
                 ax.set_ylabel(metric.replace("_", " "))
     axes[0][0].legend(fontsize=7)
     fig.suptitle(
-        f"One-factor shifts, {result['episodes']} episodes of seed {result['seed']} per cell "
-        "(grey: teacher-roa's training range)",
+        f"One-factor shifts, {result['episodes']} episodes of seed {result['seed']} per cell, "
+        "shaded: 95 % intervals (grey: teacher-roa's training range)",
         fontsize=9,
     )
     fig.tight_layout()

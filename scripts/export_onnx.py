@@ -8,9 +8,10 @@ Student: inputs ``image`` [N, H, W, 3k] uint8 (or float32 holding 0..255) and ``
 [N, 93] float32 (obs["state"]); outputs ``action`` [N, 18], ``ball`` [N, 7] (alpha
 probability, ball - camera, ball - base; base frame, m) and ``alpha_logit`` [N, 1].
 Teacher (``teacher/export.py``): an ROA teacher's adapted policy, what a robot runs, with
-inputs ``privileged`` [N, 100] and ``proprio_history`` [N, H * 63] (the extrinsics are not
-an input); a plain teacher's with its observation; output ``action`` [N, 18]. After
-writing, onnxruntime and JAX are compared on random inputs (max abs difference, <= 1e-4).
+inputs ``privileged_without_linvel`` [N, 97] and ``proprio_history`` [N, H * 60] (the
+extrinsics are not an input); a plain teacher's with its observation; output ``action``
+[N, 18]. After writing, onnxruntime and JAX are compared on random inputs (max abs
+difference, <= 1e-4).
 """
 
 from __future__ import annotations

@@ -11,8 +11,11 @@ episodes (``--episodes`` of ``--seed``: the balls, targets and forests of evalua
 episodes) in every cell. DIR is a teacher or a student (evaluated in closed loop, rendering:
 slow on a CPU); an ROA teacher gets a line per ``--latent`` (``adapted``: what a robot can
 run). Writes OUT.json (after every cell: a rerun of the same command goes on from there),
-OUT.md (a table of return / fall rate / in view per cell and policy) and OUT.png (the three
-against each factor, a line per policy). Seed 1000 is for reporting; select on 2000.
+OUT.md (a table per metric, return, falls, in view, tree contacts and arm hits: a row per
+cell, a column per policy, each value with its 95 % interval over the episodes) and OUT.png
+(the five against each factor, a line per policy, the intervals shaded). Policies whose
+returns count different rewards (pentapede.robustness.reward_recipe) are refused: sweep
+them into separate --out files. Seed 1000 is for reporting; select on 2000.
 """
 
 from __future__ import annotations
@@ -74,6 +77,7 @@ def main(argv=None) -> int:
         overrides = parse_overrides(args.env)
         result = start(args, overrides, sys.argv[1:] if argv is None else argv)
         lines = [line for d in args.policy_dirs for line in policy_lines(d, args, overrides)]
+        check_reward_recipes(lines, result)
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)  # not at the first save
     except (ValueError, FileNotFoundError) as e:
         return cli.refuse(PROG, e)
@@ -160,6 +164,26 @@ def policy_lines(policy_dir: str, args, overrides: dict) -> list[dict]:
     return lines
 
 
+def check_reward_recipes(lines: list[dict], result: dict) -> None:
+    """Refuse, in one line (ValueError), policies whose returns count different rewards: with
+    each other, and with those the saved sweep holds."""
+    from pentapede import robustness
+
+    recipes = {label: p["reward_recipe"] for label, p in result["policies"].items()
+               if "reward_recipe" in p}  # fmt: skip
+    for line in lines:
+        line["reward_recipe"] = json.loads(json.dumps(robustness.reward_recipe(line["env"].config)))
+        recipes.setdefault(line["label"], line["reward_recipe"])
+    (first_label, first), *others = recipes.items()
+    for label, recipe in others:
+        if recipe != first:
+            differ = sorted(k for k in {*first, *recipe} if first.get(k) != recipe.get(k))
+            raise ValueError(
+                f"{first_label} and {label} count their returns in different rewards "
+                f"({', '.join(differ)} differ); sweep them into separate --out files"
+            )
+
+
 def sweep_policy(line: dict, args, result: dict) -> None:
     import jax
     import jax.numpy as jnp
@@ -185,6 +209,7 @@ def sweep_policy(line: dict, args, result: dict) -> None:
               "running them again", flush=True)  # fmt: skip
         entry["cells"] = {}
     entry["env"] = json.loads(json.dumps(dataclasses.asdict(env.config)))
+    entry["reward_recipe"] = line["reward_recipe"]
     entry["provenance"] = block
     todo = [tuple(c) for c in result["cells"]]
     left = sum(robustness.cell_key(*c) not in entry["cells"] for c in todo)

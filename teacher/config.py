@@ -151,13 +151,26 @@ class RoaConfig:
     """Channels of phi's 1-D convolutions over time (stride 2), after a per-step embedding."""
     adaptation_kernel: int = 4
     """Kernel length of phi's convolutions, steps."""
-    regularizer_weight: float = 1.0
-    """lambda's final value, on |z - sg(z_hat)|^2 (pulls mu towards what phi can tell)."""
+    regularizer_weight: float = 0.1
+    """lambda's final value, on |z - sg(z_hat)|^2 (pulls mu towards what phi can tell; DWBC's
+    ``priv_reg_coef_schedual = [0, 0.1, 3000, 7000]`` ends at 0.1)."""
+    regularizer_start_steps: int = 0
+    """Env steps with lambda at 0 (DWBC: its first 3000 iterations), so that mu spreads z over
+    the dynamics and phi learns to read them before the pull begins."""
     regularizer_ramp_steps: int = 0
-    """Env steps over which lambda ramps linearly from 0 (0: lambda at its final value from the
-    start). Counted by the optimizer's updates, so a resumed run goes on where it stopped."""
+    """Env steps over which lambda then ramps linearly to its final value (DWBC: iterations
+    3000 to 7000; 0: at once). Both counted by the optimizer's updates, so a resumed run goes
+    on where it stopped."""
+    adapted_rollout_every: int = 20
+    """Every k-th iteration rolls out on z_hat (DWBC's ``dagger_update_freq = 20``): the policy
+    acts on [state, sg(z_hat)] and PPO updates it there, and phi regresses z on the states
+    the adapted policy itself visits; 0: every rollout on z."""
     adaptation_weight: float = 1.0
     """Weight of phi's loss |sg(z) - z_hat|^2."""
+    adaptation_learning_rate: float = 1e-3
+    """phi's own step size (Adam's update times this), as DWBC trains phi with an optimizer
+    of its own: phi's regression does not slow when PPO's adaptive rate falls for the
+    policy's KL. 0: PPO's rate."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -307,21 +320,29 @@ ROA_ENV = {
     "observation_noise": 1.0,
     "proprio_history_length": 32,
 }
-ROA_ACTOR_OBS = "privileged+extrinsics+proprio_history"  # what teacher/roa.py's actor splits
+# what teacher/roa.py's actor splits: its state has no base linear velocity (no robot sensor
+# measures it; phi's history leaves it out too)
+ROA_ACTOR_OBS = "privileged_without_linvel+extrinsics+proprio_history"
 # the critic sees everything, exactly: the observation noise is the actor's and phi's alone
 # (legged_gym's asymmetric critic), its bootstrap on final_obs included
 ROA_CRITIC_OBS = "privileged_exact+extrinsics"
 
 
 def with_roa(base: Config, preset: str) -> Config:
-    """``base`` plus the randomized dynamics (ROA_ENV) and ROA, lambda ramped over the first
-    half of its budget: its reward recipe, PPO and budget unchanged."""
+    """``base`` plus the randomized dynamics (ROA_ENV) and ROA: its reward recipe, PPO and
+    budget unchanged. lambda follows DWBC's schedule in shares of the budget: 0 for the first
+    30 %, then up to 0.1 at 70 % (DWBC: 0 to iteration 3000, 0.1 from 7000)."""
+    total = base.train.total_steps
     return dataclasses.replace(
         base,
         preset=preset,
         env={**base.env, **ROA_ENV},
         train=dataclasses.replace(base.train, obs_key=ROA_ACTOR_OBS, critic_obs_key=ROA_CRITIC_OBS),
-        roa=RoaConfig(enabled=True, regularizer_ramp_steps=base.train.total_steps // 2),
+        roa=RoaConfig(
+            enabled=True,
+            regularizer_start_steps=total * 3 // 10,
+            regularizer_ramp_steps=total * 4 // 10,
+        ),
     )
 
 
@@ -602,7 +623,9 @@ def _validate_roa(cfg: Config, need: Callable[[bool, str, str], None]) -> None:
     need(r.adaptation_kernel >= 1, "roa.adaptation_kernel", "be >= 1")
     for name in ("regularizer_weight", "adaptation_weight"):
         need(getattr(r, name) >= 0, f"roa.{name}", "be >= 0")
-    need(r.regularizer_ramp_steps >= 0, "roa.regularizer_ramp_steps", "be >= 0")
+    need(r.adaptation_learning_rate >= 0, "roa.adaptation_learning_rate", "be >= 0 (0: PPO's)")
+    for name in ("regularizer_start_steps", "regularizer_ramp_steps", "adapted_rollout_every"):
+        need(getattr(r, name) >= 0, f"roa.{name}", "be >= 0")
     if not r.enabled:
         return
     parts = cfg.train.obs_key.split("+")

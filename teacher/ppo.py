@@ -265,9 +265,16 @@ def make_epoch_fn(
         key_rollout = jax.random.fold_in(key_rollout, dev)
         key_sgd = jax.random.fold_in(key_sgd, dev)
 
+        actor_apply, adapted = actor.apply, None
+        if cfg.roa.enabled:  # every roa.adapted_rollout_every-th iteration acts on z_hat
+            adapted = roa.adapted_rollout(cfg, ts.opt_state, p.num_epochs * num_mb)
+
+            def actor_apply(params, obs):
+                return actor.apply(params, obs, adapted, method=roa.AdaptiveActor.act_on)
+
         env_state, data = acting.rollout(
             vec.step,
-            actor.apply,
+            actor_apply,
             ts.params["actor"],
             ts.obs_stats["actor"],
             env_state,
@@ -281,6 +288,8 @@ def make_epoch_fn(
         )
         env_state = _strong(env_state)
         metrics = _rollout_metrics(data)
+        if adapted is not None:
+            metrics["train/adapted_rollout"] = adapted.astype(jnp.float32)
 
         obs_stats = ts.obs_stats
         if p.normalize_obs:
@@ -329,7 +338,7 @@ def make_epoch_fn(
             params, opt_state, lr = carry
             grad_fn = jax.value_and_grad(ppo_loss, has_aux=True)
             (_, m), grads = grad_fn(
-                params, mb, old_log_std, beta, actor.apply, critic.apply, settings
+                params, mb, old_log_std, beta, actor_apply, critic.apply, settings
             )
             if roa_loss is not None:
                 grad_roa = jax.value_and_grad(roa_loss, has_aux=True)
@@ -343,7 +352,10 @@ def make_epoch_fn(
                 )
             updates, opt_state = optimizer.update(grads, opt_state, params)
             m["loss/grad_norm"] = optax.tree.norm(grads)
-            params = optax.apply_updates(params, jax.tree.map(lambda u: -lr * u, updates))
+            steps = jax.tree.map(lambda u: -lr * u, updates)
+            if cfg.roa.enabled and cfg.roa.adaptation_learning_rate > 0:  # phi's own rate
+                steps = roa.with_adaptation_step(steps, updates, cfg.roa.adaptation_learning_rate)
+            params = optax.apply_updates(params, steps)
             if p.min_log_std is not None:
                 params = _floor_log_std(params, p.min_log_std)
             return (params, opt_state, lr), m

@@ -25,6 +25,13 @@ CURVE_KEYS = (
     "eval/in_view",
     "eval/falls_per_1000_steps",
     "eval/joint_speed_within_limit",
+    # an ROA teacher's: the adapted policy (on z_hat) beside the oracle, and phi against z
+    "eval_adapted/return",
+    "eval_adapted/in_view",
+    "eval_adapted/falls_per_1000_steps",
+    "loss/latent_error",
+    "loss/latent_spread",
+    "train/roa_lambda",
 )
 
 

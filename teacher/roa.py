@@ -13,10 +13,15 @@ stage, as in the paper: PPO's loss (through z into mu), plus
   lambda |z - sg(z_hat)|^2     on mu: pulls z towards what phi can tell from the history
   |sg(z) - z_hat|^2            on phi: phi regresses z; RL's loss never reaches phi
 
-with lambda ramped linearly from 0 over ``roa.regularizer_ramp_steps`` env steps (read from
-the optimizer's update count, which a checkpoint carries; teacher-roa: half its budget).
-DWBC's released code also rolls out with z_hat every 20th iteration and trains phi in a
-separate pass; here the rollouts use z and both losses share the PPO minibatches.
+lambda is 0 for ``roa.regularizer_start_steps`` env steps, then ramps linearly over
+``roa.regularizer_ramp_steps`` to ``roa.regularizer_weight`` (DWBC's schedule
+``[0, 0.1, 3000, 7000]``; teacher-roa: 0 to 30 % of its budget, 0.1 from 70 %). Every
+``roa.adapted_rollout_every``-th iteration (DWBC's ``dagger_update_freq = 20``) rolls out on
+z_hat instead (``AdaptiveActor.act_on``): the policy acts on [state, sg(z_hat)], PPO updates
+it on those same inputs (so its ratios start at 1), and phi regresses z on the states that
+the adapted policy visits, which a z-conditioned policy alone never shows it. Both the
+schedule and the iteration are read from the optimizer's update count, which a checkpoint
+carries, so a resumed run goes on where it stopped.
 """
 
 from __future__ import annotations
@@ -90,6 +95,16 @@ class AdaptiveActor(nn.Module):
         _, extrinsics, history = self.split(obs)
         return self.encoder(extrinsics), self.adaptation(history)
 
+    def act_on(self, obs: jax.Array, adapted: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """Training's actor: mean and log_std on [state, z], or on [state, sg(z_hat)] where
+        ``adapted`` (a traced bool: this iteration rolls out on z_hat). The stop-gradient keeps
+        RL's loss off phi; mu gets none of it on such an iteration."""
+        state, extrinsics, history = self.split(obs)
+        z = self.encoder(extrinsics)
+        z_hat = jax.lax.stop_gradient(self.adaptation(history))
+        latent = jnp.where(adapted, z_hat, z)
+        return self.policy(jnp.concatenate([state, latent], axis=-1)), self.log_std
+
     def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
         state, extrinsics, history = self.split(obs)
         if self.is_initializing():
@@ -118,22 +133,45 @@ def make_actor(cfg, parts: tuple[int, int, int], action_size: int, latent: str =
     )
 
 
-def regularizer_weight(cfg, opt_state, ramp_updates: float) -> jax.Array:
-    """lambda after the optimizer's update count: a linear ramp to roa.regularizer_weight."""
-    count = optax.tree_utils.tree_get(opt_state, "count")
-    share = jnp.clip(count / ramp_updates, 0.0, 1.0) if ramp_updates > 0 else jnp.ones(())
+def regularizer_weight(cfg, opt_state, start_updates: float, ramp_updates: float) -> jax.Array:
+    """lambda after the optimizer's update count: 0 until ``start_updates``, then a linear ramp
+    over ``ramp_updates`` to roa.regularizer_weight (at once if 0)."""
+    past = optax.tree_utils.tree_get(opt_state, "count") - start_updates
+    if ramp_updates > 0:
+        share = jnp.clip(past / ramp_updates, 0.0, 1.0)
+    else:
+        share = (past >= 0).astype(jnp.float32)
     return cfg.roa.regularizer_weight * share
+
+
+def adapted_rollout(cfg, opt_state, updates_per_iteration: int) -> jax.Array:
+    """Whether this iteration rolls out on z_hat (bool []): every roa.adapted_rollout_every-th,
+    the iteration counted from the optimizer's updates (the first is iteration k - 1)."""
+    every = cfg.roa.adapted_rollout_every
+    if every == 0:
+        return jnp.zeros((), bool)
+    iteration = optax.tree_utils.tree_get(opt_state, "count") // updates_per_iteration
+    return (iteration + 1) % every == 0
+
+
+def with_adaptation_step(steps: dict, updates: dict, learning_rate: float) -> dict:
+    """The trainer's parameter ``steps`` with phi's taken at its own ``learning_rate`` (times
+    the optimizer's ``updates``), the rest as they were."""
+    actor = steps["actor"]["params"]
+    phi = jax.tree.map(lambda u: -learning_rate * u, updates["actor"]["params"]["adaptation"])
+    return {**steps, "actor": {**steps["actor"], "params": {**actor, "adaptation": phi}}}
 
 
 def make_loss(cfg, actor: AdaptiveActor, updates_per_env_step: float) -> Callable:
     """(params, obs [N, n] normalised, opt_state) -> (loss, metrics): mu's regularizer and
     phi's regression, with their stop-gradients. ``params`` is the trainer's {"actor",
     "critic"}; the critic gets zero gradients. ``updates_per_env_step``: optimizer updates
-    per env step of training (epochs x minibatches / batch), to ramp lambda over env steps."""
+    per env step of training (epochs x minibatches / batch), to schedule lambda in env steps."""
+    start = cfg.roa.regularizer_start_steps * updates_per_env_step
     ramp = cfg.roa.regularizer_ramp_steps * updates_per_env_step
 
     def loss(params, obs, opt_state):
-        lam = regularizer_weight(cfg, opt_state, ramp)
+        lam = regularizer_weight(cfg, opt_state, start, ramp)
         z, z_hat = actor.apply(params["actor"], obs, method=AdaptiveActor.latents)
         regularizer = jnp.mean(jnp.sum(jnp.square(z - jax.lax.stop_gradient(z_hat)), -1))
         adaptation = jnp.mean(jnp.sum(jnp.square(jax.lax.stop_gradient(z) - z_hat), -1))

@@ -75,30 +75,41 @@ class _Phase:
     meta: dict
 
 
+# The in-training evaluation's prefix per latent: an ROA teacher is evaluated on z (the
+# oracle, what it trains on) and on z_hat (adapted, what a robot runs), from the same keys.
+EVAL_PREFIXES = {"oracle": "eval", "adapted": "eval_adapted"}
+
+
 def _make_eval_fn(cfg: config_lib.Config, spec: ppo.EnvSpec, env: Any, mesh) -> Callable:
-    """jitted (training_state, key) -> the episode sums (pentapede.evaluation) of
-    `train.eval_envs` deterministic episodes, each run whole from a fresh reset."""
-    actor, _ = ppo.make_networks(cfg, spec)
+    """jitted (training_state, key) -> {latent: the episode sums (pentapede.evaluation)} of
+    `train.eval_envs` deterministic episodes, each run whole from a fresh reset; latents
+    ``oracle`` and, with ROA, ``adapted``."""
     p, t = cfg.ppo, cfg.train
     active = jnp.asarray(spec.active_mask)
     local = t.eval_envs // mesh.devices.size
+    latents = tuple(EVAL_PREFIXES) if cfg.roa.enabled else ("oracle",)
+    actors = {latent: ppo.make_networks(cfg, spec, latent)[0] for latent in latents}
 
-    def act(state, ts):
-        return acting.deterministic_action(
-            actor.apply,
-            ts.params["actor"],
-            ts.obs_stats["actor"],
-            acting.observation(state.obs, t.obs_key),
-            active,
-            p.normalize_obs,
-            p.obs_clip,
-        )
+    def sums_of(actor, ts, keys):
+        def act(state, ts):
+            return acting.deterministic_action(
+                actor.apply,
+                ts.params["actor"],
+                ts.obs_stats["actor"],
+                acting.observation(state.obs, t.obs_key),
+                active,
+                p.normalize_obs,
+                p.obs_clip,
+            )
+
+        sums = evaluation.episode_sums(env, act, keys, ts)
+        # the joint-speed histogram summed per device: [1, bins], not [envs, bins]
+        return {**sums, "speed_hist": jnp.sum(sums["speed_hist"], 0, keepdims=True)}
 
     def run(ts, key):
         key = jax.random.fold_in(key, jax.lax.axis_index(ppo.AXIS))
-        sums = evaluation.episode_sums(env, act, jax.random.split(key, local), ts)
-        # the joint-speed histogram summed per device: [1, bins], not [envs, bins]
-        return {**sums, "speed_hist": jnp.sum(sums["speed_hist"], 0, keepdims=True)}
+        keys = jax.random.split(key, local)
+        return {latent: sums_of(actor, ts, keys) for latent, actor in actors.items()}
 
     return jax.jit(
         jax.shard_map(run, mesh=mesh, in_specs=(P(), P()), out_specs=P(ppo.AXIS), check_vma=False)
@@ -106,10 +117,15 @@ def _make_eval_fn(cfg: config_lib.Config, spec: ppo.EnvSpec, env: Any, mesh) -> 
 
 
 def eval_metrics(sums: dict) -> dict[str, float]:
-    """eval/<name> of pentapede.evaluation.summarize; a None figure (xy_distance when no
-    episode lasted 5 s) is left out."""
-    summary = evaluation.summarize(distributed.to_host(sums))  # a gather across processes
-    return {f"eval/{k}": float(v) for k, v in summary.items() if v is not None}
+    """eval/<name> (and an ROA teacher's eval_adapted/<name>) of
+    pentapede.evaluation.summarize; a None figure (xy_distance when no episode lasted 5 s) is
+    left out."""
+    out = {}
+    for latent, latent_sums in sums.items():
+        summary = evaluation.summarize(distributed.to_host(latent_sums))  # gathered
+        prefix = EVAL_PREFIXES[latent]
+        out.update({f"{prefix}/{k}": float(v) for k, v in summary.items() if v is not None})
+    return out
 
 
 _PHASE_CACHE: dict[tuple, _Phase] = {}

@@ -58,16 +58,18 @@ def envs():
 
 
 def case_dynamics(env):
-    """The [9, ...] dynamics of the rollout's envs (see the module docstring)."""
+    """The [9, ...] dynamics of the rollout's envs (see the module docstring): the cells of
+    scripts/robustness.py's sweep (``pentapede.robustness.cell_dynamics``), so that the tests
+    below show each shifted cell changing the physics as it should."""
+    from pentapede import robustness
+
     rand = env.randomization
-    rows = [rand.nominal() for _ in range(CASES)]
-    for k in range(1, 5):
-        rows[k]["action_delay"] = jnp.asarray(k, jnp.int32)
-    rows[5]["base_payload"] = jnp.asarray(10.0)
-    rows[6]["ground_friction"] = jnp.asarray(0.3)
-    rows[7]["ground_friction"] = jnp.asarray(1.25)
-    rows[8]["push_speed"] = jnp.asarray(0.7)
-    return jax.tree.map(lambda *x: jnp.stack(x), *rows)
+    rows = [robustness.cell_dynamics(rand, robustness.NOMINAL, 0.0)]
+    rows += [robustness.cell_dynamics(rand, "delay", 5.0 * k) for k in range(1, 5)]  # substeps
+    rows += [robustness.cell_dynamics(rand, "base_payload", 10.0)]
+    rows += [robustness.cell_dynamics(rand, "friction", f) for f in (0.3, 1.25)]
+    rows += [robustness.cell_dynamics(rand, "push", 0.7)]
+    return jax.tree.map(lambda *x: jnp.stack([jnp.asarray(v) for v in x]), *rows)
 
 
 def reset_keys():
@@ -206,7 +208,7 @@ TODAYS_BALL = np.array([
 ])  # fmt: skip
 
 
-def test_zero_width_ranges_leave_todays_env_as_recorded(rollouts):
+def test_the_plain_env_plays_as_recorded(rollouts):
     """The plain env (every range at its zero-width default) rolls out as the env did before
     the sim-to-real hooks: the same keys and ball, and physics and observations within 1e-3 of
     the recorded figures (ten times the rounding spread; a substep of delay, a motor gain, a
@@ -327,7 +329,7 @@ def test_proprio_history_stacks_the_noisy_proprioception_newest_first(rollouts):
     # the student's obs["state"] stays the privileged obs less the ball: no extrinsics in it
     assert states.obs["state"].shape[-1] == PRIVILEGED_SIZE - BALL_SIZE
     assert np.array_equal(states.obs["state"], states.obs["privileged"][..., BALL_SIZE:])
-    width = PROPRIO.stop - PROPRIO.start
+    width = PROPRIO.size
     history = np.asarray(states.obs["proprio_history"]).reshape(STEPS, CASES, 3, width)
     now = np.asarray(states.obs["privileged"])[..., PROPRIO]
     assert np.array_equal(history[:, :, 0], now)
@@ -385,3 +387,174 @@ def test_sim_to_real_overrides_parse_from_the_command_line():
 
     assert parse_overrides(["ground_friction=0.3,1.25"]) == {"ground_friction": (0.3, 1.25)}
     assert parse_overrides(["ground_friction=none"]) == {"ground_friction": None}
+
+
+# ------------------------------------------------------------- each draw reaches the physics
+# One draw at a time at an end of its training range (the issue's review measured each of
+# these by hand): case 0 nominal, the others one quantity each.
+REACH = {
+    "kp_high": ("kp_scale", 1.2),
+    "kp_low": ("kp_scale", 0.8),
+    "kd_high": ("kd_scale", 1.2),
+    "torque_low": ("torque_scale", 0.85),
+    "armature_high": ("armature_scale", 1.2),
+    "link_mass_high": ("link_mass_scale", 1.1),
+    "com_forward": ("base_com_shift", (0.05, 0.0, 0.0)),
+    "hand_payload": ("hand_payload", 0.3),
+}
+REACH_STEPS = 50
+
+
+def reach_dynamics(env):
+    rows = [env.randomization.nominal() for _ in range(1 + len(REACH))]
+    for row, (name, value) in zip(rows[1:], REACH.values(), strict=True):
+        row[name] = jnp.broadcast_to(jnp.asarray(value, jnp.float32), row[name].shape)
+    return jax.tree.map(lambda *x: jnp.stack(x), *rows)
+
+
+@pytest.fixture(scope="module")
+def reach_rollout(envs):
+    """States [T, 1 + len(REACH)] of the same episode (one reset key) under ACTION, each case
+    with its one draw, and the cases' dynamics."""
+    _, env = envs
+    dyn = reach_dynamics(env)
+    n = 1 + len(REACH)
+    reset, step = jax.vmap(env.reset), jax.vmap(env.step)
+
+    @jax.jit
+    def rollout(dyn):
+        keys = jnp.tile(jax.random.PRNGKey(11), (n, 1))  # one episode, n dynamics
+        state = dr.fix_dynamics(reset(keys), env.randomization, dyn)
+        actions = jnp.broadcast_to(jnp.asarray(ACTION, jnp.float32), (n, 18))
+
+        def body(s, _):
+            s = step(s, actions)
+            return s, s
+
+        return jax.lax.scan(body, state, None, length=REACH_STEPS)[1]
+
+    return rollout(dyn), dyn
+
+
+def test_each_draw_sets_its_model_and_motor_fields(envs):
+    """The per-env model and motors that the physics steps with hold each draw exactly."""
+    _, env = envs
+    rand, m = env.randomization, env.mjx_model
+    dyn = reach_dynamics(env)
+    case = {name: i + 1 for i, name in enumerate(REACH)}
+
+    def model(name):
+        return rand.model(m, jax.tree.map(lambda x: x[case[name]], dyn))
+
+    def motors(name):
+        return rand.motors(env.motors, jax.tree.map(lambda x: x[case[name]], dyn))
+
+    mass, robot, ctrl = np.asarray(m.body_mass), rand.robot_bodies, np.asarray(m.actuator_ctrlrange)
+    assert np.allclose(motors("kp_high").kp, 1.2 * env.motors.kp)
+    assert np.allclose(motors("kp_low").kp, 0.8 * env.motors.kp)
+    assert np.allclose(motors("kd_high").kd, 1.2 * env.motors.kd)
+    low = motors("torque_low")
+    assert np.allclose(low.peak, 0.85 * env.motors.peak)
+    assert np.allclose(low.limit, 0.85 * env.motors.limit)
+    assert np.allclose(model("torque_low").actuator_ctrlrange, 0.85 * ctrl)
+    armature = np.asarray(model("armature_high").dof_armature)
+    assert np.allclose(armature[6:], 1.2 * np.asarray(m.dof_armature)[6:])
+    assert np.allclose(np.asarray(model("link_mass_high").body_mass)[robot], 1.1 * mass[robot])
+    ipos = np.asarray(model("com_forward").body_ipos)[rand.base]
+    assert np.allclose(ipos - np.asarray(m.body_ipos)[rand.base], (0.05, 0.0, 0.0))
+    added = np.asarray(model("hand_payload").body_mass) - mass
+    assert np.isclose(added[rand.hand], 0.3) and np.isclose(np.abs(added).sum(), 0.3)
+
+
+def test_each_draw_moves_the_physics(reach_rollout, envs):
+    """Each draw changes the episode from its first second on (nothing drops it on the way to
+    the integrator), the way its physics says: stiffer gains hold the joints nearer their
+    targets, a payload in the hand lowers the hand, heavier links sink the stand, a lower
+    torque bound caps the motors lower."""
+    _, env = envs
+    states, _ = reach_rollout
+    qpos = np.asarray(states.data.qpos)
+    case = {name: i + 1 for i, name in enumerate(REACH)}
+    for name, i in case.items():
+        assert np.abs(qpos[:, i] - qpos[:, 0]).max() > 1e-4, name
+    targets = np.asarray(env.joint_targets(jnp.asarray(ACTION, jnp.float32)))
+    error = np.abs(qpos[-10:, :, 7:] - targets).mean((0, 2))  # the last 0.2 s, every joint
+    assert error[case["kp_high"]] < error[0] < error[case["kp_low"]], error
+    hand = np.asarray(states.data.xpos)[-10:, :, env.randomization.hand, 2].mean(0)
+    assert hand[case["hand_payload"]] < hand[0] - 1e-4, hand
+    base_z = qpos[-10:, :, 2].mean(0)
+    assert base_z[case["link_mass_high"]] < base_z[0], base_z
+    ctrl = np.abs(np.asarray(states.data.ctrl))
+    assert (ctrl[:, case["torque_low"]] <= 0.85 * env.motors.limit + 1e-4).all()
+
+
+# ------------------------------------------------ zero width, auto-reset redraws, noise
+def test_zero_width_ranges_reproduce_the_plain_env_bit_for_bit(rollouts):
+    """The randomized code path with every range at zero width, drawing its own dynamics
+    (not fixed ones): every array of the rollout equals the plain env's."""
+    (_, plain), _ = rollouts
+    _, zero = run(pentapede.make_env(**BASE, randomize_dynamics=True))
+    for name in ("qpos", "qvel", "mocap_pos", "qacc_warmstart"):
+        assert np.array_equal(np.asarray(getattr(plain.data, name)),
+                              np.asarray(getattr(zero.data, name))), name  # fmt: skip
+    for key, a in plain.obs.items():
+        assert np.array_equal(np.asarray(a), np.asarray(zero.obs[key])), key
+    assert np.array_equal(np.asarray(plain.reward), np.asarray(zero.reward))
+    assert np.array_equal(np.asarray(plain.info["rng"]), np.asarray(zero.info["rng"]))
+
+
+SHORT = dict(BASE, episode_seconds=0.1, **RANGES, randomize_dynamics=True)  # 5-step episodes
+
+
+def _auto_reset_rollout(**extra):
+    """States [12, 4] of a VecEnv of 4 envs (auto-resets every 5 steps) under ACTION."""
+    vec = pentapede.VecEnv(pentapede.make_env(**SHORT, **extra), 4)
+    actions = jnp.broadcast_to(jnp.asarray(ACTION, jnp.float32), (4, 18))
+
+    @jax.jit
+    def rollout(key):
+        def body(s, _):
+            s = vec.step(s, actions)
+            return s, s
+
+        return jax.lax.scan(body, vec.reset(key), None, length=12)[1]
+
+    return rollout(jax.random.PRNGKey(8))
+
+
+@pytest.fixture(scope="module")
+def auto_reset_rollouts():
+    return _auto_reset_rollout(), _auto_reset_rollout(observation_noise=1.0)
+
+
+def test_an_auto_reset_draws_new_dynamics(auto_reset_rollouts):
+    """An episode keeps its draws for its 5 steps; the VecEnv's auto-reset draws anew, per env,
+    and the extrinsics follow."""
+    states, _ = auto_reset_rollouts
+    done = np.asarray(states.done)
+    assert done[4].all() and not done[:4].any()  # steps 1-5, then a new episode
+    for name, value in states.info["dynamics"].items():
+        v = np.asarray(value).reshape(12, 4, -1)
+        assert np.array_equal(v[0], v[3]), name  # one episode: the same draw
+        if name in ("action_delay",):
+            continue  # five values: two envs may draw one again
+        assert (v[5] != v[3]).any(-1).all(), name  # every env drew anew at its reset
+    ext = np.asarray(states.obs["extrinsics"])
+    assert not np.array_equal(ext[5], ext[3]) and np.array_equal(ext[0], ext[3])
+
+
+def test_observation_noise_stays_out_of_the_physics_and_the_reward(auto_reset_rollouts):
+    """The same episodes with and without observation noise: the actor's observation
+    differs, the physics, the rewards, the episode ends and the critic's exact observation
+    are the same, bit for bit."""
+    clean, noisy = auto_reset_rollouts
+    assert not np.array_equal(
+        np.asarray(clean.obs["privileged"]), np.asarray(noisy.obs["privileged"])
+    )
+    for name in ("qpos", "qvel"):
+        assert np.array_equal(np.asarray(getattr(clean.data, name)),
+                              np.asarray(getattr(noisy.data, name))), name  # fmt: skip
+    assert np.array_equal(np.asarray(clean.reward), np.asarray(noisy.reward))
+    assert np.array_equal(np.asarray(clean.done), np.asarray(noisy.done))
+    assert np.array_equal(np.asarray(clean.obs["privileged_exact"]),
+                          np.asarray(noisy.obs["privileged_exact"]))  # fmt: skip

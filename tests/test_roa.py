@@ -3,6 +3,7 @@ policy blind to the extrinsics, checkpoints and --resume carrying mu and phi, a 
 which phi learns z, the ONNX export of the adapted policy, the sweep script on it, and a
 student that never reads the extrinsics."""
 
+import dataclasses
 import json
 
 import jax
@@ -11,8 +12,9 @@ import numpy as np
 import optax
 import pytest
 
+import pentapede
 import teacher
-from pentapede import provenance
+from pentapede import cli, provenance, robustness
 from teacher import checkpoint, config, roa, trainer
 from teacher import export as teacher_export
 from teacher.losses import LossSettings, ppo_loss
@@ -20,8 +22,9 @@ from teacher.networks import Critic
 
 # The smoke preset with ROA at a tiny size: 16 envs x 8 steps, an 8-step history, and only
 # the dynamics that 8 noise-free steps of standing reveal (friction and kp: an offline fit of
-# phi to the extrinsics reads them with R^2 0.5 and 0.3, the others near 0), so that phi has
-# something to learn in a few minutes of CPU.
+# phi to the extrinsics reads them with R^2 0.5 and 0.3, the others near 0; kp over a wider
+# range, 0.5-1.5, so that its tracking error shows), so that phi has something to learn in a
+# few minutes of CPU.
 TINY_ROA = [
     "env.proprio_history_length=8",
     "roa.latent_size=4",
@@ -38,6 +41,7 @@ TINY_ROA = [
     "env.base_payload=0,0",
     "env.base_com_shift=0",
     "env.link_mass_scale=1,1",
+    "env.kp_scale=0.5,1.5",
     "env.kd_scale=1,1",
     "env.torque_scale=1,1",
     "env.armature_scale=1,1",
@@ -46,15 +50,18 @@ TINY_ROA = [
     "env.push_speed=0,0",
 ]
 ITERATIONS = 80
+EVAL_EVERY = 40  # the in-training evaluation, oracle and adapted: iterations 0, 40 and 79
 
 
 def roa_config(*extra: str) -> config.Config:
+    """The tiny run's config: teacher-roa's schedule (lambda 0 to 30 % of the budget, 0.1 from
+    70 %; every 20th rollout on z_hat) on the run's own budget."""
     base = config.with_roa(config.smoke_config(), "smoke-roa")
     steps = 16 * 8 * ITERATIONS
-    return config.apply_overrides(
-        base, [*TINY_ROA, f"train.total_steps={steps}", f"roa.regularizer_ramp_steps={steps // 2}",
-               *extra]
-    )  # fmt: skip
+    budget = [f"train.total_steps={steps}", f"roa.regularizer_start_steps={steps * 3 // 10}",
+              f"roa.regularizer_ramp_steps={steps * 4 // 10}", f"train.eval_every={EVAL_EVERY}",
+              "train.eval_envs=8"]  # fmt: skip
+    return config.apply_overrides(base, [*TINY_ROA, *budget, *extra])
 
 
 # ----------------------------------------------------------------- the networks alone
@@ -119,10 +126,41 @@ def test_phi_gets_no_gradient_from_the_rl_loss():
     assert not nonzero(g["adaptation"])
 
 
-def test_lambda_ramps_with_the_update_count():
-    cfg = roa_config("roa.regularizer_weight=2", "roa.regularizer_ramp_steps=100")
-    for count, want in ((0, 0.0), (50, 1.0), (100, 2.0), (500, 2.0)):
-        assert float(roa.regularizer_weight(cfg, adam_count(count), 100.0)) == want
+def test_lambda_waits_then_ramps_with_the_update_count():
+    cfg = roa_config("roa.regularizer_weight=2")
+    for count, want in ((0, 0.0), (100, 0.0), (150, 1.0), (200, 2.0), (500, 2.0)):
+        assert float(roa.regularizer_weight(cfg, adam_count(count), 100.0, 100.0)) == want
+    for count, want in ((99, 0.0), (100, 2.0)):  # no ramp: at once
+        assert float(roa.regularizer_weight(cfg, adam_count(count), 100.0, 0.0)) == want
+
+
+def test_every_twentieth_iteration_rolls_out_on_z_hat():
+    cfg = roa_config()
+    per_iteration = 6  # updates
+    rolled = [bool(roa.adapted_rollout(cfg, adam_count(i * per_iteration), per_iteration))
+              for i in range(60)]  # fmt: skip
+    assert [i for i, r in enumerate(rolled) if r] == [19, 39, 59]
+    off = roa_config("roa.adapted_rollout_every=0")
+    assert not any(bool(roa.adapted_rollout(off, adam_count(i), 1)) for i in range(40))
+
+
+def test_acting_on_z_hat_reads_no_extrinsics_and_keeps_rl_off_phi():
+    """The training actor on an adapted iteration: the adapted policy's action, blind to the
+    extrinsics; RL's gradient reaches the policy but neither phi nor mu. On the others it is
+    the oracle's."""
+    _, actor, _, params, obs = actor_and_params()
+    adapted = roa.make_actor(roa_config(), PARTS, 4, "adapted")
+    s, e, _ = PARTS
+    shifted = obs.at[:, s : s + e].add(5.0)
+
+    def act(x, flag, p=params["actor"]):
+        return actor.apply(p, x, jnp.asarray(flag), method=roa.AdaptiveActor.act_on)[0]
+
+    np.testing.assert_allclose(act(obs, True), adapted.apply(params["actor"], obs)[0], atol=1e-6)
+    assert np.array_equal(act(obs, True), act(shifted, True))
+    assert np.array_equal(act(obs, False), actor.apply(params["actor"], obs)[0])
+    g = jax.grad(lambda p: jnp.sum(act(obs, True, p) ** 2))(params["actor"])["params"]
+    assert nonzero(g["policy"]) and not nonzero(g["adaptation"]) and not nonzero(g["encoder"])
 
 
 def test_the_adapted_action_does_not_change_with_the_extrinsics():
@@ -152,7 +190,11 @@ def test_teacher_roa_is_the_teacher_plus_randomization_and_roa():
     assert {k: v for k, v in roa_cfg.env.items() if k in v2.env} == v2.env  # v2's recipe
     assert roa_cfg.env["randomize_dynamics"] and roa_cfg.ppo == v2.ppo
     assert roa_cfg.train.total_steps == v2.train.total_steps
-    assert roa_cfg.roa.regularizer_ramp_steps == v2.train.total_steps // 2
+    total = v2.train.total_steps  # DWBC's schedule in shares of the budget
+    assert roa_cfg.roa.regularizer_start_steps == total * 3 // 10
+    assert roa_cfg.roa.regularizer_ramp_steps == total * 4 // 10
+    assert roa_cfg.roa.regularizer_weight == 0.1 and roa_cfg.roa.adapted_rollout_every == 20
+    assert roa_cfg.train.obs_key == "privileged_without_linvel+extrinsics+proprio_history"
     # pentapede.robustness marks cells against these ranges
     from pentapede import robustness
 
@@ -206,19 +248,45 @@ def test_checkpoints_and_resume_carry_mu_and_phi(roa_runs):
         np.testing.assert_allclose(np.asarray(y), np.asarray(x), rtol=1e-6, atol=1e-7)
 
 
-@pytest.mark.slow
-def test_phi_learns_z_on_the_cpu(roa_runs):
-    """phi's error |z - z_hat| falls by half over the run, and faster than z's own norm (so
-    it is phi learning z, not only z shrinking under lambda's pull)."""
+def _latent_records(roa_runs):
     records = [json.loads(x) for x in (roa_runs["b"] / "metrics.jsonl").read_text().splitlines()]
     error = np.array([r["loss/latent_error"] for r in records])
-    norm = np.array([r["loss/latent_norm"] for r in records])
-    relative = error / norm
-    print(f"latent error {error[0]:.3f} -> {error[-10:].mean():.3f}, |z| {norm[0]:.3f} -> "
-          f"{norm[-10:].mean():.3f}")  # fmt: skip
+    spread = np.array([r["loss/latent_spread"] for r in records])
+    return records, error, spread
+
+
+@pytest.mark.slow
+def test_phi_reads_z_before_the_pull_and_the_schedule_runs(roa_runs):
+    """Before lambda's pull (its first 30 %) phi's error |z - z_hat| falls below z's spread
+    about its mean: phi reads the dynamics from the history, beyond predicting z's average.
+    The schedule and the z_hat rollouts ran as configured, and the in-training evaluation
+    reports the adapted policy beside the oracle."""
+    cfg = roa_runs["cfg"]
+    records, error, spread = _latent_records(roa_runs)
+    before = slice(int(0.25 * ITERATIONS), int(0.3 * ITERATIONS))  # lambda still 0
+    print(f"latent error {error[0]:.3f} -> {error[before].mean():.3f} (spread "
+          f"{spread[before].mean():.3f}) -> {error[-10:].mean():.3f} (spread "
+          f"{spread[-10:].mean():.3f})")  # fmt: skip
+    assert error[before].mean() < spread[before].mean(), (error, spread)
     assert error[-10:].mean() < 0.5 * error[0], error
-    assert relative[-10:].mean() < 0.75 * relative[0], relative
-    assert records[-1]["train/roa_lambda"] == pytest.approx(1.0)
+    lam = [r["train/roa_lambda"] for r in records]
+    assert max(lam[before]) == 0.0 and lam[-1] == pytest.approx(cfg.roa.regularizer_weight)
+    adapted = [i for i, r in enumerate(records) if r["train/adapted_rollout"] == 1.0]
+    assert adapted == [19, 39, 59, 79]
+    evaluated = [r for r in records if "eval/return" in r]
+    assert evaluated and all("eval_adapted/return" in r for r in evaluated)
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason="issue 27's goal, not met on the CPU: once lambda pulls, z's spread falls to what "
+    "phi reads of 8 steps of standing, and phi's error stays 1.4x it (docs/BENCHMARKS.md, "
+    "'ROA on the CPU'); strict, so that it is seen the day it holds",
+)
+def test_phi_beats_z_mean_at_the_end_of_the_cpu_run(roa_runs):
+    _, error, spread = _latent_records(roa_runs)
+    assert error[-10:].mean() < spread[-10:].mean(), (error, spread)
 
 
 @pytest.mark.slow
@@ -230,7 +298,7 @@ def test_the_loaded_adapted_teacher_ignores_the_extrinsics(roa_runs):
     sizes = env.observation_sizes
     key = jax.random.PRNGKey(4)
     obs = {k: jax.random.normal(jax.random.fold_in(key, i), (3, sizes[k]))
-           for i, k in enumerate(("privileged", "extrinsics", "proprio_history"))}  # fmt: skip
+           for i, k in enumerate(roa_runs["cfg"].train.obs_key.split("+"))}  # fmt: skip
     other = {**obs, "extrinsics": obs["extrinsics"] + 2.0}
     assert np.array_equal(adapted(obs), adapted(other))
     assert not np.array_equal(oracle(obs), oracle(other))
@@ -242,7 +310,10 @@ def test_the_loaded_adapted_teacher_ignores_the_extrinsics(roa_runs):
 def test_the_adapted_policy_exports_to_onnx(roa_runs, tmp_path):
     adapted = teacher.load_policy(roa_runs["b"], latent="adapted")
     path = teacher_export.export_onnx(adapted, tmp_path / "teacher.onnx")
-    assert teacher_export.input_names(adapted) == {"privileged": 100, "proprio_history": 8 * 63}
+    assert teacher_export.input_names(adapted) == {
+        "privileged_without_linvel": 97,
+        "proprio_history": 8 * 60,
+    }
     assert teacher_export.parity(adapted, path, batch=6) < 1e-4
     with pytest.raises(ValueError, match="latent='adapted'"):
         teacher_export.build_model(teacher.load_policy(roa_runs["b"], latent="oracle"))
@@ -270,7 +341,14 @@ def test_the_sweep_script_on_both_latents(roa_runs, tmp_path):
         block = result["policies"][label]["provenance"]  # what each line was measured on
         assert block["checkpoint_sha256"] == sha and block["renderer"] is None
         assert block["commit"] == provenance.commit() and len(block["model_hash"]) == 64
-    assert "| delay | 20 | yes |" in (folder / "sweep.md").read_text()
+    table = (folder / "sweep.md").read_text()
+    assert "| delay | 20 | yes |" in table
+    for metric in ("return", "fall rate", "in view", "tree collision rate", "arm hit rate"):
+        assert f"### {metric}" in table, metric  # each with its 95 % interval
+    cell = result["policies"][labels[0]]["cells"]["nominal"]
+    lo, hi = robustness.interval(cell, "fall_rate", 2)
+    assert 0.0 <= lo <= cell["fall_rate"] <= hi <= 1.0 and hi - lo > 0.3  # 2 episodes: wide
+    assert f"[{lo:.2f}, {hi:.2f}]" in table
     assert (folder / "sweep.png").stat().st_size > 10_000
     assert run_main("robustness", argv) == 0  # resumes: every cell is done
     assert json.loads((folder / "sweep.json").read_text())["policies"] == result["policies"]
@@ -286,6 +364,21 @@ def test_the_sweep_script_on_both_latents(roa_runs, tmp_path):
         again["cells"]["delay=5"]["return"]
         == result["policies"][labels[0]]["cells"]["delay=5"]["return"]
     )
+    # a policy whose return counts another reward (the shipped teacher: no penalties, eq. 2
+    # alone) is refused beside these lines, before anything runs
+    other = [*argv[:1], "data/teacher", *argv[1:]]
+    assert run_main("robustness", other) == cli.BAD_INPUT
+    assert json.loads((folder / "sweep.json").read_text())["policies"].keys() == set(labels)
+
+
+def test_reward_recipes_of_the_sweep():
+    from pentapede import robustness
+
+    cfg = pentapede.make_env().config
+    same = robustness.reward_recipe(cfg)
+    assert same == robustness.reward_recipe(dataclasses.replace(cfg, ball_speed=0.1))
+    assert same != robustness.reward_recipe(dataclasses.replace(cfg, reward="eq3"))
+    assert same != robustness.reward_recipe(dataclasses.replace(cfg, power_scale=1e-4))
 
 
 def test_the_student_never_reads_extrinsics():
@@ -301,7 +394,8 @@ def test_the_student_never_reads_extrinsics():
     state = jax.random.normal(jax.random.PRNGKey(1), (2, networks.STATE_SIZE))
     clean = act(params, networks.identity_normalizer(), images, {"state": state})
     nan = jnp.full((2, 128), jnp.nan)
-    poisoned = {"state": state, "extrinsics": nan, "privileged": nan, "proprio_history": nan}
+    poisoned = {"state": state, "extrinsics": nan, "privileged": nan, "proprio_history": nan,
+                "privileged_without_linvel": nan}  # fmt: skip
     dirty = act(params, networks.identity_normalizer(), images, poisoned)
     for a, b in zip(clean, dirty, strict=True):
         assert np.isfinite(np.asarray(b)).all() and np.array_equal(a, b)

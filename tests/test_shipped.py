@@ -150,14 +150,14 @@ def test_a_student_reference_replays_its_renderer(tmp_path, capsys):
     another is refused before any episode runs (its figures would not be comparable)."""
     evaluate = _evaluate_script()
     reference = json.loads((DATA / "student" / evaluate.REFERENCE).read_text())
-    assert reference["frames"] == {"renderer": "gl", "randomization": "none"}
+    assert reference["frames"] == {"renderer": "raycam", "randomization": "none"}  # student v2
     directory = _copy(DATA / "student", tmp_path)
-    reference["frames"]["renderer"] = "raycam"
+    reference["frames"]["renderer"] = "gl"
     (directory / evaluate.REFERENCE).write_text(json.dumps(reference))
     ran = []
     assert evaluate.check_reference(directory, log_fn=ran.append) == 1
     line = capsys.readouterr().err.strip()
-    assert "measured on raycam frames" in line and "now draws gl frames" in line, line
+    assert "measured on gl frames" in line and "now draws raycam frames" in line, line
     assert ran == [], ran
 
 

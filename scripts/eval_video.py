@@ -76,6 +76,8 @@ def main(argv=None) -> int:
         check_env_overrides(args.policy_dir, overrides)
     except ValueError as err:  # a bad value, refused before the policy loads
         return cli.refuse(PROG, err)
+    except (OSError, RuntimeError) as err:  # a missing or corrupt checkpoint
+        return cli.refuse(PROG, err, cli.FAILED)
     import teacher
     from pentapede.render import write_video
     from student import policy as student_lib

@@ -45,7 +45,8 @@ def saved_env_overrides(directory: Path) -> dict:
         cfg = config_lib.from_json(text)
         return config_lib.phase_env_overrides(cfg, int(raw["counters"]["phase"]))
     except Exception:  # not readable here: the full loader reads it, or says why it cannot
-        return _loaded_env_overrides(directory, student)
+        pass
+    return _loaded_env_overrides(directory, student)
 
 
 def _packed(code: int, data: bytes) -> None:

@@ -135,14 +135,19 @@ def run(
     return done
 
 
+# EnvConfig fields that the reward terms read besides their scales (pentapede/rewards.py)
+REWARD_FIELDS = ("reward", "only_positive_rewards", "eq3_a", "eq3_b", "ctrl_dt", "tree_margin",
+                 "base_height_target", "soft_joint_speed", "joint_speed_cap")  # fmt: skip
+
+
 def reward_recipe(config) -> dict:
     """What a policy's return counts (an EnvConfig): the task's equation, each term's scale
-    and the clip at 0; two policies' returns compare only where these are equal."""
+    and every other field the terms read (the clip at 0 included); two policies' returns
+    compare only where these are equal."""
     from pentapede import rewards
 
-    scales = {name: float(v) for name, v in rewards.scales(config).items()}
-    return {"reward": config.reward, "only_positive_rewards": config.only_positive_rewards,
-            **scales}  # fmt: skip
+    scales = {f"scale/{name}": float(v) for name, v in rewards.scales(config).items()}
+    return {**{name: getattr(config, name) for name in REWARD_FIELDS}, **scales}
 
 
 def cell_key(factor: str, value: float) -> str:
@@ -213,7 +218,8 @@ def markdown(result: dict) -> str:
 
 
 def plot(result: dict, path: str | Path) -> None:
-    """Return, fall rate and in view against each factor, a line per policy; the nominal
+    """Each shown metric (SHOWN) against each factor, a line per policy with its 95 % interval
+    shaded; the nominal
     cell at each factor's nominal value; teacher-roa's training range shaded."""
     import matplotlib
 

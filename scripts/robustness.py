@@ -166,14 +166,18 @@ def policy_lines(policy_dir: str, args, overrides: dict) -> list[dict]:
 
 def check_reward_recipes(lines: list[dict], result: dict) -> None:
     """Refuse, in one line (ValueError), policies whose returns count different rewards: with
-    each other, and with those the saved sweep holds."""
+    each other, and with those the saved sweep holds (a line swept again: its new recipe)."""
     from pentapede import robustness
+    from pentapede.config import make_config
 
-    recipes = {label: p["reward_recipe"] for label, p in result["policies"].items()
-               if "reward_recipe" in p}  # fmt: skip
+    def recipe_of(config) -> dict:
+        return json.loads(json.dumps(robustness.reward_recipe(config)))
+
+    recipes = {}
+    for label, saved in result["policies"].items():  # an older sweep's: from its saved env
+        recipes[label] = saved.get("reward_recipe") or recipe_of(make_config(**saved["env"]))
     for line in lines:
-        line["reward_recipe"] = json.loads(json.dumps(robustness.reward_recipe(line["env"].config)))
-        recipes.setdefault(line["label"], line["reward_recipe"])
+        line["reward_recipe"] = recipes[line["label"]] = recipe_of(line["env"].config)
     (first_label, first), *others = recipes.items()
     for label, recipe in others:
         if recipe != first:

@@ -154,13 +154,13 @@ class RoaConfig:
     regularizer_weight: float = 0.1
     """lambda's final value, on |z - sg(z_hat)|^2 (pulls mu towards what phi can tell; DWBC's
     ``priv_reg_coef_schedual = [0, 0.1, 3000, 7000]`` ends at 0.1)."""
-    regularizer_start_steps: int = 0
-    """Env steps with lambda at 0 (DWBC: its first 3000 iterations), so that mu spreads z over
-    the dynamics and phi learns to read them before the pull begins."""
-    regularizer_ramp_steps: int = 0
-    """Env steps over which lambda then ramps linearly to its final value (DWBC: iterations
-    3000 to 7000; 0: at once). Both counted by the optimizer's updates, so a resumed run goes
-    on where it stopped."""
+    regularizer_start: float = 0.3
+    """Share of train.total_steps with lambda at 0 (DWBC: its first 3000 iterations), so that
+    mu spreads z over the dynamics and phi learns to read them before the pull begins."""
+    regularizer_ramp: float = 0.4
+    """Share of train.total_steps over which lambda then ramps linearly to its final value
+    (DWBC: iterations 3000 to 7000; 0: at once). Both shares of whatever budget the run has,
+    counted by the optimizer's updates, so a resumed run goes on where it stopped."""
     adapted_rollout_every: int = 20
     """Every k-th iteration rolls out on z_hat (DWBC's ``dagger_update_freq = 20``): the policy
     acts on [state, sg(z_hat)] and PPO updates it there, and phi regresses z on the states
@@ -330,19 +330,15 @@ ROA_CRITIC_OBS = "privileged_exact+extrinsics"
 
 def with_roa(base: Config, preset: str) -> Config:
     """``base`` plus the randomized dynamics (ROA_ENV) and ROA: its reward recipe, PPO and
-    budget unchanged. lambda follows DWBC's schedule in shares of the budget: 0 for the first
-    30 %, then up to 0.1 at 70 % (DWBC: 0 to iteration 3000, 0.1 from 7000)."""
-    total = base.train.total_steps
+    budget unchanged. lambda follows DWBC's schedule in shares of the budget (RoaConfig's
+    defaults): 0 for the first 30 %, then up to 0.1 at 70 % (DWBC: 0 to iteration 3000, 0.1
+    from 7000)."""
     return dataclasses.replace(
         base,
         preset=preset,
         env={**base.env, **ROA_ENV},
         train=dataclasses.replace(base.train, obs_key=ROA_ACTOR_OBS, critic_obs_key=ROA_CRITIC_OBS),
-        roa=RoaConfig(
-            enabled=True,
-            regularizer_start_steps=total * 3 // 10,
-            regularizer_ramp_steps=total * 4 // 10,
-        ),
+        roa=RoaConfig(enabled=True),
     )
 
 
@@ -624,8 +620,9 @@ def _validate_roa(cfg: Config, need: Callable[[bool, str, str], None]) -> None:
     for name in ("regularizer_weight", "adaptation_weight"):
         need(getattr(r, name) >= 0, f"roa.{name}", "be >= 0")
     need(r.adaptation_learning_rate >= 0, "roa.adaptation_learning_rate", "be >= 0 (0: PPO's)")
-    for name in ("regularizer_start_steps", "regularizer_ramp_steps", "adapted_rollout_every"):
-        need(getattr(r, name) >= 0, f"roa.{name}", "be >= 0")
+    for name in ("regularizer_start", "regularizer_ramp"):
+        need(0 <= getattr(r, name) <= 1, f"roa.{name}", "be a share of the budget in [0, 1]")
+    need(r.adapted_rollout_every >= 0, "roa.adapted_rollout_every", "be >= 0 (0: never)")
     if not r.enabled:
         return
     parts = cfg.train.obs_key.split("+")
@@ -689,8 +686,25 @@ def _build(cls: type, data: Mapping[str, Any]) -> Any:
     return cls(**kwargs)
 
 
+# roa's lambda schedule was in env steps until issue 27 made it shares of the budget: an older
+# saved config's steps are read as the shares of its own train.total_steps they were, and
+# what that version did not do (a pause before the ramp, z_hat rollouts, phi's own rate) off
+RENAMED_ROA = {"regularizer_start_steps": "regularizer_start",
+               "regularizer_ramp_steps": "regularizer_ramp"}  # fmt: skip
+OLD_ROA_DEFAULTS = {"regularizer_start": 0.0, "adapted_rollout_every": 0,
+                    "adaptation_learning_rate": 0.0}  # fmt: skip
+
+
 def from_dict(data: Mapping[str, Any]) -> Config:
-    """Inverse of `to_dict`."""
+    """Inverse of `to_dict` (an older config's renamed fields read as they were meant)."""
+    roa = dict(data.get("roa", {}))
+    if any(old in roa for old in RENAMED_ROA):
+        total = data.get("train", {}).get("total_steps") or TrainConfig().total_steps
+        for old, new in RENAMED_ROA.items():
+            if old in roa:
+                roa[new] = min(roa.pop(old) / total, 1.0)
+        roa = {**OLD_ROA_DEFAULTS, **roa}
+        data = {**data, "roa": roa}
     return _build(Config, data)
 
 

@@ -1,8 +1,8 @@
 """A teacher's deterministic policy as ONNX, written op by op (``pentapede.onnx_graph``).
 
 An ROA teacher (teacher/roa.py) is exported with its adapted latent, what a robot can run:
-inputs ``state`` [N, S] (the observation the actor reads beside the latent, e.g.
-obs["privileged"]) and ``proprio_history`` [N, H * P] (obs["proprio_history"], newest
+inputs ``state`` [N, S] (the observation the actor reads beside the latent, teacher-roa's
+obs["privileged_without_linvel"]) and ``proprio_history`` [N, H * P] (obs["proprio_history"], newest
 first); phi estimates z_hat from the history and the policy acts on [state, z_hat]; the
 extrinsics are not an input. A plain teacher takes ``obs`` [N, n] (obs[train.obs_key]).
 Output ``action`` [N, A]: the policy mean clipped to [-1, 1], zero on inactive joints, as

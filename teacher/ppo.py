@@ -268,8 +268,12 @@ def make_epoch_fn(
         actor_apply, adapted = actor.apply, None
         if cfg.roa.enabled:  # every roa.adapted_rollout_every-th iteration acts on z_hat
             adapted = roa.adapted_rollout(cfg, ts.opt_state, p.num_epochs * num_mb)
+            # z_hat from phi as it acted in the rollout: the minibatches' phi moves (its own
+            # loss), and PPO's ratios must not see that drift
+            phi = ts.params["actor"]["params"]["adaptation"]
 
             def actor_apply(params, obs):
+                params = {**params, "params": {**params["params"], "adaptation": phi}}
                 return actor.apply(params, obs, adapted, method=roa.AdaptiveActor.act_on)
 
         env_state, data = acting.rollout(

@@ -13,15 +13,17 @@ stage, as in the paper: PPO's loss (through z into mu), plus
   lambda |z - sg(z_hat)|^2     on mu: pulls z towards what phi can tell from the history
   |sg(z) - z_hat|^2            on phi: phi regresses z; RL's loss never reaches phi
 
-lambda is 0 for ``roa.regularizer_start_steps`` env steps, then ramps linearly over
-``roa.regularizer_ramp_steps`` to ``roa.regularizer_weight`` (DWBC's schedule
-``[0, 0.1, 3000, 7000]``; teacher-roa: 0 to 30 % of its budget, 0.1 from 70 %). Every
-``roa.adapted_rollout_every``-th iteration (DWBC's ``dagger_update_freq = 20``) rolls out on
-z_hat instead (``AdaptiveActor.act_on``): the policy acts on [state, sg(z_hat)], PPO updates
-it on those same inputs (so its ratios start at 1), and phi regresses z on the states that
-the adapted policy visits, which a z-conditioned policy alone never shows it. Both the
-schedule and the iteration are read from the optimizer's update count, which a checkpoint
-carries, so a resumed run goes on where it stopped.
+lambda is 0 for the first ``roa.regularizer_start`` of the budget (a share of
+train.total_steps), then ramps linearly over the next ``roa.regularizer_ramp`` to
+``roa.regularizer_weight`` (DWBC's schedule ``[0, 0.1, 3000, 7000]``; the defaults: 0 to
+30 % of the budget, 0.1 from 70 %). Every ``roa.adapted_rollout_every``-th iteration
+(DWBC's ``dagger_update_freq = 20``) rolls out on z_hat instead (``AdaptiveActor.act_on``):
+the policy acts on [state, sg(z_hat)], PPO updates it on those same inputs (z_hat from phi
+as it acted in the rollout, so the ratios see only the policy's change), and phi regresses
+z on the states that the adapted policy visits, which a z-conditioned policy alone never
+shows it. phi steps at its own rate (``roa.adaptation_learning_rate``). The schedule and
+the iteration are read from the optimizer's update count, which a checkpoint carries, so a
+resumed run goes on where it stopped.
 """
 
 from __future__ import annotations
@@ -167,8 +169,8 @@ def make_loss(cfg, actor: AdaptiveActor, updates_per_env_step: float) -> Callabl
     phi's regression, with their stop-gradients. ``params`` is the trainer's {"actor",
     "critic"}; the critic gets zero gradients. ``updates_per_env_step``: optimizer updates
     per env step of training (epochs x minibatches / batch), to schedule lambda in env steps."""
-    start = cfg.roa.regularizer_start_steps * updates_per_env_step
-    ramp = cfg.roa.regularizer_ramp_steps * updates_per_env_step
+    budget = cfg.train.total_steps * updates_per_env_step  # optimizer updates
+    start, ramp = cfg.roa.regularizer_start * budget, cfg.roa.regularizer_ramp * budget
 
     def loss(params, obs, opt_state):
         lam = regularizer_weight(cfg, opt_state, start, ramp)

@@ -203,13 +203,15 @@ def eval_seconds_guess(cfg: config_lib.Config, iter_times: list, last_eval_s: fl
     """Seconds the next evaluation may take: the last one's, or, before the first (which
     compiles), the first iteration's time (a compile) plus a bound on the episode: its
     steps run one after another, each no slower than one of an iteration's horizon (known
-    once an iteration has run without compiling)."""
+    once an iteration has run without compiling); an ROA teacher's runs its episodes twice
+    (oracle and adapted)."""
     if last_eval_s is not None:
         return last_eval_s
+    passes = 2 if cfg.roa.enabled else 1
     if len(iter_times) < 2:
-        return iter_times[0]
+        return passes * iter_times[0]
     episode_steps = make_env_config(**cfg.env).episode_steps
-    return iter_times[0] + episode_steps * min(iter_times[1:]) / cfg.train.horizon
+    return passes * (iter_times[0] + episode_steps * min(iter_times[1:]) / cfg.train.horizon)
 
 
 def eta_s(iter_times: list, iterations_left: int) -> float:

@@ -57,9 +57,7 @@ def roa_config(*extra: str) -> config.Config:
     """The tiny run's config: teacher-roa's schedule (lambda 0 to 30 % of the budget, 0.1 from
     70 %; every 20th rollout on z_hat) on the run's own budget."""
     base = config.with_roa(config.smoke_config(), "smoke-roa")
-    steps = 16 * 8 * ITERATIONS
-    budget = [f"train.total_steps={steps}", f"roa.regularizer_start_steps={steps * 3 // 10}",
-              f"roa.regularizer_ramp_steps={steps * 4 // 10}", f"train.eval_every={EVAL_EVERY}",
+    budget = [f"train.total_steps={16 * 8 * ITERATIONS}", f"train.eval_every={EVAL_EVERY}",
               "train.eval_envs=8"]  # fmt: skip
     return config.apply_overrides(base, [*TINY_ROA, *budget, *extra])
 
@@ -175,6 +173,18 @@ def test_the_adapted_action_does_not_change_with_the_extrinsics():
     )
 
 
+def test_a_config_saved_with_the_step_schedule_loads_as_it_was_meant():
+    """Configs saved before the schedule became shares of the budget (teacher v3's screen,
+    shipped) load: the ramp's steps as the share of their budget they were, and what that
+    version did not do (a pause before the ramp, z_hat rollouts, phi's own rate) off."""
+    raw = json.loads(open("data/teacher-v3-screen/winner/config.json").read())
+    assert "regularizer_ramp_steps" in raw["roa"]
+    r = checkpoint.read_config("data/teacher-v3-screen/winner").roa
+    steps, total = raw["roa"]["regularizer_ramp_steps"], raw["train"]["total_steps"]
+    assert r.regularizer_ramp == pytest.approx(min(steps / total, 1.0))
+    assert (r.regularizer_start, r.adapted_rollout_every, r.adaptation_learning_rate) == (0, 0, 0)
+
+
 def test_roa_needs_its_observations_and_history():
     with pytest.raises(config.ConfigError, match="train.obs_key=privileged: must be"):
         roa_config("train.obs_key=privileged")
@@ -190,9 +200,8 @@ def test_teacher_roa_is_the_teacher_plus_randomization_and_roa():
     assert {k: v for k, v in roa_cfg.env.items() if k in v2.env} == v2.env  # v2's recipe
     assert roa_cfg.env["randomize_dynamics"] and roa_cfg.ppo == v2.ppo
     assert roa_cfg.train.total_steps == v2.train.total_steps
-    total = v2.train.total_steps  # DWBC's schedule in shares of the budget
-    assert roa_cfg.roa.regularizer_start_steps == total * 3 // 10
-    assert roa_cfg.roa.regularizer_ramp_steps == total * 4 // 10
+    # DWBC's schedule in shares of whatever budget the run has
+    assert (roa_cfg.roa.regularizer_start, roa_cfg.roa.regularizer_ramp) == (0.3, 0.4)
     assert roa_cfg.roa.regularizer_weight == 0.1 and roa_cfg.roa.adapted_rollout_every == 20
     assert roa_cfg.train.obs_key == "privileged_without_linvel+extrinsics+proprio_history"
     # pentapede.robustness marks cells against these ranges
@@ -281,7 +290,7 @@ def test_phi_reads_z_before_the_pull_and_the_schedule_runs(roa_runs):
 @pytest.mark.xfail(
     strict=True,
     reason="issue 27's goal, not met on the CPU: once lambda pulls, z's spread falls to what "
-    "phi reads of 8 steps of standing, and phi's error stays 1.4x it (docs/BENCHMARKS.md, "
+    "phi reads of 8 steps of standing, and phi's error stays 1.3x it (docs/BENCHMARKS.md, "
     "'ROA on the CPU'); strict, so that it is seen the day it holds",
 )
 def test_phi_beats_z_mean_at_the_end_of_the_cpu_run(roa_runs):

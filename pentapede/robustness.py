@@ -219,8 +219,8 @@ def markdown(result: dict) -> str:
 
 def plot(result: dict, path: str | Path) -> None:
     """Each shown metric (SHOWN) against each factor, a line per policy with its 95 % interval
-    shaded; the nominal
-    cell at each factor's nominal value; teacher-roa's training range shaded."""
+    shaded; the nominal cell at each factor's nominal value; teacher-roa's training range
+    in grey."""
     import matplotlib
 
     matplotlib.use("Agg")

@@ -27,6 +27,7 @@ import numpy as np
 
 from student import networks
 from student.ball_labels import BIN_NAMES, DISTANCE_BINS, LABELS, BallPictures, picture_labels
+from student.saved_env import STUDENT_FILE, is_student_dir  # noqa: F401 (the policy API's too)
 from teacher.checkpoint import CHECKPOINT as TEACHER_CHECKPOINT
 from teacher.checkpoint import (
     VARIANT_FIELDS,  # env fields that change what a policy sees or does
@@ -36,7 +37,7 @@ from teacher.checkpoint import (
 )
 
 FORMAT_VERSION = 1
-CHECKPOINT = "student.msgpack"
+CHECKPOINT = STUDENT_FILE
 CONFIG = "config.json"
 METRICS = "metrics.jsonl"
 # Where a student's frames come from (config.json's "renderer"; "gl" when absent): MuJoCo's
@@ -50,11 +51,6 @@ class StudentCheckpointError(CheckpointError):
 
 class StudentMismatchError(CheckpointMismatchError):
     """A student checkpoint does not fit the images, obs or env it is given."""
-
-
-def is_student_dir(path: str | Path) -> bool:
-    """Whether ``path`` is a student checkpoint directory (it holds student.msgpack)."""
-    return (Path(path) / CHECKPOINT).is_file()
 
 
 def _host(tree: Any) -> Any:

@@ -17,9 +17,15 @@ import msgpack
 from pentapede.config import make_config
 from teacher import config as config_lib
 
-TEACHER_FILE = "checkpoint.msgpack"  # teacher.checkpoint.CHECKPOINT
-STUDENT_FILE = "student.msgpack"  # student.policy.CHECKPOINT
-TEACHER_CONFIG = "config.json"  # teacher.checkpoint.CONFIG
+STUDENT_FILE = "student.msgpack"  # a student's checkpoint file (student.policy's)
+# a teacher's, spelled out here as teacher.checkpoint (flax) has them (tests pin them equal)
+TEACHER_FILE = "checkpoint.msgpack"
+TEACHER_CONFIG = "config.json"
+
+
+def is_student_dir(path: str | Path) -> bool:
+    """Whether ``path`` is a student checkpoint directory (it holds student.msgpack)."""
+    return (Path(path) / STUDENT_FILE).is_file()
 
 
 def check_env_overrides(directory: str | Path, overrides: dict) -> dict:
@@ -34,7 +40,7 @@ def check_env_overrides(directory: str | Path, overrides: dict) -> dict:
 
 def saved_env_overrides(directory: Path) -> dict:
     """The env overrides saved with the policy in ``directory``."""
-    student = (directory / STUDENT_FILE).is_file()
+    student = is_student_dir(directory)
     path = directory / (STUDENT_FILE if student else TEACHER_FILE)
     try:
         raw = msgpack.unpackb(path.read_bytes(), ext_hook=_packed, raw=False)

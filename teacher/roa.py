@@ -104,15 +104,18 @@ class AdaptiveActor(nn.Module):
         state, extrinsics, history = self.split(obs)
         z = self.encoder(extrinsics)
         z_hat = jax.lax.stop_gradient(self.adaptation(history))
-        latent = jnp.where(adapted, z_hat, z)
-        return self.policy(jnp.concatenate([state, latent], axis=-1)), self.log_std
+        return self._act(state, jnp.where(adapted, z_hat, z))
 
     def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
         state, extrinsics, history = self.split(obs)
         if self.is_initializing():
             self.latents(obs)  # create mu's and phi's parameters whichever latent acts
         z = self.encoder(extrinsics) if self.latent == "oracle" else self.adaptation(history)
-        return self.policy(jnp.concatenate([state, z], axis=-1)), self.log_std
+        return self._act(state, z)
+
+    def _act(self, state: jax.Array, latent: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """The Gaussian's mean and log_std on [state, latent]."""
+        return self.policy(jnp.concatenate([state, latent], axis=-1)), self.log_std
 
 
 def make_actor(cfg, parts: tuple[int, int, int], action_size: int, latent: str = "oracle"):

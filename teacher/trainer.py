@@ -80,6 +80,11 @@ class _Phase:
 EVAL_PREFIXES = {"oracle": "eval", "adapted": "eval_adapted"}
 
 
+def eval_latents(cfg: config_lib.Config) -> tuple[str, ...]:
+    """The latents the in-training evaluation runs its episodes on, one pass each."""
+    return tuple(EVAL_PREFIXES) if cfg.roa.enabled else ("oracle",)
+
+
 def _make_eval_fn(cfg: config_lib.Config, spec: ppo.EnvSpec, env: Any, mesh) -> Callable:
     """jitted (training_state, key) -> {latent: the episode sums (pentapede.evaluation)} of
     `train.eval_envs` deterministic episodes, each run whole from a fresh reset; latents
@@ -87,8 +92,7 @@ def _make_eval_fn(cfg: config_lib.Config, spec: ppo.EnvSpec, env: Any, mesh) -> 
     p, t = cfg.ppo, cfg.train
     active = jnp.asarray(spec.active_mask)
     local = t.eval_envs // mesh.devices.size
-    latents = tuple(EVAL_PREFIXES) if cfg.roa.enabled else ("oracle",)
-    actors = {latent: ppo.make_networks(cfg, spec, latent)[0] for latent in latents}
+    actors = {latent: ppo.make_networks(cfg, spec, latent)[0] for latent in eval_latents(cfg)}
 
     def sums_of(actor, ts, keys):
         def act(state, ts):
@@ -207,7 +211,7 @@ def eval_seconds_guess(cfg: config_lib.Config, iter_times: list, last_eval_s: fl
     (oracle and adapted)."""
     if last_eval_s is not None:
         return last_eval_s
-    passes = 2 if cfg.roa.enabled else 1
+    passes = len(eval_latents(cfg))
     if len(iter_times) < 2:
         return passes * iter_times[0]
     episode_steps = make_env_config(**cfg.env).episode_steps

@@ -148,3 +148,12 @@ def test_a_kill_between_the_files_never_pairs_a_config_with_other_params(tmp_pat
         checkpoint.save_checkpoint(tmp_path, old_cfg, {"w": np.zeros(2)}, counters, meta)
     saved = checkpoint.load_checkpoint(tmp_path)
     assert saved.config == new_cfg and np.array_equal(saved.training_state["w"], np.ones(2))
+
+
+def test_the_light_reader_names_the_checkpoint_files_as_the_loaders_do():
+    """student/saved_env.py spells out the file names (teacher.checkpoint needs flax)."""
+    from student import policy, saved_env
+
+    assert saved_env.TEACHER_FILE == checkpoint.CHECKPOINT
+    assert saved_env.TEACHER_CONFIG == checkpoint.CONFIG
+    assert saved_env.STUDENT_FILE == policy.CHECKPOINT

@@ -139,6 +139,7 @@ BAD_VALUES = [
     ("bench_xla_cpu", ["--num-envs", "0", "--json", "{file}"], "--num-envs must be >= 1"),
     ("bench_dagger", ["--size", "8", "--json", "{file}"], "--size must be >= 16"),
     ("bench_copycat", ["{out}/d", "--out", "{out}", "--bc-steps", "0"], "--bc-steps must be >= 1"),
+    ("bench_roa_cpu", ["roa.nope=1"], "unknown override 'roa.nope'"),
     ("bench_population", ["--iterations", "0", "--json", "{file}"], "--iterations must be"),
     ("experiments", ["--population", "0", "--pack", "{out}"], "--population must be >= 1"),
     ("experiments", ["--root", "{out}", "--steps", "0"], "--steps must be >= 1"),

@@ -6,17 +6,18 @@ argument refusals answer before JAX and MJX are imported (about 5 s on 2 cores).
 
 import importlib
 
-# First: pick MuJoCo's OpenGL backend (MUJOCO_GL) before anything imports mujoco.
-from pentapede import gl  # noqa: F401  isort: skip
+# First: pick MuJoCo's OpenGL backend (MUJOCO_GL) before anything imports mujoco
+# (pentapede.camera's __init__ imports nothing, so this loads gl_backend alone).
+from pentapede.camera import gl_backend  # noqa: F401  isort: skip
 
 _LAZY = {
     "EnvConfig": "pentapede.config",
     "make_config": "pentapede.config",
-    "PRIVILEGED_SIZE": "pentapede.env",
+    "PRIVILEGED_SIZE": "pentapede.observations",
     "PentapedeEnv": "pentapede.env",
     "State": "pentapede.env",
     "make_env": "pentapede.env",
-    "privileged_slices": "pentapede.env",
+    "privileged_slices": "pentapede.observations",
     "VecEnv": "pentapede.vec_env",
 }
 __all__ = sorted(_LAZY)

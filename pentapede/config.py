@@ -170,7 +170,7 @@ class EnvConfig:
     """Uniform noise on the proprioceptive observations, as a multiple of legged_gym's
     scales (1.0: legged_gym's noise_level 1); the ball and tree blocks stay exact."""
     proprio_history_length: int = 0
-    """Steps of proprioception (``pentapede.env.PROPRIO_BLOCKS``, 60 privileged values:
+    """Steps of proprioception (``pentapede.observations.PROPRIO_BLOCKS``, 60 privileged values:
     previous action, base angular velocity, gravity, joints; not the base's linear velocity,
     which no sensor measures) in obs["proprio_history"], newest first (0: none)."""
 

@@ -20,23 +20,16 @@ from pentapede import actuators, geometry, model, rewards
 from pentapede import dynamics_randomization as dr
 from pentapede.collisions import GeometricContacts
 from pentapede.config import EnvConfig, make_config
+from pentapede.control_period import FAR, SIMULATION_SIGNALS, ControlPeriod
+from pentapede.observations import (
+    BALL_SIZE,
+    PRIVILEGED_BLOCKS,
+    PRIVILEGED_SIZE,
+    PROPRIO,
+    WITHOUT_LINVEL,
+)
 from pentapede.quiet_mjx import mjx
 
-# Privileged observation blocks, in order: (name, width). All vectors in the base frame.
-PRIVILEGED_BLOCKS = (
-    ("alpha", 1),  # 1 if the ball is in the camera's cone (eq. 1), else 0
-    ("ball_from_camera", 3),  # ball - camera, m (0 when alpha = 0)
-    ("ball_from_base", 3),  # ball - base, m (0 when alpha = 0)
-    ("trees_from_base", 3 * model.NUM_TREES),  # tree i - base, m (0 without obstacles)
-    ("prev_action", 18),  # last clipped action in [-1, 1]
-    ("base_linvel", 3),  # m/s
-    ("base_angvel", 3),  # rad/s
-    ("gravity", 3),  # projected gravity, unit vector
-    ("joint_pos", 18),  # rad
-    ("joint_vel", 18),  # rad/s
-)
-PRIVILEGED_SIZE = sum(w for _, w in PRIVILEGED_BLOCKS)  # 100
-BALL_SIZE = 7  # alpha + the two ball displacements: what the student must see for itself
 # Every key of a reset, and of a step, is one index of one split of its parent. JAX's
 # threefry gives split(k, n)[i] == fold_in(k, i) for every n, so a longer split keeps the
 # first keys as they were (the default env's draws did not move when the sim-to-real keys
@@ -44,56 +37,9 @@ BALL_SIZE = 7  # alpha + the two ball displacements: what the student must see f
 RESET_KEYS = ("rng", "ball", "target", "trees", "dynamics", "noise")
 STEP_KEYS = ("rng", "target", "noise", "push")
 
-# What PentapedeEnv.simulate reports of a control period's substeps.
-SIMULATION_SIGNALS = (
-    "tree_contacts", "tree_touch", "arm_hit", "leg_power", "leg_saturation", "tree_clearance"
-)  # fmt: skip
-FAR = 10.0  # m: tree_clearance where no trunk is near (or there are no trees)
-
 # Action scale per joint: legs to [-pi/2, pi/2]; arm per SPEC.md.
 LEG_SCALE = math.pi / 2
 ARM_SCALE = (math.pi, 1.0, 1.0, math.pi, 1.0, 1.0)
-
-
-def privileged_slices() -> dict[str, slice]:
-    """Name -> slice of each block in ``obs["privileged"]``."""
-    out, start = {}, 0
-    for name, width in PRIVILEGED_BLOCKS:
-        out[name] = slice(start, start + width)
-        start += width
-    return out
-
-
-def state_slices() -> dict[str, slice]:
-    """Name -> slice of each block in ``obs["state"]``: the privileged obs after the ball's
-    ``BALL_SIZE`` values (the student's state)."""
-    return {
-        name: slice(s.start - BALL_SIZE, s.stop - BALL_SIZE)
-        for name, s in privileged_slices().items()
-        if s.start >= BALL_SIZE
-    }
-
-
-# The blocks of obs["state"] that are privileged truth a robot does not measure: the trees'
-# positions (a robot finds them in its pixels) and the base's linear velocity (it estimates it).
-UNMEASURED = ("trees_from_base", "base_linvel")
-# Proprioception, what a robot's joint encoders and IMU measure (and the action it sent):
-# obs["proprio_history"] stacks these 60 privileged values. The base's linear velocity is
-# left out, as DWBC's proprioception leaves it out: no sensor on the robot measures it.
-PROPRIO_BLOCKS = ("prev_action", "base_angvel", "gravity", "joint_pos", "joint_vel")
-
-
-def _indices(blocks) -> np.ndarray:
-    """Indices into obs["privileged"] of ``blocks``, in the privileged order."""
-    return np.concatenate(
-        [np.arange(s.start, s.stop) for name, s in privileged_slices().items() if name in blocks]
-    )
-
-
-PROPRIO = _indices(PROPRIO_BLOCKS)
-# obs["privileged_without_linvel"] (an ROA teacher's state): the privileged values but the
-# base's linear velocity, which a robot would have to estimate
-WITHOUT_LINVEL = _indices([name for name, _ in PRIVILEGED_BLOCKS if name != "base_linvel"])
 
 
 @struct.dataclass
@@ -111,21 +57,6 @@ class State:
 def _strong(tree):
     """Strip weak types (``mjx.put_data`` leaves some) so a fed-back state does not recompile."""
     return jax.tree.map(lambda x: jnp.asarray(np.asarray(x)), tree)
-
-
-def _fall_shapes(m: mujoco.MjModel, geoms: np.ndarray):
-    """Half extents [G, 3] and radii [G] of boxes and capsules for ``lowest_above_plane``."""
-    size = m.geom_size[geoms]
-    types = m.geom_type[geoms]
-    box, capsule = mujoco.mjtGeom.mjGEOM_BOX, mujoco.mjtGeom.mjGEOM_CAPSULE
-    if not np.isin(types, (box, capsule)).all():
-        raise ValueError("pentapede.xml: the fall geoms must be boxes or capsules")
-    is_box = types == box
-    segment = np.zeros_like(size)
-    segment[:, 2] = size[:, 1]  # a capsule's half-length runs along its local z
-    half = np.where(is_box[:, None], size, segment)
-    radius = np.where(is_box, 0.0, size[:, 0])
-    return half, radius
 
 
 class PentapedeEnv:
@@ -161,7 +92,7 @@ class PentapedeEnv:
         self._tree_mocap = np.array([m.body_mocapid[b] for b in tree_bodies])
         self._tree_geoms = np.array([geom(f"tree_{i}") for i in range(model.NUM_TREES)])
         self._fall_geoms = np.array([geom(g) for g in model.FALL_GEOMS])
-        self._fall_half, self._fall_radius = _fall_shapes(m, self._fall_geoms)
+        self._fall_half, self._fall_radius = model.fall_shapes(m, self._fall_geoms)
 
         # Tree capsule axis relative to its body (vertical): for the line-of-sight test.
         g0 = self._tree_geoms[0]
@@ -217,6 +148,16 @@ class PentapedeEnv:
         if config.randomize_dynamics:
             self.randomization = dr.DynamicsRandomization.from_model(config, m, self.substeps)
             self.observation_sizes["extrinsics"] = self.randomization.extrinsics_size
+        # simulate(data, targets, dynamics, prev_targets): one control period's physics
+        self.simulate = ControlPeriod(
+            self.mjx_model,
+            self.motors,
+            self.substeps,
+            self._tree_geoms,
+            self.collisions,
+            self.randomization,
+            self.home_targets[12:] if config.fixed_camera else None,
+        )
         self._noise_scales = dr.noise_scales(PRIVILEGED_BLOCKS)
         # the critic's privileged observation, without the noise (the actor's and phi's alone)
         self._exact = config.observation_noise > 0 or config.randomize_dynamics
@@ -382,83 +323,6 @@ class PentapedeEnv:
         metrics["episode/return"] = info["episode_return"]
         metrics["episode/length"] = step.astype(jnp.float32)
         return State(data, obs, reward, done, metrics, info)
-
-    def simulate(
-        self,
-        data: mjx.Data,
-        targets: jax.Array,
-        dynamics: dict | None = None,
-        prev_targets: jax.Array | None = None,
-    ) -> tuple[mjx.Data, dict]:
-        """Run the substeps of one control period towards joint ``targets`` [18] (rad).
-
-        With ``dynamics`` (one env's draws, ``pentapede.dynamics_randomization``) the physics
-        runs on that env's model and motors, and ``prev_targets`` [18] hold for the first
-        ``dynamics["action_delay"]`` substeps.
-
-        Before each substep the motors' clamped PD torque (``pentapede.actuators``) is set
-        from that substep's joint state. Every pose the period reaches is tested for
-        contacts once: ``mjx.step`` finds the contacts of the pose it starts from, so the
-        readings of substeps 1.. test the poses after substeps 0..n-2, and the final pose
-        gets its own kinematics and collision pass. (Substep 0's starting pose was the
-        last period's final pose, tested then; an episode's first is the home stand, clear
-        of every tree.) Returns the data with fresh kinematics (the final pose) and the
-        period's ``SIMULATION_SIGNALS``: tree_contacts (most touching robot-tree contact
-        pairs in a pose), tree_touch and arm_hit (1.0 if any pose had one), leg_power (W)
-        and leg_saturation (share of leg joints at the torque bound), means over the
-        substeps, and tree_clearance (m, the least distance between a trunk and the base
-        or a shank in any pose; ``FAR`` without a tree pair).
-        """
-        m, motors, n = self.mjx_model, self.motors, self.substeps
-        if dynamics is not None:
-            m = self.randomization.model(m, dynamics)
-            motors = self.randomization.motors(motors, dynamics)
-
-        def hits(d, acc, tested):
-            """``acc`` updated with the contacts and pass-throughs of ``d``'s pose."""
-            contact = d._impl.contact
-            tree_pair = jnp.isin(contact.geom, self._tree_geoms).any(-1)
-            touching = (contact.dist < 0) & tree_pair
-            tree_contacts = tested * jnp.sum(touching).astype(jnp.float32)
-            arm_hit, tree_touch = self.collisions(d)
-            tree_touch = tested * (tree_touch | (tree_contacts > 0))
-            # MJX gives every pair's distance, touching or not (as C MuJoCo's
-            # mj_geomDistance does): the nearest trunk to the base or a shank
-            clearance = jnp.min(jnp.where(tree_pair, contact.dist, FAR))
-            clearance = jnp.where(tested > 0, clearance, FAR)
-            return {
-                **acc,
-                "tree_contacts": jnp.maximum(acc["tree_contacts"], tree_contacts),
-                "tree_touch": jnp.maximum(acc["tree_touch"], tree_touch),
-                "arm_hit": jnp.maximum(acc["arm_hit"], tested * arm_hit),
-                "tree_clearance": jnp.minimum(acc["tree_clearance"], clearance),
-            }
-
-        def substep(i, carry):
-            d, acc = carry
-            qd = d.qvel[6:24]
-            aim = targets
-            if dynamics is not None:
-                aim = jnp.where(i < dynamics["action_delay"], prev_targets, targets)
-            torque, saturated = actuators.pd_torque(motors, aim, d.qpos[7:25], qd)
-            d = mjx.step(m, d.replace(ctrl=torque))
-            if self.config.fixed_camera:  # the arm welded at home: its joints frozen
-                d = d.replace(
-                    qpos=d.qpos.at[19:25].set(self.home_targets[12:]),
-                    qvel=d.qvel.at[18:24].set(0.0),
-                )
-            acc = hits(d, acc, (i > 0).astype(jnp.float32))
-            acc["leg_power"] = acc["leg_power"] + jnp.sum(jnp.abs(torque[:12] * qd[:12])) / n
-            acc["leg_saturation"] = acc["leg_saturation"] + jnp.mean(saturated[:12]) / n
-            return d, acc
-
-        acc = {k: jnp.zeros(()) for k in SIMULATION_SIGNALS}
-        acc["tree_clearance"] = jnp.full((), FAR)
-        data, acc = jax.lax.fori_loop(0, n, substep, (data, acc))
-        data = mjx.collision(m, mjx.kinematics(m, data))
-        acc = hits(data, acc, jnp.ones(()))
-        data = mjx.camlight(m, data)
-        return data, acc
 
     # ---------------------------------------------------------------- helpers
     def _sim_to_real_obs(self, obs: dict, key: jax.Array, dynamics, previous=None) -> dict:

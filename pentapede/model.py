@@ -91,3 +91,18 @@ def load_model(obstacles: bool = True) -> mujoco.MjModel:
             if pair.name.startswith("tree_"):
                 spec.delete(pair)
     return spec.compile()
+
+
+def fall_shapes(m: mujoco.MjModel, geoms: np.ndarray):
+    """Half extents [G, 3] and radii [G] of boxes and capsules for ``lowest_above_plane``."""
+    size = m.geom_size[geoms]
+    types = m.geom_type[geoms]
+    box, capsule = mujoco.mjtGeom.mjGEOM_BOX, mujoco.mjtGeom.mjGEOM_CAPSULE
+    if not np.isin(types, (box, capsule)).all():
+        raise ValueError("pentapede.xml: the fall geoms must be boxes or capsules")
+    is_box = types == box
+    segment = np.zeros_like(size)
+    segment[:, 2] = size[:, 1]  # a capsule's half-length runs along its local z
+    half = np.where(is_box[:, None], size, segment)
+    radius = np.where(is_box, 0.0, size[:, 0])
+    return half, radius

@@ -4,7 +4,7 @@ Each cell moves one factor away from the model's own dynamics (the others stay n
 and runs the same seeded episodes as every other cell: the episodes' balls, targets and
 forests come from the seed, the dynamics from the cell (``fix_dynamics`` on the first
 states). The factors and their values, with teacher-roa's training ranges (the issue
-"Sim-to-real"; teacher/config.py ``ROA_ENV``, a test pins them equal) so that a report can
+"Sim-to-real"; teacher/presets.py ``ROA_ENV``, a test pins them equal) so that a report can
 tell the cells inside them from those outside:
 
   friction        the foot-floor sliding friction

@@ -3,7 +3,7 @@
 On a CPU, XLA's newer fusion emitters make MJX programs slower to compile and much slower
 to run: without them (``--xla_cpu_use_fusion_emitters=false``) the smoke preset's env
 rollout and PPO iteration run 3.7-3.8x faster at 128 envs and compile 1.1-1.4x faster
-(``scripts/bench_xla_cpu.py``, jax 0.10.2; figures in docs/BENCHMARKS.md).
+(``benchmarks/bench_xla_cpu.py``, jax 0.10.2; figures in docs/BENCHMARKS.md).
 ``use_fast_cpu_flags`` puts the option in ``XLA_FLAGS`` before JAX starts its backend: every
 script does it through ``pentapede.cli.Parser``, the test suite in its conftest. The results
 are the same computation rounded differently in the last bits.

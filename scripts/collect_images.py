@@ -9,7 +9,7 @@
 Each frame keeps the ball's pixels in it (the ray camera's segmentation of the same state):
 the student's labels come from its picture (student/ball_labels.py). --renderer gl (the
 default) draws the frames with MuJoCo's OpenGL renderer on the host; raycam with the ray
-camera inside the jitted rollout, with --randomization (pentapede/image_randomization.py)
+camera inside the jitted rollout, with --randomization (pentapede/camera/randomization.py)
 drawn per env at each episode's start. Re-running the same command resumes: finished
 shards (checked by sha256) are kept, the rest are collected again from their own seeds;
 a larger --num-shards extends the dataset. ``--verify DIR`` only checks an existing dataset.

@@ -79,7 +79,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         "--dagger-backend",
         choices=("host", "device"),
         help="host (default): OpenGL frames, samples in host memory; device: ray-cast frames, "
-        "a ring buffer and the gradient steps on the device (student/device_dagger.py)",
+        "a ring buffer and the gradient steps on the device (student/dagger/device.py)",
     )
     p.add_argument("--frame-stack", type=int, help="frames stacked along channels")
     p.add_argument("--batch-size", type=int)
@@ -95,7 +95,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         "overrides",
         nargs="*",
         metavar="SECTION.FIELD=VALUE",
-        help="sections: network, train, dagger (see student/networks.py, student/train.py)",
+        help="sections: network, train, dagger (see student/configs.py)",
     )
     args = p.parse_intermixed_args(argv)
     p.need(

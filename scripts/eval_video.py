@@ -3,7 +3,7 @@
   python scripts/eval_video.py runs/teacher --out teacher.mp4 --seconds 10
   python scripts/eval_video.py data/student --out student.mp4      # a student directory
 
-Works on the CPU (software OpenGL; see pentapede/gl.py). The env is the one the
+Works on the CPU (software OpenGL; see pentapede/camera/gl_backend.py). The env is the one the
 checkpoint was trained on (its phase's overrides), plus any ``--env name=value``.
 A student drives in closed loop from its pixels; the inset is the frame it sees (its
 renderer and size, upscaled) with its predicted ball (yellow cross) and the true one
@@ -79,7 +79,7 @@ def main(argv=None) -> int:
     except (OSError, RuntimeError) as err:  # a missing or corrupt checkpoint
         return cli.refuse(PROG, err, cli.FAILED)
     import teacher
-    from pentapede.render import write_video
+    from pentapede.camera.video import write_video
     from student import policy as student_lib
 
     is_student = student_lib.is_student_dir(args.policy_dir)

@@ -49,14 +49,13 @@ atomically, and an existing one is replaced only with --force.
 
 from __future__ import annotations
 
-import json
-import math
-import os
 import sys
 import time
 from pathlib import Path
 
 from pentapede import atomic_files, cli
+from pentapede import reference as reference_lib
+from pentapede.reference import MIN_REFERENCE_EPISODES, MIN_REFERENCE_SECONDS, REFERENCE
 
 # Why a printed metric has no value (JSON null), each in its own words.
 NO_VALUE = {
@@ -64,15 +63,6 @@ NO_VALUE = {
     "ball_position_rmse": "the ball was never in the picture",
 }
 PROG = "evaluate.py"
-REFERENCE = "reference.json"
-CHECKED = ("return", "in_view")  # the figures a reference holds a policy to: not lower
-CHECKED_RATES = ("fall_rate", "tree_collision_rate", "arm_hit_rate")  # not higher
-SIGMAS = 3.0  # tolerance: this many standard errors of the difference of two N-episode means
-FLOORS = {"return": 0.01, "in_view": 0.01}  # least tolerance: 1% of the return, 0.01 in view
-RATE_FLOOR_EPISODES = 2  # least tolerance of a rate: this many episodes of the N
-MIN_REFERENCE_EPISODES = 32
-MIN_REFERENCE_SECONDS = 5.0  # pentapede.evaluation.SETTLE_SECONDS: xy_distance needs them
-
 TASK_KEYS = ("return", "in_view", "xy_distance", "direction_error")
 SAFETY_KEYS = ("fall_rate", "tree_collision_rate", "arm_hit_rate", "arm_hits_per_episode")
 GAIT_KEYS = (
@@ -119,10 +109,12 @@ def parse_args(argv=None):
         default="none",
         choices=("none", "training", "visual-shift"),
         help="student on the ray camera only: looks drawn per episode from --seed "
-        "(pentapede/image_randomization.py; visual-shift: outside the training ranges)",
+        "(pentapede/camera/randomization.py; visual-shift: outside the training ranges)",
     )
     p.add_argument(
-        "--reference", action="store_true", help=f"write POLICY_DIR/{REFERENCE} (see above)"
+        "--reference",
+        action="store_true",
+        help=f"write POLICY_DIR/{REFERENCE} (see above)",
     )
     p.add_argument("--force", action="store_true", help=f"--reference: replace a {REFERENCE}")
     p.add_argument(
@@ -205,7 +197,15 @@ def main(argv=None) -> int:
         drawn = {"renderer": None, "randomization": None}  # a teacher sees no frames
         if loaded[1] == "student":  # what the check draws its frames with again
             drawn = {**frames, "renderer": args.renderer or loaded[2].renderer}
-        path = write_reference(args.policy_dir, metrics, args.episodes, argv, drawn)
+        argv = sys.argv[1:] if argv is None else list(argv)
+        path = reference_lib.record(
+            args.policy_dir,
+            metrics,
+            args.episodes,
+            drawn,
+            _given_env(argv),
+            "python scripts/evaluate.py " + " ".join(argv),
+        )
         say(f"wrote {path}")
     return 0
 
@@ -279,8 +279,8 @@ def _evaluate_student(
 ) -> dict:
     """Closed-loop evaluation of a vision student: render, act, score the ball head."""
     from pentapede import evaluation
-    from pentapede.render import default_workers
-    from student import policy as student_policy
+    from pentapede.camera.gl_renderer import default_workers
+    from student.closed_loop import ClosedLoopStudent
 
     workers = workers or default_workers()
     log_fn(
@@ -296,7 +296,7 @@ def _evaluate_student(
             log_fn(f"  step {t}/{horizon} ({time.perf_counter() - t0:.0f} s)")
 
     frames = student.make_renderer(env, workers, renderer, randomization, seed)
-    actor = student_policy.ClosedLoopStudent(student, env, workers, frames, randomization)
+    actor = ClosedLoopStudent(student, env, workers, frames, randomization)
     try:
         metrics = evaluation.evaluate(
             env, actor, episodes, seed, jittable=False, progress_fn=progress, observer=actor
@@ -318,65 +318,6 @@ def provenance_of(loaded: tuple, metrics: dict) -> dict:
     return provenance.describe(env.mj_model, provenance.params_sha256(policy_dir), renderer, labels)
 
 
-def tolerances(metrics: dict, episodes: int) -> dict:
-    """Per checked figure: SIGMAS standard errors of the difference of two ``episodes``-
-    episode means, from the reference run's own per-episode spread, at least its floor."""
-    out = {}
-    for key in CHECKED:
-        sigma = metrics[f"{key}_std"] * math.sqrt(2.0 / episodes)
-        floor = FLOORS[key] * (abs(metrics[key]) if key == "return" else 1.0)
-        out[key] = max(SIGMAS * sigma, floor)
-    for key in CHECKED_RATES:
-        rate = metrics[key]
-        sigma = math.sqrt(2.0 * rate * (1.0 - rate) / episodes)
-        out[key] = max(SIGMAS * sigma, RATE_FLOOR_EPISODES / episodes)
-    return out
-
-
-def write_reference(policy_dir, metrics: dict, episodes: int, argv, frames: dict) -> Path:
-    """Write ``policy_dir``/reference.json atomically: the figures, tolerances and how they
-    were made (``frames``: a student's renderer and image randomization, None for a
-    teacher's, which the check draws its frames with again)."""
-    import jax
-
-    from pentapede import provenance
-    from pentapede.atomic_files import atomic_write
-
-    argv = sys.argv[1:] if argv is None else list(argv)
-    reference = {
-        "policy": metrics["policy"],
-        "checkpoint_sha256": provenance.params_sha256(policy_dir),
-        "model_hash": metrics["provenance"]["model_hash"],
-        "provenance": metrics["provenance"],
-        "episodes": episodes,
-        "seed": metrics["seed"],
-        "workers": metrics.get("workers"),
-        "frames": dict(frames),
-        "env": dict(metrics["env"]),
-        "env_overrides": _given_env(argv),
-        **{key: metrics[key] for key in (*CHECKED, *CHECKED_RATES)},
-        "std": {f"{key}_std": metrics[f"{key}_std"] for key in CHECKED},
-        "tolerance": tolerances(metrics, episodes),
-        "rule": (
-            f"a re-evaluation fails if the return or in view is more than its tolerance "
-            f"below, or a rate of falls, tree contacts or arm hits more than its tolerance "
-            f"above; tolerance = {SIGMAS:g} x the per-episode std x sqrt(2 / {episodes}) (a "
-            f"rate's: binomial), at least 1% of the return, 0.01 in view and "
-            f"{RATE_FLOOR_EPISODES} episodes of a rate"
-        ),
-        "other_metrics": {k: metrics[k] for k in ("xy_distance", "episode_length")},
-        "command": "python scripts/evaluate.py " + " ".join(argv),
-        "machine": f"{cli.cpu_name()} ({os.cpu_count()} cores), {jax.devices()[0].device_kind}, "
-        f"jax {jax.__version__}",
-        "xla_flags": os.environ.get("XLA_FLAGS", ""),
-        "date": time.strftime("%Y-%m-%d"),
-        "wall_seconds": round(metrics["wall_seconds"], 1),
-    }
-    path = Path(policy_dir) / REFERENCE
-    atomic_write(path, (json.dumps(reference, indent=1) + "\n").encode())
-    return path
-
-
 def _given_env(argv: list[str]) -> dict:
     """The --env overrides of a command line (on top of the policy's own)."""
     from pentapede.config import parse_overrides
@@ -390,50 +331,6 @@ def _given_env(argv: list[str]) -> dict:
     return parse_overrides(items)
 
 
-def compare(reference: dict, metrics: dict) -> list[str]:
-    """The lines that say where ``metrics`` fell more than the tolerance below ``reference``."""
-    problems = []
-    for key in CHECKED:
-        floor = reference[key] - reference["tolerance"][key]
-        if not metrics[key] >= floor:
-            problems.append(
-                f"{key} {metrics[key]:.4f} < {floor:.4f} (reference {reference[key]:.4f} - "
-                f"tolerance {reference['tolerance'][key]:.4f})"
-            )
-    for key in CHECKED_RATES:
-        ceiling = reference[key] + reference["tolerance"][key]
-        if not metrics[key] <= ceiling:
-            problems.append(
-                f"{key} {metrics[key]:.4f} > {ceiling:.4f} (reference {reference[key]:.4f} + "
-                f"tolerance {reference['tolerance'][key]:.4f})"
-            )
-    return problems
-
-
-def read_reference(policy_dir) -> dict:
-    """``policy_dir``/reference.json, refused (ValueError, saying what to do) when it is missing
-    or was recorded for another checkpoint than the one now in ``policy_dir``."""
-    from pentapede import provenance
-
-    path = Path(policy_dir) / REFERENCE
-    if not Path(policy_dir).is_dir():
-        raise ValueError(f"{policy_dir}: no such folder")
-    if not path.is_file():
-        raise ValueError(f"no {path}; record it with --reference (see --help)")
-    try:
-        reference = json.loads(path.read_text())
-    except (OSError, ValueError) as e:
-        raise ValueError(
-            f"{path} is unreadable ({cli.one_line(e)}); record it again with --reference --force"
-        ) from None
-    if reference["checkpoint_sha256"] != provenance.params_sha256(policy_dir):
-        raise ValueError(
-            f"{path} was recorded for another checkpoint than the one in {policy_dir}; "
-            f"record it again: {reference['command']}"
-        )
-    return reference
-
-
 def check_reference(policy_dir, workers: int = 0, log_fn=say) -> int:
     """Re-evaluate ``policy_dir`` as its reference.json says (its render workers too); 0 if
     within tolerance, else 1 with one line that says what fell. A reference recorded on
@@ -443,7 +340,7 @@ def check_reference(policy_dir, workers: int = 0, log_fn=say) -> int:
     try:
         if Path(policy_dir).is_dir():
             load(policy_dir, {})  # a corrupt checkpoint is named as one, before the reference
-        reference = read_reference(policy_dir)
+        reference = reference_lib.read(policy_dir)
         overrides = reference["env_overrides"]
         loaded = load(policy_dir, overrides)
     except (ValueError, KeyError, RuntimeError) as e:  # JSONDecodeError is a ValueError
@@ -475,7 +372,7 @@ def check_reference(policy_dir, workers: int = 0, log_fn=say) -> int:
     metrics = run(
         loaded, reference["episodes"], reference["seed"], overrides, workers, log_fn, frames
     )
-    problems = compare(reference, metrics)
+    problems = reference_lib.compare(reference, metrics)
     if problems:
         return cli.refuse(PROG, f"{policy_dir} fell below its reference: " + "; ".join(problems), 1)
     log_fn(f"{policy_dir}: within the tolerances of its {REFERENCE}")

@@ -26,11 +26,11 @@ PROG = "reward_terms.py"
 
 
 def parse_args(argv=None):
-    from teacher import config as config_lib
+    from teacher import presets
 
     p = cli.Parser(__doc__, prog=PROG)
     p.add_argument("policy", help="a teacher run directory, or 'stand'")
-    p.add_argument("--preset", choices=sorted(config_lib.PRESETS), help="its phase-2 env terms")
+    p.add_argument("--preset", choices=sorted(presets.PRESETS), help="its phase-2 env terms")
     p.add_argument("--env", nargs="*", default=[], metavar="KEY=VALUE", help="env overrides")
     p.add_argument("--num-envs", type=int, default=16)
     p.add_argument("--steps", type=int, default=1000, help="policy steps (default: 20 s)")
@@ -50,8 +50,7 @@ def main(argv=None) -> int:
     import pentapede
     from pentapede import reward_breakdown
     from pentapede.config import make_config, parse_overrides
-    from teacher import checkpoint, policy
-    from teacher import config as config_lib
+    from teacher import checkpoint, policy, presets
     from teacher.config import phase_env_overrides
 
     try:
@@ -60,7 +59,7 @@ def main(argv=None) -> int:
         teacher = None if args.policy == "stand" else policy.load_policy(args.policy)
         base = {} if teacher is None else dict(teacher.env_overrides)
         if args.preset:
-            base.update(phase_env_overrides(config_lib.PRESETS[args.preset](), 2))
+            base.update(phase_env_overrides(presets.PRESETS[args.preset](), 2))
         env = pentapede.make_env(**{**base, **overrides})
         if teacher is not None:
             teacher.check_env(env)

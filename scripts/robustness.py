@@ -238,8 +238,8 @@ def sweep_policy(line: dict, args, result: dict) -> None:
     else:
 
         def evaluate_cell(factor, value):
-            from pentapede.render import default_workers
-            from student.policy import ClosedLoopStudent
+            from pentapede.camera.gl_renderer import default_workers
+            from student.closed_loop import ClosedLoopStudent
 
             actor = ClosedLoopStudent(policy, env, workers=args.workers or default_workers())
             try:

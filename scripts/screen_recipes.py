@@ -4,7 +4,7 @@
       --max-minutes 9        # again, until it prints the ranking
   python scripts/screen_recipes.py experiments/teacher_v3_screen.toml --status --out runs/screen
 
-The screen file (teacher/screening.py) names a preset, the variants (dotted overrides that
+The screen file (experiments/screening.py) names a preset, the variants (dotted overrides that
 differ only in reward scales and the initial action std, so they train as one vmapped
 population), the budget, the selection seed and the ranking rule. Each call trains on from
 the variants' checkpoints within --max-minutes; once all have their budget, each is evaluated
@@ -40,7 +40,8 @@ def parse_args(argv=None):
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    from teacher import checkpoint, screening, trainer
+    from experiments import screening
+    from teacher import checkpoint, trainer
 
     try:
         screen = screening.load_screen(args.screen)

@@ -14,7 +14,8 @@ import sys
 from pathlib import Path
 
 from pentapede import cli
-from teacher import config
+from teacher import config, presets
+from teacher.overrides import apply_overrides
 
 PROG = "train_teacher.py"
 
@@ -22,7 +23,7 @@ PROG = "train_teacher.py"
 def main(argv: list[str] | None = None) -> int:
     ap = cli.Parser(__doc__, prog=PROG)
     ap.add_argument("overrides", nargs="*", help="dotted overrides, e.g. ppo.learning_rate=1e-3")
-    ap.add_argument("--preset", choices=sorted(config.PRESETS), default="smoke")
+    ap.add_argument("--preset", choices=sorted(presets.PRESETS), default="smoke")
     ap.add_argument("--out", type=Path, help="run directory (checkpoint, config, metrics, curves)")
     ap.add_argument("--resume", type=Path, metavar="DIR", help="continue the run in DIR exactly")
     ap.add_argument("--init-from", type=Path, metavar="DIR", help="start from DIR's params")
@@ -120,7 +121,7 @@ def resolve(args) -> tuple[config.Config, Path | None]:
         except checkpoint.CheckpointError as e:
             raise cli.InputFault(e) from e
     else:
-        cfg, out = config.make_config(args.preset, args.overrides), args.out
+        cfg, out = presets.make_config(args.preset, args.overrides), args.out
     if out is not None and not args.print_config:
         cli.check_output_dir(out, "--resume" if args.resume else "--out")
         if not args.resume:
@@ -134,10 +135,10 @@ def _from_checkpoints(args, checkpoint) -> tuple[config.Config, Path | None]:
     """`resolve`'s config and directory where --resume or --init-from names a checkpoint."""
     if args.resume:
         saved = checkpoint.load_checkpoint(args.resume)
-        cfg, out = config.apply_overrides(saved.config, args.overrides), args.resume
+        cfg, out = apply_overrides(saved.config, args.overrides), args.resume
         checkpoint.check_network(saved.config, cfg, f"--resume {args.resume}")
     else:
-        cfg, out = config.make_config(args.preset, args.overrides), args.out
+        cfg, out = presets.make_config(args.preset, args.overrides), args.out
     if args.init_from:
         source = checkpoint.load_checkpoint(args.init_from).config
         checkpoint.check_network(source, cfg, f"--init-from {args.init_from}")

@@ -19,7 +19,7 @@ Why 4 pixels (``MIN_BALL_PIXELS``), at the student's 64 x 64 (focal 38.1 px): th
 ball covers about 45.6 / d^2 px at d m, so 4 px is a 2 x 2 blob, seen out to 3.4 m
 head-on; the labels of MuJoCo's OpenGL segmentation and the ray camera's then agree in
 all but 1 of 410 random states that show the ball (their counts differ by up to 5 px, 0.4
-px on average: edges; ``scripts/check_raycam.py``, ``tests/test_ball_labels.py``), and a
+px on average: edges; ``benchmarks/check_raycam.py``, ``tests/test_ball_labels.py``), and a
 blob of 1-3 px is one the sensor noise and colour draws of image randomization can make
 or unmake. The count is of the student's pixels whatever its resolution: a larger frame
 sees the ball further.
@@ -40,10 +40,10 @@ import jax.numpy as jnp
 import mujoco
 
 from pentapede import model
-from pentapede.camera_setup import render_model
-from pentapede.env import BALL_SIZE, state_slices
+from pentapede.camera.ray_camera import RayCamera
+from pentapede.camera.settings import render_model
+from pentapede.observations import BALL_SIZE, state_slices
 from pentapede.quiet_mjx import mjx
-from pentapede.raycam import RayCamera
 
 MIN_BALL_PIXELS = 4  # the student sees the ball where its frame shows at least this many
 DISTANCE_BINS = (1.0, 2.0)  # m, camera to ball: the ball error's bins (< 1, 1-2, > 2 m)

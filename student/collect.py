@@ -15,7 +15,7 @@ physics of the next ``render_every`` steps (one jitted ``lax.scan``) is dispatch
 before the current frames are drawn, so on a GPU host the env steps while the CPU
 workers draw. ``renderer="raycam"``: the ray camera draws them inside the jitted
 rollout, with image randomization (``randomization``, a
-``pentapede.image_randomization`` preset) drawn per env at each episode's start.
+``pentapede.camera.randomization`` preset) drawn per env at each episode's start.
 """
 
 from __future__ import annotations
@@ -30,9 +30,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pentapede import VecEnv, image_randomization, image_ranges
+from pentapede import VecEnv
+from pentapede.camera import randomization_ranges
+from pentapede.camera.gl_renderer import HandCameraRenderer, default_workers
+from pentapede.camera.randomization import make_randomizer
 from pentapede.env import config_dict
-from pentapede.render import HandCameraRenderer, default_workers
 from student import dataset
 from student.ball_labels import MIN_BALL_PIXELS, BallPictures
 from student.collect_config import EPISODE_STRIDE, CollectConfig
@@ -71,12 +73,10 @@ class Collector:
     def __init__(self, env, policy_fn: Callable, config: CollectConfig):
         self.env, self.policy_fn, self.config = env, policy_fn, config
         self.vec = VecEnv(env, config.num_envs)
-        ranges = image_ranges.preset(config.randomization)
+        ranges = randomization_ranges.preset(config.randomization)
         self.randomizer = None
         if ranges.enabled:
-            self.randomizer = image_randomization.make_randomizer(
-                env.mj_model, config.height, config.width, ranges
-            )
+            self.randomizer = make_randomizer(env.mj_model, config.height, config.width, ranges)
             self.pictures = BallPictures(env, self.randomizer.camera)
         else:
             self.pictures = BallPictures.for_env(env, config.height, config.width)

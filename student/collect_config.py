@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from pentapede import image_ranges
+from pentapede.camera import randomization_ranges
 from pentapede.config import requirement
 
 EPISODE_STRIDE = 1 << 20  # episode id = (shard * num_envs + env) * EPISODE_STRIDE + local count
@@ -41,7 +41,8 @@ class CollectConfig:
     """What draws the frames: gl (MuJoCo's OpenGL renderer, on the host) or raycam (the
     ray camera, inside the jitted rollout)."""
     randomization: str = "none"
-    """raycam: the image randomization preset (``pentapede.image_ranges.PRESETS``)."""
+    """raycam: the image randomization preset
+    (``pentapede.camera.randomization_ranges.PRESETS``)."""
 
     def __post_init__(self):
         need = requirement("CollectConfig")
@@ -66,7 +67,7 @@ class CollectConfig:
             self.renderer in RENDERERS,
             f"renderer must be one of {RENDERERS}, got {self.renderer!r}",
         )
-        image_ranges.check_choice(
+        randomization_ranges.check_choice(
             need, self.randomization, self.renderer == "raycam", "renderer raycam"
         )
 

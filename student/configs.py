@@ -9,7 +9,7 @@ import dataclasses
 
 import numpy as np
 
-from pentapede import image_ranges
+from pentapede.camera import randomization_ranges
 from pentapede.config import requirement
 
 # Sizes of the env's observation (pentapede.env; tests pin them equal), spelled out so that
@@ -55,7 +55,7 @@ class NetworkConfig:
     state_input: str = "privileged"
     """What of obs["state"] the network reads: ``privileged``, all of it (the report's
     student: the trees' true positions and the true base velocity too), or ``measured``,
-    only what a robot measures (``pentapede.env.UNMEASURED`` blocks multiplied by 0: the
+    only what a robot measures (``pentapede.observations.UNMEASURED`` blocks multiplied by 0: the
     deployable student, which must find the trees in its pixels)."""
 
     def __post_init__(self):
@@ -97,7 +97,7 @@ class NetworkConfig:
         """[state_size] float32: 1 where the network reads obs["state"], 0 where it does not."""
         mask = np.ones(self.state_size, np.float32)
         if self.state_input == "measured":
-            from pentapede.env import UNMEASURED, state_slices
+            from pentapede.observations import UNMEASURED, state_slices
 
             blocks = state_slices()
             for name in UNMEASURED:
@@ -209,16 +209,17 @@ class DaggerConfig:
     train_steps: int = 5_000
     """Gradient steps on the aggregated data after each round."""
     workers: int = 0
-    """Render processes; 0: ``pentapede.render.default_workers()``, 1 renders in-process."""
+    """Render processes; 0: ``pentapede.camera.gl_renderer.default_workers()``, 1 renders
+    in-process."""
     backend: str = "host"
     """host: frames from the OpenGL renderer, samples in host memory (the reference data);
     device: ray-cast frames, a device ring buffer and the gradient steps in jitted loops
-    (``student.device_dagger``)."""
+    (``student.dagger.device``)."""
     buffer_frames: int = 0
     """device: the ring buffer's capacity, frames; 0: the training samples and every
     round's frames, nothing overwritten (the host backend's aggregate)."""
     randomization: str = "none"
-    """device: the ray camera's image randomization (``pentapede.image_randomization``
+    """device: the ray camera's image randomization (``pentapede.camera.randomization``
     preset), drawn per env at each episode's start."""
 
     def __post_init__(self):
@@ -233,7 +234,7 @@ class DaggerConfig:
         need(self.workers >= 0, f"workers must be >= 0, got {self.workers}")
         need(self.backend in BACKENDS, f"backend must be one of {BACKENDS}, got {self.backend!r}")
         need(self.buffer_frames >= 0, f"buffer_frames must be >= 0, got {self.buffer_frames}")
-        image_ranges.check_choice(
+        randomization_ranges.check_choice(
             need, self.randomization, self.backend == "device", "backend device"
         )
 

@@ -7,7 +7,7 @@ picture"; stage 3 of the GPU queue), from a teacher directory:
      randomization drawn per env at each episode's start; each frame keeps the ball's
      pixels, so the student's labels are the picture's (``student.collect``);
   2. ``OUT/student``: behaviour cloning on those frames, then DAgger rounds on the device
-     (``student.device_dagger``: ray-cast, randomized frames; occlusion on), the labels
+     (``student.dagger.device``: ray-cast, randomized frames; occlusion on), the labels
      from each frame's segmentation (``student.ball_labels``).
 ``student-v2-deployable``: student v2 whose state input holds only what a robot measures
 (proprioception; no tree positions, no true base velocity): it finds the trees in its
@@ -68,7 +68,7 @@ def student_v2() -> Recipe:
         ),
         network={},
         # prev_action blanked in half the samples: without it the student leans on the
-        # teacher's last action (scripts/bench_copycat.py, docs/BENCHMARKS.md)
+        # teacher's last action (benchmarks/bench_copycat.py, docs/BENCHMARKS.md)
         train=TrainConfig(bc_steps=20_000, batch_size=512, prev_action_dropout=0.5),
         dagger=DaggerConfig(
             rounds=10,
@@ -135,7 +135,7 @@ def recipe(name: str) -> Recipe:
 
 def check_out_dir(out: Path, name: str, teacher_sha256: str) -> None:
     """Refuse an output directory made by another recipe or from another teacher."""
-    from student.dagger import DistillError
+    from student.distill_inputs import DistillError
 
     path = out / RECIPE
     if not path.is_file():

@@ -15,17 +15,12 @@ from pathlib import Path
 import msgpack
 
 from pentapede.config import make_config
+from student.checkpoint_file import STUDENT_FILE, is_student_dir
 from teacher import config as config_lib
 
-STUDENT_FILE = "student.msgpack"  # a student's checkpoint file (student.policy's)
 # a teacher's, spelled out here as teacher.checkpoint (flax) has them (tests pin them equal)
 TEACHER_FILE = "checkpoint.msgpack"
 TEACHER_CONFIG = "config.json"
-
-
-def is_student_dir(path: str | Path) -> bool:
-    """Whether ``path`` is a student checkpoint directory (it holds student.msgpack)."""
-    return (Path(path) / STUDENT_FILE).is_file()
 
 
 def check_env_overrides(directory: str | Path, overrides: dict) -> dict:

@@ -1,10 +1,10 @@
 """Distil the teacher into the vision student: behaviour cloning, then DAgger rounds.
 
-``distill`` checks everything that can fail (dataset, network, teacher, a student to
-start from) before the long training, then runs behaviour cloning
-(``student.training``) and DAgger rounds (``student.dagger``) on the samples
-(``student.samples``), with a checkpoint after behaviour cloning and after each
-round. The names callers use from those modules are re-exported here.
+``distill`` checks everything that can fail (``student.distill_inputs``: dataset, network,
+teacher, a student to start from) before the long training, then runs behaviour cloning
+(``student.training``) and DAgger rounds (``student.dagger``: the backend of
+``DaggerConfig.backend``, chosen here) on the samples (``student.samples``), with a
+checkpoint after behaviour cloning and after each round (``Run``).
 """
 
 from __future__ import annotations
@@ -20,154 +20,20 @@ import numpy as np
 
 from pentapede.atomic_files import atomic_write
 from pentapede.env import config_dict
-from student import dataset as dataset_lib
 from student import networks, policy
 from student.ball_labels import LABELS
-from student.dagger import (
-    DAGGER_EPISODE_OFFSET,
-    DaggerCollector,
-    DaggerConfig,
-    DistillError,
-    load_prior_rounds,
-    prior_dagger_rounds,
-    record_every_of,
-    run_rounds,
-)
-from student.samples import Samples, gather_images, split_episodes, stack_index
-from student.training import (
-    PROBE_ROWS,
-    TrainConfig,
-    Trainer,
-    augment_images,
-    losses,
-    make_eval_fn,
-    make_optimizer,
-    make_train_step,
-    validate,
-)
+from student.configs import DaggerConfig, TrainConfig
+from student.dagger.common import Backend, load_prior_rounds, run_rounds
+from student.distill_inputs import DistillError, DistillInputs, check_inputs
+from student.samples import Samples, split_episodes
+from student.training import Trainer
 
-__all__ = [
-    "DAGGER_EPISODE_OFFSET",
-    "PROBE_ROWS",
-    "DaggerCollector",
-    "DaggerConfig",
-    "DistillError",
-    "Run",
-    "Samples",
-    "TrainConfig",
-    "Trainer",
-    "augment_images",
-    "check_teacher",
-    "distill",
-    "gather_images",
-    "losses",
-    "make_eval_fn",
-    "make_optimizer",
-    "make_train_step",
-    "network_for_dataset",
-    "prior_dagger_rounds",
-    "resume_distill",
-    "split_episodes",
-    "stack_index",
-    "validate",
-]
+__all__ = ["DaggerConfig", "DistillError", "Run", "TrainConfig", "distill", "resume_distill"]
 
 
-def check_teacher(manifest: dict, teacher_sha256: str, teacher_path: str) -> None:
-    """Refuse a teacher other than the one that labelled the dataset."""
-    saved = manifest.get("teacher", {}).get("sha256", "")
-    if saved and saved != teacher_sha256:
-        raise DistillError(
-            f"teacher {teacher_path} (sha256 {teacher_sha256[:12]}...) is not the one that "
-            f"labelled the dataset (sha256 {saved[:12]}..., {manifest['teacher'].get('path', '?')})"
-        )
-
-
-def network_for_dataset(manifest: dict, **overrides) -> networks.NetworkConfig:
-    """The network config with the dataset's image size and frame spacing (plus overrides)."""
-    h, w, c = manifest["image_shape"]
-    if c != 3:
-        raise DistillError(f"dataset images have {c} channels, the student reads RGB (3)")
-    stride = int(manifest.get("config", {}).get("collect", {}).get("render_every", 1))
-    base = {"image_height": int(h), "image_width": int(w), "frame_stride": stride}
-    for k in ("image_height", "image_width"):
-        if k in overrides and overrides[k] != base[k]:
-            raise DistillError(
-                f"network.{k}={overrides[k]} but the dataset's images are {h}x{w}; "
-                "collect at the size the student should see"
-            )
-    return networks.NetworkConfig(**{**base, **overrides})
-
-
-@dataclasses.dataclass
-class _Inputs:
-    """What ``distill`` checked before training: the dataset and its network, the env,
-    the teacher (for DAgger) and the student to start from."""
-
-    manifest: dict
-    data: dict[str, np.ndarray]
-    net_cfg: networks.NetworkConfig
-    env_overrides: dict
-    env: object
-    teacher_policy: object | None
-    teacher_info: dict
-    initial: policy.StudentPolicy | None
-
-
-def _check_inputs(
-    dataset_dir, network_overrides, dagger_cfg, teacher_dir, init_from, resume_dir=None
-) -> _Inputs:
-    """Load and check everything that can fail, before the (long) training. The student to
-    start from is ``init_from``'s, or ``resume_dir``'s when a run is resumed."""
-    manifest = dataset_lib.read_manifest(dataset_dir)
-    if sum(s.get("count", 0) for s in manifest.get("shards", [])) == 0:
-        raise dataset_lib.DatasetError(f"{dataset_dir}: the dataset is empty (no finished shards)")
-    if "image_shape" not in manifest:
-        raise dataset_lib.DatasetError(f"{dataset_dir}: the manifest has no image_shape")
-    net_cfg = network_for_dataset(manifest, **(network_overrides or {}))
-    env_overrides = dict(manifest.get("config", {}).get("env_overrides", {}))
-
-    teacher_policy = env = None
-    teacher_info = dict(manifest.get("teacher", {}))
-    if dagger_cfg.rounds > 0:
-        if teacher_dir is None:
-            raise DistillError("DAgger rounds need the teacher (--teacher DIR)")
-        import teacher as teacher_lib
-        from student.collect import checkpoint_hash
-
-        teacher_policy = teacher_lib.load_policy(teacher_dir)  # first: it names a wrong kind
-        digest = checkpoint_hash(teacher_dir)
-        check_teacher(manifest, digest, str(teacher_dir))
-        env = teacher_policy.make_env(**env_overrides)
-        teacher_policy.check_env(env)
-        teacher_info = {"path": str(teacher_dir), "sha256": digest}
-    start_from = resume_dir if resume_dir is not None else init_from
-    initial = policy.load_student(start_from) if start_from is not None else None
-    differing = initial.network.differences(net_cfg) if initial is not None else []
-    if differing:
-        saved, this = initial.network.to_dict(), net_cfg.to_dict()
-        raise DistillError(
-            f"{'--resume' if resume_dir is not None else '--init-from'} {start_from}: its "
-            "network is not this run's: "
-            + ", ".join(f"{k} {saved[k]} (this run: {this[k]})" for k in differing)
-            + "; drop the network overrides that differ, or train a new student"
-        )
-    data = dataset_lib.load_dataset(dataset_dir)
-    if env is None:
-        import pentapede
-
-        env = pentapede.make_env(**env_overrides)
-    if data["state"].shape[1] != net_cfg.state_size:
-        raise DistillError(
-            f"dataset obs['state'] has {data['state'].shape[1]} values, the student "
-            f"{net_cfg.state_size}"
-        )
-    return _Inputs(
-        manifest, data, net_cfg, env_overrides, env, teacher_policy, teacher_info, initial
-    )
-
-
-def _checkpoint_config(inputs: _Inputs, train_cfg, dagger_cfg, dataset_dir, init_from) -> dict:
+def _checkpoint_config(
+    inputs: DistillInputs, train_cfg, dagger_cfg, dataset_dir, init_from
+) -> dict:
     """What a checkpoint's config records of the run (before its DAgger data and counters)."""
     net_cfg, data = inputs.net_cfg, inputs.data
     return {
@@ -275,9 +141,9 @@ def distill(
 
     ``init_from``: a student directory whose params and state normaliser this run starts
     from (its network must be this one), e.g. to go on with DAgger rounds in a later
-    chunk (``bc_steps=0``): its DAgger rounds are aggregated again (``prior_dagger_rounds``)
-    and the new rounds are numbered on from them (beta schedule, episode ids); the
-    optimiser starts afresh.
+    chunk (``bc_steps=0``): its DAgger rounds are aggregated again
+    (``student.dagger.common.prior_dagger_rounds``) and the new rounds are numbered on
+    from them (beta schedule, episode ids); the optimiser starts afresh.
 
     ``resume``: go on with the run saved in ``out_dir`` (stopped or killed) from its last
     checkpoint, as `resume_distill` does: its DAgger rounds, optimiser state, keys and
@@ -297,7 +163,7 @@ def distill(
     out = Path(out_dir)
     if resume and init_from is not None:
         raise DistillError("resume goes on from the student in out_dir; leave init_from out")
-    inputs = _check_inputs(
+    inputs = check_inputs(
         dataset_dir, network_overrides, dagger_cfg, teacher_dir, init_from, out if resume else None
     )
     data, net_cfg, initial = inputs.data, inputs.net_cfg, inputs.initial
@@ -364,39 +230,35 @@ def distill(
                 f"({run.counters['dagger_rounds']} done, {trainer.steps_done} gradient steps)"
             )
 
-    if first <= run.last_round and dagger_cfg.backend == "device":
-        from student import device_dagger
-
-        last = device_dagger.run_rounds(
-            run, dagger_cfg, inputs.env, inputs.teacher_policy.policy_fn, first,
-            run.last_round, train_cfg.seed,
-        )  # fmt: skip
-    elif first <= run.last_round:
-        from pentapede.render import HandCameraRenderer, default_workers
-
-        record_every_of(dagger_cfg, net_cfg)  # fails before the envs and renderer are built
-        collector = DaggerCollector(
-            inputs.env, inputs.teacher_policy.policy_fn, net_cfg, dagger_cfg.num_envs
-        )
-        own = renderer is None
-        if own:
-            workers = dagger_cfg.workers or default_workers()
-            renderer = HandCameraRenderer(
-                inputs.env, net_cfg.image_width, net_cfg.image_height, workers=workers
-            )
+    if first <= run.last_round:
+        rounds = run.last_round - first + 1
+        backend = _dagger_backend(run, dagger_cfg, inputs, rounds, renderer)
         try:
-            last = run_rounds(
-                run, dagger_cfg, collector, renderer, first, run.last_round, train_cfg.seed
-            )
+            last = run_rounds(run, dagger_cfg, backend, first, run.last_round, train_cfg.seed)
         finally:
-            if own:
-                renderer.close()
+            backend.close()
     return {
         "counters": dict(run.counters),
         "last_metrics": last,
         "out_dir": str(out),
         "finished": run.next_round > run.last_round,  # False: stopped by max_minutes
     }
+
+
+def _dagger_backend(
+    run: Run, cfg: DaggerConfig, inputs: DistillInputs, rounds: int, renderer
+) -> Backend:
+    """The DAgger backend of ``cfg.backend`` for the next ``rounds`` rounds: the one place a
+    backend is chosen. ``renderer`` (a GL renderer to draw with) serves the host's only: the
+    device ray-casts its own frames."""
+    teacher_fn = inputs.teacher_policy.policy_fn
+    if cfg.backend == "device":
+        from student.dagger.device import DeviceBackend
+
+        return DeviceBackend(run, cfg, inputs.env, teacher_fn, rounds)
+    from student.dagger.host import HostBackend
+
+    return HostBackend(run, cfg, inputs.env, teacher_fn, renderer)
 
 
 def _resume_state(student: policy.StudentPolicy, out: Path) -> dict:

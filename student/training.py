@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from pentapede.env import state_slices
+from pentapede.observations import state_slices
 from student import networks
 from student.ball_labels import ShiftedLabels, mask_pixels, picture_labels, unpack_mask
 from student.configs import TrainConfig

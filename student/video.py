@@ -1,7 +1,7 @@
 """Videos of the student in closed loop: the inset is the frame it sees, its ball marked on it.
 
-``write_student_video`` drives one env with the student (``policy.ClosedLoopStudent``:
-its renderer, its image size, its frame stack) through ``pentapede.render.record_video``.
+``write_student_video`` drives one env with the student (``closed_loop.ClosedLoopStudent``:
+its renderer, its image size, its frame stack) through ``pentapede.camera.video.record_video``.
 The inset is the newest frame the student was given, upscaled without smoothing, with
 the ball its aux head predicts (``ball_from_camera``, projected through the camera's
 fovy) and the true ball's projection drawn on it in two colours, and a legend.
@@ -16,6 +16,7 @@ import numpy as np
 
 from pentapede import model as model_lib
 from student import policy as policy_lib
+from student.closed_loop import ClosedLoopStudent
 
 TRUE_RGB = (0, 255, 0)  # the true ball: a green ring
 PREDICTED_RGB = (255, 255, 0)  # the aux head's ball: a yellow cross
@@ -25,7 +26,7 @@ def project(point: np.ndarray, height: int, width: int, fovy_deg: float):
     """Image position (column, row; pixel centres at i + 0.5, row 0 at the top) of a point
     in a MuJoCo camera's frame (x right, y up, looking along -z), or None behind it.
 
-    As ``pentapede.raycam`` casts its rays: x / -z = tan(fovy / 2) * width / height at
+    As ``pentapede.camera.ray_camera`` casts its rays: x / -z = tan(fovy / 2) * width / height at
     the right edge, y / -z = tan(fovy / 2) at the top.
     """
     x, y, z = (float(v) for v in point)
@@ -49,7 +50,7 @@ class StudentView:
 
     def __init__(self, student: policy_lib.StudentPolicy, env, size: int, renderer=None):
         self.renderer = student.make_renderer(env, 1, renderer)  # renderer: a RENDERERS name
-        self.actor = policy_lib.ClosedLoopStudent(student, env, renderer=self.renderer)
+        self.actor = ClosedLoopStudent(student, env, renderer=self.renderer)
         self.size = size
         m = env.mj_model
         self._cam = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, model_lib.CAMERA)
@@ -127,7 +128,7 @@ def write_student_video(
     third of the height by default. ``renderer`` (``policy.RENDERERS``): what draws the
     student's frames, by default the one in its config.
     """
-    from pentapede.render import record_video
+    from pentapede.camera.video import record_video
 
     view = StudentView(student, env, inset or max(32, video.get("height", 480) // 3), renderer)
     try:

@@ -1,7 +1,7 @@
 """PPO teacher for Pentapede: trains on the privileged state in MJX.
 
 Public API:
-  make_config(preset, overrides) -> Config       presets: smoke, paper, fast
+  make_config(preset, overrides) -> Config       teacher/presets.py: smoke, paper, fast, ...
   train(cfg, out_dir, ...) -> TrainResult         the training loop
   load_policy(dir, env=None) -> TeacherPolicy     deterministic policy_fn(obs) -> [B, 18]
 """
@@ -13,8 +13,8 @@ _LAZY = {  # name: its module, loaded on first use (PEP 562): a script's refusal
     "CheckpointMismatchError": "teacher.checkpoint",
     "Config": "teacher.config",
     "ConfigError": "teacher.config",
-    "apply_overrides": "teacher.config",
-    "make_config": "teacher.config",
+    "apply_overrides": "teacher.overrides",
+    "make_config": "teacher.presets",
     "TeacherPolicy": "teacher.policy",
     "load_policy": "teacher.policy",
     "TrainingDiverged": "teacher.trainer",

@@ -1,22 +1,20 @@
-"""Teacher PPO configuration: frozen dataclasses, presets and dotted overrides.
+"""Teacher PPO configuration: the frozen dataclasses, their checks and their JSON.
 
-Every config is built fresh by a function (`smoke_config`, `paper_config`, `fast_config`,
-`teacher_config`, `teacher_v2_config`); nothing is mutated after construction.
-`apply_overrides` takes command-line strings such as ``ppo.learning_rate=1e-3
-env.obstacles=false`` and returns a new config, coercing each value to the field's type.
-The `env` section holds overrides for `pentapede.make_env` (EnvConfig field names) and is
-checked against the env's own config dataclass.
+A config is built fresh by a preset's function (teacher/presets.py) and changed only by
+dotted overrides (teacher/overrides.py), each a new config; nothing is mutated after
+construction. `validate` refuses any value the trainer cannot use, naming the field; the
+`env` section holds overrides for `pentapede.make_env` (EnvConfig field names) and is
+checked against the env's own config dataclass. `to_json` / `from_json` write and read the
+resolved config kept beside every checkpoint.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import json
 import math
-import types
 import typing
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from typing import Any
 
 ACTIVATIONS = ("elu", "tanh", "relu", "swish")  # teacher/networks.py's
@@ -173,6 +171,15 @@ class RoaConfig:
     policy's KL. 0: PPO's rate."""
 
 
+# An ROA teacher's observation keys (teacher/presets.py's with_roa; validate names the
+# actor's). The actor's, which teacher/roa.py splits: its state has no base linear velocity
+# (no robot sensor measures it; phi's history leaves it out too)
+ROA_ACTOR_OBS = "privileged_without_linvel+extrinsics+proprio_history"
+# the critic sees everything, exactly: the observation noise is the actor's and phi's alone
+# (legged_gym's asymmetric critic), its bootstrap on final_obs included
+ROA_CRITIC_OBS = "privileged_exact+extrinsics"
+
+
 @dataclasses.dataclass(frozen=True)
 class Config:
     preset: str = "custom"
@@ -191,333 +198,6 @@ class Config:
 
 class ConfigError(ValueError):
     """A bad override key or value, or an inconsistent config."""
-
-
-def paper_config() -> Config:
-    """The original's rl_games ANYmal-style PPO (2048 envs, horizon 24, minibatch 8192)."""
-    return Config(
-        preset="paper",
-        network=NetworkConfig(),
-        ppo=PPOConfig(),
-        train=TrainConfig(
-            num_envs=2048,
-            horizon=24,
-            total_steps=100_000_000,
-            phase1_steps=73_728_000,  # 1500 iterations x 2048 x 24, as the report's 1500 epochs
-            eval_every=200,
-        ),
-    )
-
-
-def fast_config() -> Config:
-    """Tuned for one H100: 8192 envs, horizon 24, four 49152-step minibatches, lr 1e-3."""
-    return Config(
-        preset="fast",
-        network=NetworkConfig(),
-        ppo=PPOConfig(
-            learning_rate=1e-3,
-            minibatch_size=49_152,
-            num_epochs=4,
-            desired_kl=0.01,
-        ),
-        train=TrainConfig(
-            num_envs=8192,
-            horizon=24,
-            total_steps=200_000_000,
-            phase1_steps=100_000_000,
-            checkpoint_every=25,
-            eval_every=200,
-        ),
-    )
-
-
-# Teacher v2's reward and safety terms (EnvConfig fields; docs/BENCHMARKS.md says why each).
-TEACHER_ENV = {
-    "action_mode": "offset",
-    "alive_scale": 0.5,
-    "tree_contact_scale": 1.0,
-    "tree_contact_ends_episode": True,
-    "arm_hit_scale": 1.0,
-    "arm_hit_ends_episode": True,
-    "action_rate_scale": 0.01,
-    "power_scale": 5e-5,
-    "joint_speed_scale": 0.1,
-    "orientation_scale": 1.0,
-    "base_height_scale": 5.0,
-}
-
-
-def teacher_v2_config() -> Config:
-    """Teacher v2 (trained on an H200: ../shared/gpu-runs/teacher-v2): `fast`'s PPO on one
-    H100, offset actions, a small initial action noise (std e^-1.5: under the DC motors'
-    clamp e^-1 made the stand fall about once per 100 steps) with a floor (e^-2.5), eq. 2
-    with an alive term and legged_gym-style penalties (contacts, action rate, power, capped
-    joint speed, base orientation and height), tree contacts and arm hits ending the
-    episode. Phase 1 (a still ball) learns on the task and alive terms alone; the penalties
-    then ramp in over 40 M steps, and the return statistics are re-based at the switch."""
-    fast = fast_config()
-    return Config(
-        preset="teacher-v2",
-        env=dict(TEACHER_ENV),
-        network=NetworkConfig(init_log_std=-1.5),
-        ppo=dataclasses.replace(fast.ppo, min_log_std=-2.5),
-        train=dataclasses.replace(
-            fast.train,
-            total_steps=300_000_000,
-            phase1_steps=60_000_000,
-            phase1_penalties=False,
-            penalty_ramp_steps=40_000_000,
-            eval_every=250,
-        ),
-    )
-
-
-# Teacher v3's additions to v2's terms, each answering a row of the diagnosis of v2's run
-# (docs/BENCHMARKS.md, "Why teacher v2 stays away from the ball").
-TEACHER_V3_ENV = {
-    **TEACHER_ENV,
-    # "timeout, far": v2 had come within 0.22 m, then walked at 0.14-0.24 m/s from 1-3 m
-    # away while the ball left at 0.5 m/s; eq. 2 pulls 0.12 per m at 3 m. This pays each
-    # m/s of closing in alike at every distance.
-    "approach_scale": 0.5,
-    # "tree": 53 % of v2's episodes ended on a trunk (with the ball 0.31 m from it and the
-    # trunk between in 74 %), and a contact teaches nothing before it ends the episode.
-    # This warns over the last 0.3 m.
-    "tree_proximity_scale": 1.0,
-}
-
-
-def teacher_config() -> Config:
-    """Teacher v3, the `teacher` preset: v2 (`teacher_v2_config`) with an approach term and
-    a tree-proximity penalty (TEACHER_V3_ENV), and a phase 1 of 20 M steps (v2's 60 M learnt
-    to look, and with the approach term the approach comes early too), the penalties then
-    ramped in over 20 M."""
-    v2 = teacher_v2_config()
-    return dataclasses.replace(
-        v2,
-        preset="teacher",
-        env=dict(TEACHER_V3_ENV),
-        train=dataclasses.replace(v2.train, phase1_steps=20_000_000, penalty_ramp_steps=20_000_000),
-    )
-
-
-# teacher-roa's randomized dynamics (EnvConfig fields, pentapede/dynamics_randomization.py):
-# the ranges of the issue "Sim-to-real", legged_gym's observation noise, and phi's history.
-ROA_ENV = {
-    "randomize_dynamics": True,
-    "ground_friction": (0.3, 1.25),
-    "base_payload": (0.0, 10.0),
-    "base_com_shift": 0.05,
-    "link_mass_scale": (0.9, 1.1),
-    "kp_scale": (0.8, 1.2),
-    "kd_scale": (0.8, 1.2),
-    "torque_scale": (0.85, 1.1),
-    "armature_scale": (0.8, 1.2),
-    "hand_payload": (0.0, 0.3),
-    "action_delay": (0.0, 0.02),
-    "push_speed": (0.0, 1.0),
-    "push_interval_seconds": 5.0,
-    "observation_noise": 1.0,
-    "proprio_history_length": 32,
-}
-# what teacher/roa.py's actor splits: its state has no base linear velocity (no robot sensor
-# measures it; phi's history leaves it out too)
-ROA_ACTOR_OBS = "privileged_without_linvel+extrinsics+proprio_history"
-# the critic sees everything, exactly: the observation noise is the actor's and phi's alone
-# (legged_gym's asymmetric critic), its bootstrap on final_obs included
-ROA_CRITIC_OBS = "privileged_exact+extrinsics"
-
-
-def with_roa(base: Config, preset: str) -> Config:
-    """``base`` plus the randomized dynamics (ROA_ENV) and ROA: its reward recipe, PPO and
-    budget unchanged. lambda follows DWBC's schedule in shares of the budget (RoaConfig's
-    defaults): 0 for the first 30 %, then up to 0.1 at 70 % (DWBC: 0 to iteration 3000, 0.1
-    from 7000)."""
-    return dataclasses.replace(
-        base,
-        preset=preset,
-        env={**base.env, **ROA_ENV},
-        train=dataclasses.replace(base.train, obs_key=ROA_ACTOR_OBS, critic_obs_key=ROA_CRITIC_OBS),
-        roa=RoaConfig(enabled=True),
-    )
-
-
-def teacher_roa_config() -> Config:
-    """teacher-roa: the teacher's whole recipe (whatever ``teacher_config`` holds) on
-    randomized dynamics, with Regularized Online Adaptation."""
-    return with_roa(teacher_config(), "teacher-roa")
-
-
-def smoke_config() -> Config:
-    """CPU check of the whole pipeline in a few minutes: 128 envs, 40 iterations.
-
-    The easiest variant that still learns visibly in 80k steps: no trees, a still ball,
-    eq. 3's dense direction reward, joint targets as offsets from the home pose and a
-    small initial action noise.
-    """
-    return Config(
-        preset="smoke",
-        env={"obstacles": False, "moving_ball": False, "reward": "eq3", "action_mode": "offset"},
-        network=NetworkConfig(actor_hidden=(64, 64), critic_hidden=(64, 64), init_log_std=-1.5),
-        # desired_kl 0.03: the default 0.008 holds the lr near 2e-4 after the first update
-        # (KL 0.16 as the obs statistics settle), and 40 iterations then barely move the
-        # policy (reward/step +0 % and +7 % over 40 iterations, two runs); 0.03 gave +20 %
-        # and +70 % (seeds 0 and 1, last 16 iterations against the first 8).
-        ppo=PPOConfig(learning_rate=1e-3, minibatch_size=1024, num_epochs=4, desired_kl=0.03),
-        train=TrainConfig(
-            num_envs=128,
-            horizon=16,
-            total_steps=128 * 16 * 40,
-            checkpoint_every=10,
-        ),
-    )
-
-
-PRESETS: dict[str, Callable[[], Config]] = {
-    "smoke": smoke_config,
-    "paper": paper_config,
-    "fast": fast_config,
-    "teacher": teacher_config,
-    "teacher-v2": teacher_v2_config,
-    "teacher-roa": teacher_roa_config,
-}
-
-
-def make_config(preset: str = "smoke", overrides: Sequence[str] = ()) -> Config:
-    """Preset by name plus dotted `section.field=value` overrides."""
-    if preset not in PRESETS:
-        raise ConfigError(f"unknown preset {preset!r}; choose from {sorted(PRESETS)}")
-    return apply_overrides(PRESETS[preset](), overrides)
-
-
-def _env_config_class() -> type | None:
-    """The env's config dataclass, used to check and coerce `env.*` overrides."""
-    try:
-        import pentapede
-    except ImportError:
-        return None
-    cls = getattr(pentapede, "EnvConfig", None)
-    if cls is None:
-        try:
-            cls = type(pentapede.make_env().config)
-        except Exception:  # the env is not importable yet: accept overrides as parsed
-            return None
-    return cls if dataclasses.is_dataclass(cls) else None
-
-
-_TRUE = {"true", "1", "yes", "on"}
-_FALSE = {"false", "0", "no", "off"}
-
-
-def _coerce(text: str, hint: Any, name: str) -> Any:
-    """Parse `text` as the type `hint` (bool, int, float, str, tuple[int, ...], X | None)."""
-    origin = typing.get_origin(hint)
-    args = typing.get_args(hint)
-    if origin in (typing.Union, types.UnionType):
-        if text.lower() in ("none", "null"):
-            if type(None) in args:
-                return None
-        inner = [a for a in args if a is not type(None)]
-        return _coerce(text, inner[0], name)
-    if hint is bool:
-        low = text.lower()
-        if low in _TRUE:
-            return True
-        if low in _FALSE:
-            return False
-        raise ConfigError(f"{name}: expected a bool (true/false), got {text!r}")
-    if hint is int:
-        try:
-            return int(text)
-        except ValueError:
-            pass
-        try:
-            value = float(text)
-        except ValueError:
-            raise ConfigError(f"{name}: expected an int, got {text!r}") from None
-        if not value.is_integer():
-            raise ConfigError(f"{name}: expected an int, got {text!r}")
-        return int(value)
-    if hint is float:
-        try:
-            return float(text)
-        except ValueError:
-            raise ConfigError(f"{name}: expected a float, got {text!r}") from None
-    if hint is str:
-        return text
-    if origin is tuple:
-        body = text.strip().strip("[]()")
-        items = [s for s in (p.strip() for p in body.split(",")) if s]
-        return tuple(_coerce(s, args[0], name) for s in items)
-    raise ConfigError(f"{name}: cannot parse a value of type {hint}")
-
-
-def _guess(text: str) -> Any:
-    """Best-effort value for an env override when the env's dataclass is unavailable."""
-    low = text.lower()
-    if low in ("true", "false"):
-        return low == "true"
-    for cast in (int, float):
-        try:
-            return cast(text)
-        except ValueError:
-            pass
-    return text
-
-
-def _env_hints() -> dict[str, Any] | None:
-    cls = _env_config_class()
-    if cls is None:
-        return None
-    hints = typing.get_type_hints(cls)
-    return {f.name: hints.get(f.name, type(f.default)) for f in dataclasses.fields(cls)}
-
-
-def _unknown(key: str, field: str, names, where: str) -> ConfigError:
-    """The refusal of an unknown override: the closest names, not all of them."""
-    close = difflib.get_close_matches(field, list(names), n=3)
-    hint = f"did you mean {', '.join(close)}?" if close else "--print-config lists the fields"
-    return ConfigError(f"unknown override {key!r}: no {where} field {field!r}; {hint}")
-
-
-def apply_overrides(cfg: Config, overrides: Sequence[str]) -> Config:
-    """Return `cfg` with each `section.field=value` applied; raise ConfigError if bad."""
-    sections = {f.name for f in dataclasses.fields(cfg) if f.name not in ("preset", "env")}
-    env = dict(cfg.env)
-    changes: dict[str, dict[str, Any]] = {}
-    env_hints: dict[str, Any] | None = None
-    for item in overrides:
-        if "=" not in item:
-            raise ConfigError(f"override {item!r} is not of the form section.field=value")
-        key, text = item.split("=", 1)
-        key = key.strip()
-        if "." not in key:
-            raise ConfigError(f"override key {key!r} needs a section: env., network., ppo., train.")
-        section, field = key.split(".", 1)
-        if section == "env":
-            if env_hints is None:
-                env_hints = _env_hints() or {}
-            if env_hints:
-                if field not in env_hints:
-                    raise _unknown(key, field, env_hints, "EnvConfig")
-                env[field] = _coerce(text, env_hints[field], key)
-            else:
-                env[field] = _guess(text)
-            continue
-        if section not in sections:
-            raise ConfigError(
-                f"unknown config section {section!r} in {key!r}; sections: env, "
-                + ", ".join(sorted(sections))
-            )
-        sub = getattr(cfg, section)
-        hints = typing.get_type_hints(type(sub))
-        if field not in hints:
-            raise _unknown(key, field, [f.name for f in dataclasses.fields(sub)], section)
-        changes.setdefault(section, {})[field] = _coerce(text, hints[field], key)
-    new = {s: dataclasses.replace(getattr(cfg, s), **c) for s, c in changes.items()}
-    out = dataclasses.replace(cfg, env=env, **new)
-    validate(out)
-    return out
 
 
 def validate(cfg: Config, num_devices: int = 1) -> None:

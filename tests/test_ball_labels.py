@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 
 import pentapede
-from pentapede import camera_setup, raycam, raycheck, render
 from pentapede import model as pmodel
-from pentapede.env import BALL_SIZE, PRIVILEGED_SIZE
+from pentapede.camera import crosscheck, ray_camera, ray_inputs, settings
+from pentapede.observations import BALL_SIZE, PRIVILEGED_SIZE
 from student import ball_labels, training
 
 SIZE = 64
@@ -30,7 +30,7 @@ def _views(m, rng):
     the home stand with the arm moved up to 0.6 rad a joint and the base turned, the ball
     put in the hand camera's view, 0.8-1.4 m away. ``aim(i)`` may set the i-th aim."""
     d = mujoco.MjData(m)
-    cam = m.camera(raycam.HAND_CAMERA).id
+    cam = m.camera(settings.HAND_CAMERA).id
     arm_ids = [m.joint(j).id for j in pmodel.ARM_JOINTS]
     arm = pmodel.qpos_indices(m, pmodel.ARM_JOINTS)
     lo, hi = m.jnt_range[arm_ids, 0], m.jnt_range[arm_ids, 1]
@@ -45,7 +45,7 @@ def _views(m, rng):
         yaw, tilt = rng.uniform(-np.pi, np.pi), rng.uniform(-0.2, 0.2)
         qpos[quat] = [np.cos(yaw / 2), tilt, 0.0, np.sin(yaw / 2)]
         qpos[quat] /= np.linalg.norm(qpos[quat])
-        raycheck.pose(m, d, qpos, d.mocap_pos.copy())
+        crosscheck.pose(m, d, qpos, d.mocap_pos.copy())
         eye, rot = d.cam_xpos[cam].copy(), d.cam_xmat[cam].reshape(3, 3).copy()
         aim = np.array([rng.uniform(-0.25, 0.25), rng.uniform(-0.25, 0.25), -1.0])
         distance = rng.uniform(0.8, 1.4)
@@ -58,19 +58,19 @@ def _place(m, d, qpos, eye, rot, aim, distance):
     mocap[int(m.body_mocapid[m.body(pmodel.BALL).id])] = (
         eye + rot @ (aim / np.linalg.norm(aim)) * distance
     )
-    return raycheck.pose(m, d, qpos, mocap), mocap
+    return crosscheck.pose(m, d, qpos, mocap), mocap
 
 
 @pytest.fixture(scope="module")
 def scenes():
     """(frames [N, 64, 64, 3] uint8, labels [N, 7], states [N, S], MjData copies)."""
     env = pentapede.make_env(obstacles=False)
-    m = camera_setup.render_model(env.mj_model, SIZE, SIZE)
-    camera = raycam.RayCamera(m, SIZE, SIZE)
+    m = settings.render_model(env.mj_model, SIZE, SIZE)
+    camera = ray_camera.RayCamera(m, SIZE, SIZE)
     render_fn = jax.jit(camera.render)
     seg_fn = jax.jit(camera.segment)
     masks = []
-    cam = m.camera(raycam.HAND_CAMERA).id
+    cam = m.camera(settings.HAND_CAMERA).id
     base = m.body("base").id
     ball = int(m.body_mocapid[m.body(pmodel.BALL).id])
     joints = pmodel.qpos_indices(m)
@@ -81,10 +81,10 @@ def scenes():
         if len(frames) == 6:  # the last: its centre past the frame's left edge, a sliver in
             aim[0] = -1.08 * np.tan(np.radians(m.cam_fovy[cam]) / 2)
         d, mocap = _place(m, d, qpos, eye, rot, aim, distance)
-        frame = np.asarray(render_fn(raycam.poses_of(d)))
+        frame = np.asarray(render_fn(ray_inputs.poses_of(d)))
         focal = SIZE / 2 / np.tan(np.radians(m.cam_fovy[cam]) / 2)
         disc = np.pi * (focal * pmodel.BALL_RADIUS / distance) ** 2
-        if render.red_mask(frame).sum() < (0.1 if len(frames) == 6 else 0.8) * disc:
+        if crosscheck.red_mask(frame).sum() < (0.1 if len(frames) == 6 else 0.8) * disc:
             continue  # partly hidden by the robot's body (test_a_ball_the_body_hides_...)
         to_base = d.xmat[base].reshape(3, 3).T
         label = np.concatenate(
@@ -96,7 +96,7 @@ def scenes():
         labels.append(label)
         states.append(state)
         datas.append((d.cam_xmat[cam].reshape(3, 3).copy(), d.xmat[base].reshape(3, 3).copy()))
-        masks.append(np.asarray(seg_fn(raycam.poses_of(d))) == m.geom(pmodel.BALL).id)
+        masks.append(np.asarray(seg_fn(ray_inputs.poses_of(d))) == m.geom(pmodel.BALL).id)
     masks = np.asarray(ball_labels.pack_mask(jnp.asarray(np.stack(masks))))
     labels = np.stack(labels).astype(np.float32)
     return np.stack(frames), labels, np.stack(states), datas, masks
@@ -108,10 +108,10 @@ def test_a_ball_the_body_hides_has_the_picture_label_of_what_shows():
     the frame's red pixels), so a ball the body hides whole is not in the picture, though it
     is in eq. 1's cone."""
     env = pentapede.make_env(obstacles=False)
-    m = camera_setup.render_model(env.mj_model, SIZE, SIZE)
-    camera = raycam.RayCamera(m, SIZE, SIZE)
+    m = settings.render_model(env.mj_model, SIZE, SIZE)
+    camera = ray_camera.RayCamera(m, SIZE, SIZE)
     render_fn, seg_fn = jax.jit(camera.render), jax.jit(camera.segment)
-    cam = m.camera(raycam.HAND_CAMERA).id
+    cam = m.camera(settings.HAND_CAMERA).id
     ball_geom = m.geom(pmodel.BALL).id
     robot = {m.body(b).id for b in range(m.nbody)} - {0, m.body(pmodel.BALL).id}
     focal = SIZE / 2 / np.tan(np.radians(m.cam_fovy[cam]) / 2)
@@ -120,7 +120,7 @@ def test_a_ball_the_body_hides_has_the_picture_label_of_what_shows():
     for _ in range(120):
         d, qpos, eye, rot, aim, distance = next(views)
         d, _ = _place(m, d, qpos, eye, rot, aim, distance)
-        poses = raycam.poses_of(d)
+        poses = ray_inputs.poses_of(d)
         frame, seg = np.asarray(render_fn(poses)), np.asarray(seg_fn(poses))
         row, col = (int(SIZE / 2 - focal * aim[1]), int(SIZE / 2 + focal * aim[0]))
         front = seg[row, col]
@@ -130,7 +130,7 @@ def test_a_ball_the_body_hides_has_the_picture_label_of_what_shows():
         truth = jnp.zeros((1, 7)).at[0, 0].set(1.0)  # in eq. 1's cone: alpha 1
         label = float(ball_labels.picture_labels(truth, jnp.asarray([pixels]))[0, 0])
         assert label == float(pixels >= ball_labels.MIN_BALL_PIXELS)
-        assert abs(pixels - int(render.red_mask(frame).sum())) <= 2, (pixels, frame.shape)
+        assert abs(pixels - int(crosscheck.red_mask(frame).sum())) <= 2, (pixels, frame.shape)
         hidden += pixels < ball_labels.MIN_BALL_PIXELS
         partly += pixels >= ball_labels.MIN_BALL_PIXELS
     assert hidden >= 3, (hidden, partly)  # the body hides whole balls: label 0, cone 1
@@ -152,7 +152,7 @@ def _pixel(from_camera_base, cam_rot, base_rot, focal):
 
 
 def _centroid(frame):
-    rows, cols = np.nonzero(render.red_mask(frame))
+    rows, cols = np.nonzero(crosscheck.red_mask(frame))
     return rows.mean() + 0.5, cols.mean() + 0.5
 
 
@@ -238,10 +238,10 @@ def test_picture_labels_agree_with_gl_segmentation():
     segmentation of the same random states (trees, occlusion on): the same label in all but
     2 % of the states that show the ball, the counts a few edge pixels apart."""
     env = pentapede.make_env(obstacles=True, occlusion=True)
-    m = camera_setup.render_model(env.mj_model, SIZE, SIZE)
-    camera = raycam.RayCamera(m, SIZE, SIZE)
-    states = raycheck.random_states(env.mj_model, np.random.default_rng(11), 80)
-    result = raycheck.compare(env, camera, states)
+    m = settings.render_model(env.mj_model, SIZE, SIZE)
+    camera = ray_camera.RayCamera(m, SIZE, SIZE)
+    states = crosscheck.random_states(env.mj_model, np.random.default_rng(11), 80)
+    result = crosscheck.compare(env, camera, states)
     ours, gl = result["ball_pixels"], result["gl_ball_pixels"]
     shown = (ours > 0) | (gl > 0)
     assert shown.sum() >= 25, shown.sum()

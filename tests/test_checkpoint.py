@@ -15,6 +15,7 @@ import pentapede
 from pentapede import atomic_files
 from teacher import acting, checkpoint, load_policy, ppo, trainer
 from teacher.checkpoint import CheckpointError, CheckpointMismatchError
+from teacher.overrides import apply_overrides
 
 tiny_runs = test_train_teacher.tiny_runs  # the session fixture of the training tests
 
@@ -68,14 +69,14 @@ def test_mismatched_env_refused(tiny_runs):
     with pytest.raises(CheckpointMismatchError, match="fixed_camera|action_mask"):
         load_policy(tiny_runs["b"], env=pentapede.make_env(fixed_camera=True))
     # Resuming with an env variant the checkpoint was not trained on is refused, one line.
-    cfg = trainer.config_lib.apply_overrides(tiny_runs["cfg"], ["env.fixed_camera=true"])
+    cfg = apply_overrides(tiny_runs["cfg"], ["env.fixed_camera=true"])
     with pytest.raises(CheckpointMismatchError) as err:
         trainer.train(cfg, tiny_runs["a"], resume=True, log_fn=None)
     assert "\n" not in str(err.value)
 
 
 def test_network_shape_mismatch_refused(tiny_runs, tmp_path):
-    cfg = trainer.config_lib.apply_overrides(tiny_runs["cfg"], ["network.actor_hidden=8,8"])
+    cfg = apply_overrides(tiny_runs["cfg"], ["network.actor_hidden=8,8"])
     env = pentapede.make_env(**cfg.env)
     spec = ppo.env_spec(env, cfg)
     template = ppo.init_training_state(cfg, spec, jax.random.PRNGKey(0))
@@ -120,10 +121,10 @@ def test_a_kill_between_the_files_never_pairs_a_config_with_other_params(tmp_pat
     is the old one until the next save); one killed before the checkpoint loads the old pair
     (issue 29: config.json was written first, so a kill between left a new config beside old
     params)."""
-    from teacher import config as config_lib
+    from teacher import presets
 
-    old_cfg = config_lib.make_config("smoke")
-    new_cfg = config_lib.apply_overrides(old_cfg, ["train.total_steps=99999"])
+    old_cfg = presets.make_config("smoke")
+    new_cfg = apply_overrides(old_cfg, ["train.total_steps=99999"])
     meta = {"action_mask": [1.0]}
     counters = {"iteration": 1, "env_steps": 8, "phase": 2}
     checkpoint.save_checkpoint(tmp_path, old_cfg, {"w": np.zeros(2)}, counters, meta)

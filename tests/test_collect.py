@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import pentapede
-from pentapede import render
+from pentapede.camera.crosscheck import red_mask
 from pentapede.config import parse_overrides
 from student import collect as collect_lib
 from student import dataset
@@ -85,7 +85,7 @@ def test_round_trip(collected):
     # The ball mask is what the frame shows: the GL frame's red pixels lie on the ray
     # camera's ball pixels (red_mask misses the ball's darkest side; edges differ by a pixel).
     mask = np.unpackbits(data["ball_mask"], axis=-1)[..., :32].astype(bool)
-    red = render.red_mask(data["images"])
+    red = red_mask(data["images"])
     assert mask.sum() >= 40, "the seed shows too little of the ball"
     assert np.sum(red & ~mask) <= 0.05 * red.sum() and red.sum() >= 0.5 * mask.sum()
     # Frames at steps 0 and 2 of each env; episode ids unique per (shard, env) here.

@@ -7,7 +7,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from student import device_dagger, networks, policy, training, video
+from student import networks, policy, training, video
+from student.dagger import device, ring_buffer
 
 NET = networks.NetworkConfig(
     image_height=8, image_width=8, conv_channels=(4,), latent_size=4, policy_hidden=(4,)
@@ -29,7 +30,7 @@ def _rows(start: int, n: int) -> dict:
 
 
 def test_ring_buffer_wraps_and_masks():
-    buffer = device_dagger.make_buffer(5, NET)
+    buffer = ring_buffer.make_buffer(5, NET)
     buffer = buffer.add(_rows(0, 3))
     assert (int(buffer.write), int(buffer.count)) == (3, 3)
     # rows 10..13 with 11 left out: 10, 12, 13 go to slots 3, 4, 0 (the oldest, row 0)
@@ -41,7 +42,7 @@ def test_ring_buffer_wraps_and_masks():
     buffer = buffer.add(_rows(20, 2), False)  # a step that records nothing
     assert (int(buffer.write), int(buffer.count)) == (1, 5)
     # minibatches come from the filled rows only
-    partial = device_dagger.make_buffer(50, NET).add(_rows(7, 4))
+    partial = ring_buffer.make_buffer(50, NET).add(_rows(7, 4))
     drawn = np.asarray(partial.sample(jax.random.PRNGKey(0), 256)["action"][:, 0])
     assert set(drawn) == {7.0, 8.0, 9.0, 10.0}
 
@@ -56,7 +57,7 @@ def test_push_frames_is_the_frame_stacker():
         frames = rng.integers(0, 256, (envs, 2, 2, 3), dtype=np.uint8)
         new = np.array([t == 0, t in (0, 4), t in (0, 5, 6)])
         expected = host.push(frames, new)
-        history, images = device_dagger.push_frames(history, frames, jnp.asarray(new), k, stride)
+        history, images = device.push_frames(history, frames, jnp.asarray(new), k, stride)
         np.testing.assert_array_equal(np.asarray(images), expected)
 
 
@@ -73,13 +74,13 @@ def test_projection_by_hand():
 def test_train_loops_agree():
     """The scanned and the dispatched gradient steps: the same keys, the same params."""
     cfg = training.TrainConfig(batch_size=4, augment=False)
-    buffer = device_dagger.make_buffer(6, NET).add(_rows(0, 6))
+    buffer = ring_buffer.make_buffer(6, NET).add(_rows(0, 6))
     norm = {k: jnp.asarray(v) for k, v in networks.identity_normalizer().items()}
     out = []
     for loop in ("scan", "dispatch"):
         params = networks.init_params(NET, jax.random.PRNGKey(0))
         opt_state = training.make_optimizer(cfg).init(params)
-        train = device_dagger.make_train_fn(NET, cfg, 3, loop)
+        train = device.make_train_fn(NET, cfg, 3, loop)
         out.append(train(params, opt_state, norm, buffer, jax.random.PRNGKey(1)))
     (p_scan, _, m_scan), (p_loop, _, m_loop) = out
     assert m_scan["loss/total"].shape == (3,)

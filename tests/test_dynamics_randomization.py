@@ -16,14 +16,14 @@ import pytest
 import pentapede
 from pentapede import actuators
 from pentapede import dynamics_randomization as dr
-from pentapede.env import (
+from pentapede.model import FOOT_GEOMS
+from pentapede.observations import (
     BALL_SIZE,
     PRIVILEGED_BLOCKS,
     PRIVILEGED_SIZE,
     PROPRIO,
     privileged_slices,
 )
-from pentapede.model import FOOT_GEOMS
 
 # The training ranges (teacher-roa's), on a tree-free env kicked every 0.5 s.
 RANGES = dict(
@@ -360,11 +360,9 @@ def test_observation_noise_touches_the_proprioception_only():
     assert not np.array_equal(
         np.asarray(final["privileged"]), np.asarray(final["privileged_exact"])
     )
-    from teacher import config as config_lib
+    from teacher import presets
 
-    assert config_lib.make_config("teacher-roa").train.critic_obs_key.startswith(
-        "privileged_exact+"
-    )
+    assert presets.make_config("teacher-roa").train.critic_obs_key.startswith("privileged_exact+")
 
 
 @pytest.mark.parametrize(

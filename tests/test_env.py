@@ -10,7 +10,9 @@ import pytest
 
 import pentapede
 from pentapede import geometry, model
-from pentapede.env import BALL_SIZE, FAR, LEG_SCALE, PRIVILEGED_SIZE, privileged_slices
+from pentapede.control_period import FAR
+from pentapede.env import LEG_SCALE
+from pentapede.observations import BALL_SIZE, PRIVILEGED_SIZE, privileged_slices
 
 # Shared envs and their jitted functions (one compile per variant for the whole suite).
 

@@ -28,15 +28,22 @@ import scipy.stats
 import test_train_teacher
 
 import teacher
+from experiments import (
+    cells,
+    curves,
+    packing,
+    report,
+    report_markdown,
+    report_plot,
+    run_states,
+    runner,
+    stats,
+)
 from pentapede import provenance
 from teacher import (
     checkpoint,
-    experiment_pack,
-    experiment_report,
-    experiment_table,
-    experiments,
     population,
-    stats,
+    population_configs,
     trainer,
 )
 
@@ -60,18 +67,18 @@ TINY = [
 
 
 def test_cells_resolve_to_valid_configs():
-    table = experiment_table.load_table(CELLS)
+    table = cells.load_table(CELLS)
     assert table.seeds == (0, 1, 2) and table.eval_seed == 1000 and table.eval_episodes == 256
     assert len(table.cells) == 9
     steps = set()
     for cell in table.cells:
-        cfg = experiment_table.check_cell(table, cell)  # builds the env of both phases
+        cfg = cells.check_cell(table, cell)  # builds the env of both phases
         batch = cfg.train.num_envs * cfg.train.horizon
         assert cfg.train.total_steps == table.total_steps and cfg.train.eval_every == 0
         assert (
             cfg.train.phase1_steps % batch == 0 and 0 < cfg.train.phase1_steps < table.total_steps
         )
-        steps.add(experiment_table.env_steps_per_run(table, cell))
+        steps.add(cells.env_steps_per_run(table, cell))
         env = cfg.env
         assert env.get("fixed_camera", False) == cell.name.endswith("fixed"), cell.name
         if cell.name.startswith(("open", "trees")):  # the report's cells: only falls end
@@ -99,16 +106,13 @@ def test_cells_resolve_to_valid_configs():
     assert hyps["mixing"].metric == "xy_distance"
     for h in hyps.values():
         if h.metric == "return":  # returns only within one reward
-            a, b = (
-                experiment_table.cell_config(table, table.cell(n), 0).env
-                for n in (h.cell, h.versus)
-            )
+            a, b = (cells.cell_config(table, table.cell(n), 0).env for n in (h.cell, h.versus))
             assert (a["reward"], a.get("s_dir")) == (b["reward"], b.get("s_dir")), h.name
 
 
 def test_bad_cells_refused(tmp_path):
     good = CELLS.read_text()
-    experiment_table.load_table(CELLS)
+    cells.load_table(CELLS)
     table_overrides = '"train.eval_every=0",'
     for bad, match in [
         (
@@ -162,17 +166,15 @@ def test_bad_cells_refused(tmp_path):
         assert bad != good, match
         path = tmp_path / "cells.toml"
         path.write_text(bad)
-        with pytest.raises(experiment_table.ExperimentError, match=re.escape(match)):
-            experiment_table.load_table(path)
+        with pytest.raises(cells.ExperimentError, match=re.escape(match)):
+            cells.load_table(path)
     # a budget whose phase 1 rounds to no iteration (8192 x 24 steps each)
-    with pytest.raises(experiment_table.ExperimentError, match="is 0 of its 1 iterations"):
-        experiment_table.load_table(CELLS, total_steps=2048)
-    with pytest.raises(
-        experiment_table.ExperimentError, match="--override train.seed=3: train.seed"
-    ):
-        experiment_table.load_table(CELLS, overrides=["train.seed=3"])
+    with pytest.raises(cells.ExperimentError, match="is 0 of its 1 iterations"):
+        cells.load_table(CELLS, total_steps=2048)
+    with pytest.raises(cells.ExperimentError, match="--override train.seed=3: train.seed"):
+        cells.load_table(CELLS, overrides=["train.seed=3"])
     extra = ["train.checkpoint_every=1"]  # an override of the table's own override is fine
-    assert experiment_table.load_table(CELLS, overrides=extra).overrides[-1] == extra[0]
+    assert cells.load_table(CELLS, overrides=extra).overrides[-1] == extra[0]
 
 
 def test_interval_maths_on_known_numbers():
@@ -244,28 +246,26 @@ def test_interval_maths_on_known_numbers():
     assert stats.holm([0.01, None]) == pytest.approx([0.02, 1.0])
     assert stats.holm([0.6, 0.5]) == pytest.approx([1.0, 1.0])
     # the verdicts: "at least 20 % lower" on xy_distance, a family of one
-    h = experiment_table.Hypothesis("h", "", "a", "b", "xy_distance", "lower", 0.2)
+    h = cells.Hypothesis("h", "", "a", "b", "xy_distance", "lower", 0.2)
     near = [1.0, 1.02, 0.98]
-    assert experiment_report.decide(h, [0.50, 0.52, 0.48], near)["verdict"] == (
+    assert report.decide(h, [0.50, 0.52, 0.48], near)["verdict"] == (
         "supported"  # 0.5 - 0.8 x 1.0 = -0.3, well below 0
     )
-    assert experiment_report.decide(h, [0.95, 0.97, 0.93], near)["verdict"] == (
+    assert report.decide(h, [0.95, 0.97, 0.93], near)["verdict"] == (
         "refuted"  # 0.95 - 0.8 = +0.15: closer, but not by 20 %
     )
-    assert experiment_report.decide(h, [0.6, 1.0, 0.8], near)["verdict"] == "not resolved"
+    assert report.decide(h, [0.6, 1.0, 0.8], near)["verdict"] == "not resolved"
     # a test significant alone (p < 0.05) whose Holm p in its family is not
-    assert experiment_report.decide(h, [0.6, 0.7, 0.62], near)["p"] < 0.05
-    assert experiment_report.decide(h, [0.6, 0.7, 0.62], near, 0.2)["verdict"] == "not resolved"
+    assert report.decide(h, [0.6, 0.7, 0.62], near)["p"] < 0.05
+    assert report.decide(h, [0.6, 0.7, 0.62], near, 0.2)["verdict"] == "not resolved"
     # a run whose episodes all ended before 5 s: its xy_distance is None, and the verdict
     # is refused, never decided on the survivors
-    refused = experiment_report.decide(h, [0.5, None, 0.48], near)
+    refused = report.decide(h, [0.5, None, 0.48], near)
     assert refused["verdict"] == "refused" and refused["p"] is None
-    assert experiment_report.decide(h, [0.5, 0.5, 0.5], [1.0, 1.0, 1.0])["verdict"] == "no spread"
-    eq = experiment_table.Hypothesis("eq", "", "a", "b", "return", "equal", 0.1)
-    assert experiment_report.decide(eq, x, y)["verdict"] == "equivalent"
-    assert experiment_report.decide(eq, [150.0, 250.0, 200.0], y)["verdict"] == (
-        "not shown equivalent"
-    )
+    assert report.decide(h, [0.5, 0.5, 0.5], [1.0, 1.0, 1.0])["verdict"] == "no spread"
+    eq = cells.Hypothesis("eq", "", "a", "b", "return", "equal", 0.1)
+    assert report.decide(eq, x, y)["verdict"] == "equivalent"
+    assert report.decide(eq, [150.0, 250.0, 200.0], y)["verdict"] == "not shown equivalent"
 
 
 def test_time_to_in_view_across_resumed_calls():
@@ -282,12 +282,12 @@ def test_time_to_in_view_across_resumed_calls():
         }
         for i, (t, v) in enumerate(zip(times, in_view, strict=True))
     ]
-    assert experiments.cumulative_times(records) == [5.0, 6.0, 7.0, 20.0, 21.5, 22.5, 23.5]
+    assert curves.cumulative_times(records) == [5.0, 6.0, 7.0, 20.0, 21.5, 22.5, 23.5]
     # the running mean over 2 records first reaches 0.9 at the 6th (0.95, 0.97)
-    assert experiments.time_to_level(records, "train/in_view", 0.9, 2) == (60, 22.5)
-    assert experiments.time_to_level(records, "train/in_view", 0.9, 1) == (30, 7.0)
-    assert experiments.time_to_level(records, "train/in_view", 0.999, 2) == (None, None)
-    curve = experiments.downsample_curve(records, points=3)
+    assert curves.time_to_level(records, "train/in_view", 0.9, 2) == (60, 22.5)
+    assert curves.time_to_level(records, "train/in_view", 0.9, 1) == (30, 7.0)
+    assert curves.time_to_level(records, "train/in_view", 0.999, 2) == (None, None)
+    curve = curves.downsample_curve(records, points=3)
     assert curve["env_steps"] == [20, 50, 70] and curve["phase"] == [1, 2, 2]
     assert curve["train/in_view"][0] == pytest.approx(0.3)
     assert curve["train/reward"] == [None, None, None]
@@ -310,11 +310,11 @@ def test_time_to_in_view_across_resumed_calls():
         {"from_iteration": 0, "to_iteration": 2, "wall_s": 30.0},
         {"from_iteration": 2, "to_iteration": 4, "wall_s": 40.0},
     ]
-    assert experiments.cumulative_times(records, calls) == [10, 12, 55, 56, 73, 74]
-    assert experiments.run_wall_s(records, calls) == 30 + 40 + 4
-    assert experiments.time_to_level(records, "train/in_view", 0.9, 2, calls) == (50, 73.0)
+    assert curves.cumulative_times(records, calls) == [10, 12, 55, 56, 73, 74]
+    assert curves.run_wall_s(records, calls) == 30 + 40 + 4
+    assert curves.time_to_level(records, "train/in_view", 0.9, 2, calls) == (50, 73.0)
     # without the calls the restart at iteration 3 is invisible: 12 s of call 1 are lost
-    assert experiments.cumulative_times(records)[2:4] == [25, 26]
+    assert curves.cumulative_times(records)[2:4] == [25, 26]
 
 
 def write_tiny_cells(path: Path) -> Path:
@@ -379,11 +379,11 @@ margin = 0.5
 def tiny(tmp_path_factory):
     """The whole tiny table in one call (populations of 2), and its docs."""
     root = tmp_path_factory.mktemp("tiny")
-    table = experiment_table.load_table(write_tiny_cells(root / "cells.toml"))
-    layout = experiments.Layout.under(root / "whole")
+    table = cells.load_table(write_tiny_cells(root / "cells.toml"))
+    layout = run_states.Layout.under(root / "whole")
     logs: list[str] = []
-    states = experiments.run_table(table, layout, population_size=2, log_fn=logs.append)
-    docs = experiment_report.write_report(table, layout)
+    states = runner.run_table(table, layout, population_size=2, log_fn=logs.append)
+    docs = report.write_report(table, layout)
     return {
         "root": root,
         "table": table,
@@ -405,7 +405,7 @@ def test_tiny_table_end_to_end(tiny, capsys):
         assert [r["seed"] for r in cell["runs"]] == [0, 1]
         assert cell["n"] == 2 and cell["t"] == pytest.approx(12.706204736174694)  # 1 df
         for r in cell["runs"]:
-            assert set(experiment_table.METRICS) <= set(r["metrics"])
+            assert set(cells.METRICS) <= set(r["metrics"])
             assert r["metrics"]["episodes"] == 2 and r["metrics"]["seed"] == 1000
             assert r["run"]["env_steps"] == 128 and r["run"]["calls"][0]["population"] == 2
             # the run's wall time is its calls' (one here), not the last logged time_s
@@ -414,7 +414,7 @@ def test_tiny_table_end_to_end(tiny, capsys):
             json.loads((layout.ship_dir(cell["name"], seed) / "eval.json").read_text())
             for seed in (0, 1)
         ]
-        for m in experiment_table.METRICS:
+        for m in cells.METRICS:
             s = cell["summary"][m]
             assert s["n"] == 2 and s["estimate"] == pytest.approx(np.mean(s["values"]))
             assert s["values"] == [e[m] for e in shipped], m  # the runs' own eval.json
@@ -430,7 +430,7 @@ def test_tiny_table_end_to_end(tiny, capsys):
     values = {
         (c["name"], m): [r["metrics"][m] for r in c["runs"]]
         for c in doc["cells"]
-        for m in experiment_table.METRICS
+        for m in cells.METRICS
     }
     raw = []
     for name, metric in [("a-vs-b", "in_view"), ("a-closer", "xy_distance")]:
@@ -473,9 +473,9 @@ def test_tiny_table_end_to_end(tiny, capsys):
     assert "**Status: 4 of 4 runs done** (complete)." in md
     assert "| 1 | `a`: tiny a | 2/2 | 2, t = 12.71 |" in md
     h = hyps["a-closer"]
-    report = experiment_report
-    test, tdf = report._ci(h["interval"], 2), f"t = {h['welch']['statistic']:.2f} (df "
-    p, p_holm = report._p(h["p"]), report._p(h["p_holm"])
+    markdown = report_markdown
+    test, tdf = markdown._ci(h["interval"], 2), f"t = {h['welch']['statistic']:.2f} (df "
+    p, p_holm = markdown._p(h["p"]), markdown._p(h["p_holm"])
     assert "| a ends closer to the ball than b | `a` vs `b` | xy_distance: cell < versus |" in md
     assert f"| 2 vs 2 | {test} | {tdf}" in md and f"| {p} | {p_holm} | **{h['verdict']}** |" in md
     assert "Holm's step-down correction over all 3 hypotheses" in md
@@ -488,7 +488,7 @@ def test_tiny_table_end_to_end(tiny, capsys):
     curve = json.loads((layout.ship_dir("a", 0) / "curve.json").read_text())
     drawn = 0
     for (key, _), panel in zip(
-        experiment_report.CURVE_PANELS, np.array_split(png, 3, axis=1), strict=True
+        report_plot.CURVE_PANELS, np.array_split(png, 3, axis=1), strict=True
     ):
         if all(v is None for v in curve[key]):
             continue
@@ -501,7 +501,7 @@ def test_tiny_table_end_to_end(tiny, capsys):
     assert drawn >= 2  # in view and the return at least
     # a shipped run: the policy alone, tens of kB, which evaluate.py's loader reads
     ship = layout.ship_dir("a", 1)
-    assert sorted(p.name for p in ship.iterdir()) == sorted(experiments.SHIPPED)
+    assert sorted(p.name for p in ship.iterdir()) == sorted(run_states.SHIPPED)
     assert (ship / "checkpoint.msgpack").stat().st_size < 20_000
     policy = teacher.load_policy(ship)
     env = policy.make_env()
@@ -521,9 +521,9 @@ def test_tiny_table_end_to_end(tiny, capsys):
 
 
 def experiments_cli():
-    """scripts/experiments.py as a module (its main(argv) runs in this process)."""
+    """scripts/run_experiments.py as a module (its main(argv) runs in this process)."""
     spec = importlib.util.spec_from_file_location(
-        "experiments_cli", REPO / "scripts/experiments.py"
+        "run_experiments", REPO / "scripts/run_experiments.py"
     )
     cli = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(cli)
@@ -549,7 +549,7 @@ def test_population_member_equals_alone(tiny, tmp_path):
     cell = table.cell("a")
     alone = {}
     for seed in table.seeds:
-        cfg = experiment_table.cell_config(table, cell, seed)
+        cfg = cells.cell_config(table, cell, seed)
         alone[seed] = trainer.train(cfg, tmp_path / str(seed), log_fn=None)
     for seed in table.seeds:
         run = layout.run_dir("a", seed)
@@ -585,27 +585,25 @@ def test_population_member_equals_alone(tiny, tmp_path):
 @pytest.mark.slow
 def test_resume_skips_finished_and_continues_cut_run_exactly(tiny, tmp_path):
     table, whole = tiny["table"], tiny["layout"]
-    cut = experiments.Layout.under(tmp_path / "cut")
+    cut = run_states.Layout.under(tmp_path / "cut")
     for seed in table.seeds:  # cell a was finished by an earlier call
         shutil.copytree(whole.run_dir("a", seed), cut.run_dir("a", seed))
         shutil.copytree(whole.ship_dir("a", seed), cut.ship_dir("a", seed))
     shipped_a = {s: (cut.ship_dir("a", s) / "eval.json").stat().st_mtime_ns for s in table.seeds}
     # a GPU call cut short: a is done and skipped, b's population stops after 1 iteration
     logs: list[str] = []
-    states = experiments.run_table(
-        table, cut, population_size=2, max_iterations=1, log_fn=logs.append
-    )
+    states = runner.run_table(table, cut, population_size=2, max_iterations=1, log_fn=logs.append)
     assert [s.label for s in states] == ["done", "done", "training 1/4", "training 1/4"]
     assert not any("== a " in line for line in logs)
     assert {s: (cut.ship_dir("a", s) / "eval.json").stat().st_mtime_ns for s in table.seeds} == (
         shipped_a
     )
     # the next call runs on a fresh machine: only the pack carries over
-    parts = experiment_pack.pack(table, cut, tmp_path / "out", log_fn=None)
-    fresh = experiments.Layout.under(tmp_path / "fresh")
-    experiment_pack.unpack(parts, fresh, log_fn=None)
-    assert "training 1/4" in experiments.status_text(table, fresh)
-    experiments.run_table(table, fresh, population_size=2, log_fn=None)
+    parts = packing.pack(table, cut, tmp_path / "out", log_fn=None)
+    fresh = run_states.Layout.under(tmp_path / "fresh")
+    packing.unpack(parts, fresh, log_fn=None)
+    assert "training 1/4" in run_states.status_text(table, fresh)
+    runner.run_table(table, fresh, population_size=2, log_fn=None)
     for seed in table.seeds:  # b: the whole training state, its evaluation and its log
         got = checkpoint.load_checkpoint(fresh.run_dir("b", seed)).training_state
         want = checkpoint.load_checkpoint(whole.run_dir("b", seed)).training_state
@@ -613,9 +611,7 @@ def test_resume_skips_finished_and_continues_cut_run_exactly(tiny, tmp_path):
             np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
         got = json.loads((fresh.ship_dir("b", seed) / "eval.json").read_text())
         want = json.loads((whole.ship_dir("b", seed) / "eval.json").read_text())
-        assert {m: got[m] for m in experiment_table.METRICS} == {
-            m: want[m] for m in experiment_table.METRICS
-        }
+        assert {m: got[m] for m in cells.METRICS} == {m: want[m] for m in cells.METRICS}
         log, ref = (
             [
                 json.loads(x)["loss/total"]
@@ -625,9 +621,9 @@ def test_resume_skips_finished_and_continues_cut_run_exactly(tiny, tmp_path):
         )
         assert log == ref
     # a run folder that another budget made is refused, not silently retrained
-    bigger = experiment_table.load_table(tiny["root"] / "cells.toml", total_steps=256)
-    with pytest.raises(experiment_table.ExperimentError, match="another config"):
-        experiments.run_state(bigger, fresh, bigger.cell("a"), 0)
+    bigger = cells.load_table(tiny["root"] / "cells.toml", total_steps=256)
+    with pytest.raises(cells.ExperimentError, match="another config"):
+        run_states.run_state(bigger, fresh, bigger.cell("a"), 0)
 
 
 @pytest.mark.slow
@@ -636,7 +632,7 @@ def test_a_population_resumed_at_the_phase_switch(tiny, tmp_path):
     the next call switches to phase 2 before it has timed any iteration, and ends where
     one uninterrupted call ended, bit for bit (phase 2 starts from fresh envs either way)."""
     table, whole = tiny["table"], tiny["layout"]
-    cfgs = [experiment_table.cell_config(table, table.cell("a"), s) for s in table.seeds]
+    cfgs = [cells.cell_config(table, table.cell("a"), s) for s in table.seeds]
     dirs = [tmp_path / str(s) for s in table.seeds]
     population.train_population(cfgs, dirs, max_iterations=2, log_fn=None)
     assert {checkpoint.load_checkpoint(d).counters["phase"] for d in dirs} == {1}
@@ -653,20 +649,20 @@ def test_a_population_resumed_at_the_phase_switch(tiny, tmp_path):
 def test_population_refuses_what_it_cannot_run():
     cfg = test_train_teacher.tiny_config()
     with pytest.raises(teacher.ConfigError, match="distinct"):
-        population.check_population([cfg, cfg])
+        population_configs.check_population([cfg, cfg])
     other = teacher.apply_overrides(cfg, ["train.seed=1", "ppo.learning_rate=1e-2"])
     with pytest.raises(teacher.ConfigError, match="only in train.seed"):
-        population.check_population([cfg, other])
+        population_configs.check_population([cfg, other])
     evals = [
         teacher.apply_overrides(cfg, [f"train.seed={s}", "train.eval_every=5"]) for s in (0, 1)
     ]
     with pytest.raises(teacher.ConfigError, match="eval_every"):
-        population.check_population(evals)
+        population_configs.check_population(evals)
 
 
-def _copy_layout(tiny, root: Path) -> experiments.Layout:
+def _copy_layout(tiny, root: Path) -> run_states.Layout:
     """A copy of the tiny table's runs and shipped runs under `root`."""
-    layout = experiments.Layout.under(root)
+    layout = run_states.Layout.under(root)
     shutil.copytree(tiny["layout"].runs, layout.runs)
     shutil.copytree(tiny["layout"].data, layout.data)
     return layout
@@ -683,7 +679,7 @@ def test_an_undefined_xy_distance_refuses_the_verdict(tiny, tmp_path):
     metrics = json.loads(path.read_text())
     assert metrics["xy_distance"] is not None and metrics["settled_share"] == 1.0  # it stood
     path.write_text(json.dumps({**metrics, "xy_distance": None, "settled_share": 0.0}))
-    experiment_report.write_report(table, layout)
+    report.write_report(table, layout)
     doc = json.loads((layout.docs / "experiments.json").read_text())
     a = doc["cells"][0]["summary"]
     seed0 = json.loads((layout.ship_dir("a", 0) / "eval.json").read_text())
@@ -721,11 +717,11 @@ def test_the_script_refuses_bad_files_in_one_line(tiny, tmp_path, capsys):
     """Corrupt run files under --status, bad packs for --unpack and wrongly typed cells
     values: one line each, no traceback; a bad pack replaces nothing."""
     cli = experiments_cli()
-    cells = tiny["root"] / "cells.toml"
+    cells_file = tiny["root"] / "cells.toml"
     layout = _copy_layout(tiny, tmp_path / "root")
-    argv = ["--cells", str(cells), "--root", str(tmp_path / "root")]
+    argv = ["--cells", str(cells_file), "--root", str(tmp_path / "root")]
     assert cli.parse(argv).pack_mb == 55  # a pack plus the repo fit a device call's 64 MiB
-    parts = experiment_pack.pack(tiny["table"], layout, tmp_path / "pack", log_fn=None)
+    parts = packing.pack(tiny["table"], layout, tmp_path / "pack", log_fn=None)
     shutil.rmtree(layout.ship_dir("a", 0))  # a/0 and a/1 now read as trained, from runs/
     shutil.rmtree(layout.ship_dir("a", 1))
     run = layout.run_dir("a", 0)
@@ -741,11 +737,11 @@ def test_the_script_refuses_bad_files_in_one_line(tiny, tmp_path, capsys):
     assert run_main(cli, argv + ["--status"]) == 1
     assert f"{run / 'config.json'} is unreadable" in one_line_err(capsys)
     (run / "config.json").write_text(config)
-    (layout.run_dir("a", 1) / experiments.DIVERGED).write_text("[not json")
+    (layout.run_dir("a", 1) / run_states.DIVERGED).write_text("[not json")
     assert run_main(cli, argv + ["--status"]) == 1
     line = one_line_err(capsys)
     assert "diverged.json is unreadable" in line and "delete it to train the run on" in line
-    (layout.run_dir("a", 1) / experiments.DIVERGED).unlink()
+    (layout.run_dir("a", 1) / run_states.DIVERGED).unlink()
     assert run_main(cli, argv + ["--status"]) == 0
     assert "trained, not yet evaluated 2" in capsys.readouterr().out
     # packs: a cut one (exit 1), garbage or a part missing (refused as arguments, exit 2)
@@ -767,7 +763,7 @@ def test_the_script_refuses_bad_files_in_one_line(tiny, tmp_path, capsys):
     assert sorted(p.relative_to(tmp_path) for p in (tmp_path / "root").rglob("*")) == before
     # a wrongly typed value in the cells file: a bad config value, exit 2
     bad = tmp_path / "bad.toml"
-    bad.write_text(cells.read_text().replace("phase1_share = 0.5", 'phase1_share = "half"', 1))
+    bad.write_text(cells_file.read_text().replace("phase1_share = 0.5", 'phase1_share = "half"', 1))
     assert run_main(cli, ["--cells", str(bad), "--status"]) == 2
     assert "cell a: phase1_share must be a number, got 'half'" in one_line_err(capsys)
 
@@ -786,10 +782,10 @@ def test_a_diverged_member_leaves_the_others_call_records(tiny, tmp_path, monkey
         return out, bad
 
     monkeypatch.setattr(population._Population, "_records", records)
-    table, layout = tiny["table"], experiments.Layout.under(tmp_path)
-    experiments.run_table(table, layout, population_size=2, max_iterations=1, only=["a"],
+    table, layout = tiny["table"], run_states.Layout.under(tmp_path)
+    runner.run_table(table, layout, population_size=2, max_iterations=1, only=["a"],
                           log_fn=None)  # fmt: skip
-    states = {s.seed: s for s in experiments.table_states(table, layout) if s.cell == "a"}
+    states = {s.seed: s for s in run_states.table_states(table, layout) if s.cell == "a"}
     assert states[1].state == "diverged" and "(injected)" in states[1].note
     assert states[0].label == "training 2/4"  # 1 in the population, 1 alone after it
     calls = [
@@ -800,7 +796,7 @@ def test_a_diverged_member_leaves_the_others_call_records(tiny, tmp_path, monkey
         (1, 1, 2),
     ]
     assert not (layout.run_dir("a", 1) / "calls.jsonl").exists()
-    assert "a/1 diverged: seed 1: non-finite" in experiments.status_text(table, layout)
+    assert "a/1 diverged: seed 1: non-finite" in run_states.status_text(table, layout)
 
 
 def _pack_of(files: dict[str, bytes], folder: Path) -> list[Path]:
@@ -821,17 +817,17 @@ def test_unpack_keeps_the_old_runs_until_the_new_ones_are_whole(tmp_path, monkey
     """A pack with no run is refused and replaces nothing (it emptied every local and shipped
     run, exit 0); a kill mid-unpack leaves the old trees whole; a kill between the two renames
     is put back by the next unpack; a whole unpack leaves no staging or old tree behind."""
-    layout = experiments.Layout.under(tmp_path / "root")
+    layout = run_states.Layout.under(tmp_path / "root")
     old_run, old_ship = layout.run_dir("a", 0) / "x.txt", layout.ship_dir("a", 0) / "eval.json"
     for f in (old_run, old_ship):
         f.parent.mkdir(parents=True)
         f.write_text("old")
-    with pytest.raises(experiment_table.ExperimentError, match="holds no run"):
-        experiment_pack.unpack(_pack_of({"docs/E.md": b"d"}, tmp_path / "p0"), layout, None)
+    with pytest.raises(cells.ExperimentError, match="holds no run"):
+        packing.unpack(_pack_of({"docs/E.md": b"d"}, tmp_path / "p0"), layout, None)
     assert old_run.read_text() == old_ship.read_text() == "old"
     new = {"runs/b/0/y.txt": b"new", "data/b/0/eval.json": b"new", "docs/E.md": b"d"}
     parts = _pack_of(new, tmp_path / "p1")
-    real = experiment_pack.atomic_files.atomic_write
+    real = packing.atomic_files.atomic_write
     written = []
 
     def killed(path, data):
@@ -840,13 +836,13 @@ def test_unpack_keeps_the_old_runs_until_the_new_ones_are_whole(tmp_path, monkey
             raise KeyboardInterrupt  # a kill after the first file
         real(path, data)
 
-    monkeypatch.setattr(experiment_pack.atomic_files, "atomic_write", killed)
+    monkeypatch.setattr(packing.atomic_files, "atomic_write", killed)
     with pytest.raises(KeyboardInterrupt):
-        experiment_pack.unpack(parts, layout, log_fn=None)
+        packing.unpack(parts, layout, log_fn=None)
     monkeypatch.undo()
     assert old_run.read_text() == old_ship.read_text() == "old"
     layout.runs.rename(layout.runs.with_name("experiments.replaced"))  # cut between renames
-    experiment_pack.unpack(parts, layout, log_fn=None)
+    packing.unpack(parts, layout, log_fn=None)
     assert (layout.run_dir("b", 0) / "y.txt").read_bytes() == b"new"
     assert (layout.ship_dir("b", 0) / "eval.json").read_bytes() == b"new"
     assert not old_run.exists() and not old_ship.exists()

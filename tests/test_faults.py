@@ -23,7 +23,8 @@ import pytest
 import test_train_teacher
 
 from pentapede import cli
-from teacher import checkpoint, config, trainer
+from teacher import checkpoint, trainer
+from teacher.overrides import apply_overrides
 
 ROOT = Path(__file__).resolve().parents[1]
 TEACHER, STUDENT = ROOT / "data" / "teacher", ROOT / "data" / "student"
@@ -31,8 +32,16 @@ SCREEN = ROOT / "experiments" / "teacher_v3_screen.toml"
 tiny_runs = test_train_teacher.tiny_runs  # the session fixture of the training tests
 
 
+FOLDERS = (ROOT / "scripts", ROOT / "benchmarks")  # the user's commands, the measurements
+
+
+def script_path(name: str) -> Path:
+    """scripts/NAME.py or benchmarks/NAME.py (the names are unique over both)."""
+    return next(p for folder in FOLDERS if (p := folder / f"{name}.py").exists())
+
+
 def script(name: str):
-    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
+    spec = importlib.util.spec_from_file_location(name, script_path(name))
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
@@ -141,21 +150,25 @@ BAD_VALUES = [
     ("bench_copycat", ["{out}/d", "--out", "{out}", "--bc-steps", "0"], "--bc-steps must be >= 1"),
     ("bench_roa_cpu", ["roa.nope=1"], "unknown override 'roa.nope'"),
     ("bench_population", ["--iterations", "0", "--json", "{file}"], "--iterations must be"),
-    ("experiments", ["--population", "0", "--pack", "{out}"], "--population must be >= 1"),
-    ("experiments", ["--root", "{out}", "--steps", "0"], "--steps must be >= 1"),
-    ("experiments", ["--root", "{out}", "--seeds", "a,b"], "--seeds must be comma-separated"),
-    ("experiments", ["--root", "{out}", "--steps", "2048"], "is 0 of its 1 iterations"),
-    ("experiments", ["--root", "{out}", "--override", "train.total_steps=5"], "set by the table"),
-    ("experiments", ["--root", "{out}", "--override", "env.reward=eq3"], "would replace cell"),
-    ("experiments", ["--root", "{out}", "--only", "nowhere"], "--only nowhere: "),
-    ("experiments", ["--root", "{out}", "--unpack", "{file}"], "x.json: no such file"),
-    ("experiments", ["--root", "{out}", "--unpack", str(ROOT / "README.md")], "not a part of"),
+    ("run_experiments", ["--population", "0", "--pack", "{out}"], "--population must be >= 1"),
+    ("run_experiments", ["--root", "{out}", "--steps", "0"], "--steps must be >= 1"),
+    ("run_experiments", ["--root", "{out}", "--seeds", "a,b"], "--seeds must be comma-separated"),
+    ("run_experiments", ["--root", "{out}", "--steps", "2048"], "is 0 of its 1 iterations"),
+    (
+        "run_experiments",
+        ["--root", "{out}", "--override", "train.total_steps=5"],
+        "set by the table",
+    ),
+    ("run_experiments", ["--root", "{out}", "--override", "env.reward=eq3"], "would replace cell"),
+    ("run_experiments", ["--root", "{out}", "--only", "nowhere"], "--only nowhere: "),
+    ("run_experiments", ["--root", "{out}", "--unpack", "{file}"], "x.json: no such file"),
+    ("run_experiments", ["--root", "{out}", "--unpack", str(ROOT / "README.md")], "not a part of"),
 ]
 
 
 def test_every_script_is_in_the_table():
     """A new script gets its bad values in BAD_VALUES (and its refusals through pentapede.cli)."""
-    scripts = {p.stem for p in (ROOT / "scripts").glob("*.py")}
+    scripts = {p.stem for folder in FOLDERS for p in folder.glob("*.py")}
     assert scripts == {case[0] for case in BAD_VALUES}
 
 
@@ -202,7 +215,7 @@ FAST_REFUSALS = [
     ("eval_video", [str(STUDENT), "--out", "{file}", "--env", "ball_speed=-1"]),
     ("export_onnx", [str(STUDENT), "--out", "{file}", "--check-batch", "0"]),
     ("robustness", [str(TEACHER), "--out", "{file}", "--episodes", "0"]),
-    ("experiments", ["--root", "{out}", "--steps", "0"]),
+    ("run_experiments", ["--root", "{out}", "--steps", "0"]),
     ("reward_terms", ["stand", "--num-envs", "0"]),
     ("episode_outcomes", [str(TEACHER), "--episodes", "0"]),
     ("screen_recipes", [str(SCREEN), "--out", "{out}", "--max-minutes", "0"]),
@@ -328,7 +341,7 @@ def test_a_disk_that_fills_mid_run_loses_no_checkpoint(tiny_runs, tmp_path):
     assert f"--resume {run} (its checkpoint of iteration 4 is intact)" in line, line
     assert (run / checkpoint.CHECKPOINT).read_bytes() == before
     assert not list(run.glob(".*.tmp"))
-    cfg = config.apply_overrides(tiny_runs["cfg"], ["train.total_steps=192"])
+    cfg = apply_overrides(tiny_runs["cfg"], ["train.total_steps=192"])
     resumed = trainer.train(cfg, run, resume=True, log_fn=None)
     assert [r["iteration"] for r in resumed.history] == [5, 6]
 
@@ -401,12 +414,12 @@ def test_a_checkpoint_of_another_network_is_refused(tiny_runs, tmp_path, capsys)
 # ----------------------------------------------------------------------------- kills
 @pytest.mark.slow
 def test_kills_lose_no_checkpoint_and_no_shard(tiny_runs, tmp_path):
-    """scripts/bench_kills.py: 8 SIGKILLs at random moments of a loop writing real teacher
+    """benchmarks/bench_kills.py: 8 SIGKILLs at random moments of a loop writing real teacher
     checkpoints (tiny run B's state), 8 of an image collection; every one leaves what the
     last finished write left, and the resumes go on from it."""
     work = tmp_path / "kills"
     argv = ["--trials", "8", "--work", str(work), "--source", str(tiny_runs["b"])]
-    proc = real_process([str(ROOT / "scripts" / "bench_kills.py"), *argv, "--json", "k.json"],
+    proc = real_process([str(script_path("bench_kills")), *argv, "--json", "k.json"],
                         cwd=tmp_path)  # fmt: skip
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     result = json.loads((tmp_path / "k.json").read_text())
@@ -420,7 +433,7 @@ def test_kills_lose_no_checkpoint_and_no_shard(tiny_runs, tmp_path):
     run = work / "teacher"
     iteration = checkpoint.load_checkpoint(run).counters["iteration"]
     steps = checkpoint.load_checkpoint(run).counters["env_steps"]
-    cfg = config.apply_overrides(tiny_runs["cfg"], [f"train.total_steps={steps + 32}"])
+    cfg = apply_overrides(tiny_runs["cfg"], [f"train.total_steps={steps + 32}"])
     lines: list[str] = []
     resumed = trainer.train(cfg, run, resume=True, log_fn=lines.append)
     assert [r["iteration"] for r in resumed.history] == [iteration + 1]

@@ -8,10 +8,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from teacher import config, gaussian, trainer
+from teacher import gaussian, presets, trainer
 from teacher.gae import compute_gae
 from teacher.losses import LossSettings, clipped_surrogate, mix_advantages, ppo_loss
 from teacher.normalizer import RunningStats, init_stats, normalize, rebase, update_stats
+from teacher.overrides import apply_overrides
 from teacher.schedules import adapt_learning_rate, mixing_beta, penalty_weight
 
 
@@ -301,7 +302,7 @@ def test_gaussian_kl_and_entropy():
 def test_penalty_ramp_schedule():
     """Teacher v2: no penalties in phase 1, then 0 -> 1 over 40 M steps from the switch
     (wherever it happened); a run with phase-1 penalties ramps from step 0."""
-    cfg = config.teacher_v2_config()  # phase 1: 60 M steps, ramp 40 M
+    cfg = presets.teacher_v2_config()  # phase 1: 60 M steps, ramp 40 M
     assert cfg.train.penalty_ramp_steps == 40_000_000 and not cfg.train.phase1_penalties
 
     def weight(steps, phase, start=None):
@@ -315,9 +316,9 @@ def test_penalty_ramp_schedule():
     assert weight(70_000_000, 2) == pytest.approx(0.25)
     assert weight(100_000_000, 2) == 1.0 and weight(250_000_000, 2) == 1.0
     assert weight(70_000_000, 2, start=65_000_000) == pytest.approx(0.125)  # a reward switch
-    early = config.apply_overrides(cfg, ["train.phase1_penalties=true"])
+    early = apply_overrides(cfg, ["train.phase1_penalties=true"])
     assert penalty_weight(early, {"env_steps": 20_000_000, "phase": 1}) == 0.5
-    none = config.apply_overrides(cfg, ["train.penalty_ramp_steps=0"])
+    none = apply_overrides(cfg, ["train.penalty_ramp_steps=0"])
     assert penalty_weight(none, {"env_steps": 60_000_000, "phase": 2}) == 1.0
 
 
@@ -339,7 +340,7 @@ def test_out_of_time_counts_the_compiles_ahead():
     times = [60.0, 2.0, 2.0, 2.0]
     assert not trainer.out_of_time(9, times, 500.0, 1.0)
     assert trainer.out_of_time(9, times, 500.0, 1.0, extra_s=times[0])
-    cfg = config.teacher_config()  # 1,000-step episodes, horizon 24
+    cfg = presets.teacher_config()  # 1,000-step episodes, horizon 24
     guess = trainer.eval_seconds_guess(cfg, times, None)
     assert guess == pytest.approx(60.0 + 1000 * 2.0 / 24)
     assert trainer.eval_seconds_guess(cfg, times, 7.5) == 7.5

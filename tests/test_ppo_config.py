@@ -5,15 +5,15 @@ import json
 
 import pytest
 
-from teacher import config
+from teacher import config, presets
 
 
 def test_presets_resolve_and_validate():
-    for name in config.PRESETS:
-        cfg = config.make_config(name)
+    for name in presets.PRESETS:
+        cfg = presets.make_config(name)
         config.validate(cfg)
         assert cfg.preset == name
-    paper = config.paper_config()
+    paper = presets.paper_config()
     assert paper.train.num_envs == 2048 and paper.train.horizon == 24
     assert paper.ppo.minibatch_size == 8192 and paper.ppo.num_epochs == 5
     assert paper.ppo.learning_rate == 3e-4 and paper.ppo.desired_kl == 0.008
@@ -22,7 +22,7 @@ def test_presets_resolve_and_validate():
 
 
 def test_overrides_are_coerced():
-    cfg = config.make_config(
+    cfg = presets.make_config(
         "smoke",
         [
             "ppo.learning_rate=1e-3",
@@ -60,11 +60,11 @@ def test_overrides_are_coerced():
 )
 def test_bad_overrides_raise(override, message):
     with pytest.raises(config.ConfigError, match=message.replace("(", r"\(").replace(".", r"\.")):
-        config.make_config("smoke", [override])
+        presets.make_config("smoke", [override])
 
 
 def test_json_round_trip():
-    cfg = config.make_config("fast", ["train.phase1_reward=0.5", "env.ball_speed=1.0"])
+    cfg = presets.make_config("fast", ["train.phase1_reward=0.5", "env.ball_speed=1.0"])
     text = config.to_json(cfg)
     json.loads(text)
     assert config.from_json(text) == cfg
@@ -73,7 +73,7 @@ def test_json_round_trip():
 def test_teacher_preset_is_teacher_v3_and_v2_keeps_its_name():
     """The teacher preset is v3: v2's whole recipe with the approach and tree-proximity terms
     and a phase 1 of 20 M steps; v2 stays reachable by name, as it was trained."""
-    v2, v3 = config.make_config("teacher-v2"), config.make_config("teacher")
+    v2, v3 = presets.make_config("teacher-v2"), presets.make_config("teacher")
     assert v3.preset == "teacher" and v2.preset == "teacher-v2"
     assert v3.env == {**v2.env, "approach_scale": 0.5, "tree_proximity_scale": 1.0}
     assert (v2.train.phase1_steps, v2.train.penalty_ramp_steps) == (60_000_000, 40_000_000)
@@ -90,14 +90,14 @@ def test_teacher_v2_preset_holds_its_whole_recipe():
     from pentapede.config import PENALTY_SCALES, make_config
     from teacher.config import phase_env_overrides
 
-    cfg = config.make_config("teacher-v2")
+    cfg = presets.make_config("teacher-v2")
     env = make_config(**cfg.env)  # every env entry is an EnvConfig field with a valid value
     assert env.action_mode == "offset" and cfg.network.init_log_std == -1.5
     assert env.tree_contact_ends_episode and env.arm_hit_ends_episode
     assert all(getattr(env, name) > 0 for name in PENALTY_SCALES if name != "tree_proximity_scale")
     assert env.reward == "eq2" and env.obstacles and env.moving_ball
     # fast's PPO settings with a floor on the action std (issue 19)
-    assert cfg.ppo == dataclasses.replace(config.fast_config().ppo, min_log_std=-2.5)
+    assert cfg.ppo == dataclasses.replace(presets.fast_config().ppo, min_log_std=-2.5)
     # Phase 1: the still ball without the penalties, the terminations kept.
     phase1 = make_config(**phase_env_overrides(cfg, 1))
     assert not phase1.moving_ball and phase1.tree_contact_ends_episode

@@ -1,4 +1,4 @@
-"""The ray camera (pentapede/raycam.py) against MuJoCo's OpenGL renderer and mjx.ray.
+"""The ray camera (pentapede/camera/ray_*.py) against MuJoCo's OpenGL renderer and mjx.ray.
 
 States are posed with C MuJoCo; no physics is compiled, so the file runs in about a
 minute on 2 cores.
@@ -17,8 +17,22 @@ import pytest
 from mujoco import mjx
 
 import pentapede
-from pentapede import camera_setup, image_randomization, image_ranges, raycam, raycheck, render
 from pentapede import model as pmodel
+from pentapede.camera import (
+    crosscheck,
+    randomization,
+    ray_camera,
+    ray_inputs,
+    ray_renderer,
+    settings,
+)
+from pentapede.camera.randomization_ranges import (
+    BALL_HUE_BAND,
+    NONE,
+    TRAINING,
+    VISUAL_SHIFT,
+    ImageRandomization,
+)
 
 SIZE = 64
 
@@ -30,23 +44,23 @@ def env():
 
 @pytest.fixture(scope="module")
 def ref_model(env):
-    return camera_setup.render_model(env.mj_model, SIZE, SIZE)
+    return settings.render_model(env.mj_model, SIZE, SIZE)
 
 
 @pytest.fixture(scope="module")
 def camera(ref_model):
-    return raycam.RayCamera(ref_model, SIZE, SIZE)
+    return ray_camera.RayCamera(ref_model, SIZE, SIZE)
 
 
 def _poses(m, states):
     d = mujoco.MjData(m)
-    return [raycam.poses_of(raycheck.pose(m, d, *state)) for state in states]
+    return [ray_inputs.poses_of(crosscheck.pose(m, d, *state)) for state in states]
 
 
 def test_segmentation_and_ball_agree_with_gl(env, camera):
     """>= 98 % of pixels carry EGL's geom id; the ball's pixels agree with alpha."""
-    states = raycheck.random_states(env.mj_model, np.random.default_rng(5), 40)
-    result = raycheck.compare(env, camera, states)
+    states = crosscheck.random_states(env.mj_model, np.random.default_rng(5), 40)
+    result = crosscheck.compare(env, camera, states)
     assert result["agreement_mean"] >= 0.98, result["agreement"]
     assert np.mean(result["agreement"] >= 0.98) >= 0.9, result["agreement"]
     assert result["colour_diff_mean"] < 2.0  # of 255
@@ -59,20 +73,20 @@ def home_with_ball(m, ahead_m):
     """MjData of the home stand with the ball ``ahead_m`` m along the camera's axis."""
     d = mujoco.MjData(m)
     mujoco.mj_resetDataKeyframe(m, d, m.keyframe(pmodel.HOME_KEY).id)
-    raycheck.pose(m, d, d.qpos.copy(), d.mocap_pos.copy())
-    cam = m.camera(raycam.HAND_CAMERA).id
+    crosscheck.pose(m, d, d.qpos.copy(), d.mocap_pos.copy())
+    cam = m.camera(settings.HAND_CAMERA).id
     eye, axis = d.cam_xpos[cam].copy(), -d.cam_xmat[cam].reshape(3, 3)[:, 2]
     mocap = d.mocap_pos.copy()
     mocap[int(m.body_mocapid[m.body(pmodel.BALL).id])] = eye + ahead_m * axis
-    return raycheck.pose(m, d, d.qpos.copy(), mocap)
+    return crosscheck.pose(m, d, d.qpos.copy(), mocap)
 
 
 def test_ball_ahead_is_red_at_centre_and_behind_is_not_drawn(env, ref_model, camera):
     render_fn = jax.jit(camera.render)
     c = SIZE // 2
     for sign, expect in ((1.0, True), (-1.0, False)):
-        frame = np.asarray(render_fn(raycam.poses_of(home_with_ball(ref_model, sign * 1.5))))
-        red = render.red_mask(frame)
+        frame = np.asarray(render_fn(ray_inputs.poses_of(home_with_ball(ref_model, sign * 1.5))))
+        red = crosscheck.red_mask(frame)
         if expect:
             assert red[c - 2 : c + 2, c - 2 : c + 2].all(), "the ball straight ahead is not red"
             assert red.mean() < 0.5
@@ -90,9 +104,9 @@ def assert_same_frames(a, b):
 
 @pytest.mark.parametrize("batch", [1, 4])
 def test_frames_identical_under_jit_and_vmap(env, ref_model, camera, batch):
-    states = raycheck.random_states(env.mj_model, np.random.default_rng(batch), batch)
+    states = crosscheck.random_states(env.mj_model, np.random.default_rng(batch), batch)
     poses = _poses(ref_model, states)
-    stacked = raycam.stack_poses(poses)
+    stacked = ray_inputs.stack_poses(poses)
     single = jax.jit(camera.render)
     vmapped = np.asarray(jax.jit(jax.vmap(camera.render))(stacked))
     batched = np.asarray(jax.jit(camera.render_batch)(stacked))
@@ -112,12 +126,12 @@ def test_frames_identical_under_jit_and_vmap(env, ref_model, camera, batch):
 def test_tile_culling_and_its_fallback_change_nothing(env, ref_model, camera):
     """Tiled and untiled tracing give the same ids; a chunk whose tiles hold more geoms
     than max_per_tile takes the untiled path."""
-    states = raycheck.random_states(env.mj_model, np.random.default_rng(7), 6)
-    stacked = raycam.stack_poses(_poses(ref_model, states))
+    states = crosscheck.random_states(env.mj_model, np.random.default_rng(7), 6)
+    stacked = ray_inputs.stack_poses(_poses(ref_model, states))
     dense = np.asarray(jax.jit(jax.vmap(camera.segment))(stacked))
     assert not np.asarray(jax.jit(camera.overflow_batch)(stacked)).any()
     np.testing.assert_array_equal(np.asarray(jax.jit(camera.segment_batch)(stacked)), dense)
-    tight = raycam.RayCamera(ref_model, SIZE, SIZE, max_per_tile={"capsule": 1, "sphere": 1})
+    tight = ray_camera.RayCamera(ref_model, SIZE, SIZE, max_per_tile={"capsule": 1, "sphere": 1})
     overflow = np.asarray(jax.jit(lambda p: tight.overflow_batch(p, chunk=2))(stacked))
     assert overflow.shape == (3,) and overflow.any()
     tiled = jax.jit(lambda p: tight.segment_batch(p, chunk=2))
@@ -129,12 +143,12 @@ def test_ids_and_depths_match_mjx_ray(env):
     every geom, hits beyond the near plane)."""
     m = env.mj_model
     size = 16
-    camera = raycam.RayCamera(m, size, size)
+    camera = ray_camera.RayCamera(m, size, size)
     mx = mjx.put_model(m)
     group = tuple(int(g) for g in mujoco.MjvOption().geomgroup)
 
     def reference(dx):
-        vec = jnp.asarray(camera._rays) @ dx.cam_xmat[camera.camera_id].T
+        vec = jnp.asarray(camera.scene.lens.rays) @ dx.cam_xmat[camera.camera_id].T
         dist, gid = jax.vmap(lambda v: mjx.ray(mx, dx, dx.cam_xpos[camera.camera_id], v, group))(
             vec
         )
@@ -146,9 +160,9 @@ def test_ids_and_depths_match_mjx_ray(env):
     arm = pmodel.qpos_indices(m, pmodel.ARM_JOINTS)
     home_arm = m.keyframe(pmodel.HOME_KEY).qpos[arm]
     compared = 0
-    for qpos, mocap in raycheck.random_states(m, rng, 8)[::2]:  # no tree put by the camera
+    for qpos, mocap in crosscheck.random_states(m, rng, 8)[::2]:  # no tree put by the camera
         qpos[arm] = home_arm + rng.uniform(-0.3, 0.3, 6)  # the hand clear of the body
-        d = raycheck.pose(m, mujoco.MjData(m), qpos, mocap)
+        d = crosscheck.pose(m, mujoco.MjData(m), qpos, mocap)
         dx = mjx.put_data(m, d)
         dist, gid = map(np.asarray, reference(dx))
         seg, depth = map(np.asarray, ours(dx))
@@ -197,7 +211,7 @@ def test_any_model_matches_gl():
     plane, spot and directional lights, a mocap body; hidden and transparent geoms skipped."""
     m = mujoco.MjModel.from_xml_string(GENERIC_XML)
     h, w = 48, 64
-    camera = raycam.RayCamera(m, h, w, camera="eye", tile=16)
+    camera = ray_camera.RayCamera(m, h, w, camera="eye", tile=16)
     assert sorted(m.geom(int(g)).name for g in camera.geom_ids) == [
         "bead",
         "crate",
@@ -206,12 +220,12 @@ def test_any_model_matches_gl():
         "rod",
     ]
     d = mujoco.MjData(m)
-    with raycheck.GLReference(m, h, w, camera="eye") as gl:
+    with crosscheck.GLReference(m, h, w, camera="eye") as gl:
         for shift in (0.0, 0.3):
             d.mocap_pos[0] = [-0.1 + shift, -0.4, 0.5 + shift]
             d.mocap_quat[0] = [math.cos(shift), 0.0, math.sin(shift), 0.0]
-            raycheck.pose(m, d, d.qpos, d.mocap_pos)
-            poses = raycam.poses_of(d)
+            crosscheck.pose(m, d, d.qpos, d.mocap_pos)
+            poses = ray_inputs.poses_of(d)
             seg = np.asarray(jax.jit(camera.segment)(poses))
             assert np.mean(seg == gl.segment(d)) >= 0.98
             assert len(np.unique(seg)) == 6  # five geoms and the sky
@@ -222,7 +236,7 @@ def test_any_model_matches_gl():
 def test_unsupported_visible_geom_raises():
     xml = GENERIC_XML.replace('group="3"', "")
     with pytest.raises(ValueError, match="hidden.*CYLINDER"):
-        raycam.RayCamera(mujoco.MjModel.from_xml_string(xml), 8, 8, camera="eye")
+        ray_camera.RayCamera(mujoco.MjModel.from_xml_string(xml), 8, 8, camera="eye")
 
 
 # ------------------------------------------------------------- image randomization
@@ -230,35 +244,33 @@ def test_unsupported_visible_geom_raises():
 def randomizers(env, ref_model):
     """{"training", "visual-shift"}: ImageRandomizers over one RayCamera (its near margin
     the wider set's), so the tests below share its compiled programs."""
-    shift = image_ranges.VISUAL_SHIFT
-    camera = raycam.RayCamera(
-        ref_model, SIZE, SIZE, raycam.HAND_CAMERA, near_margin=shift.near_margin()
+    shift = VISUAL_SHIFT
+    camera = ray_camera.RayCamera(
+        ref_model, SIZE, SIZE, settings.HAND_CAMERA, near_margin=shift.near_margin()
     )
-    sets = {"training": image_ranges.TRAINING, "visual-shift": shift}
-    return {
-        k: image_randomization.ImageRandomizer(camera, r, env.mj_model) for k, r in sets.items()
-    }
+    sets = {"training": TRAINING, "visual-shift": shift}
+    return {k: randomization.ImageRandomizer(camera, r, env.mj_model) for k, r in sets.items()}
 
 
 @pytest.fixture(scope="module")
 def ahead(ref_model):
     """Poses [16] of the home stand with the ball 1.5 m straight ahead of the camera."""
-    return raycam.stack_poses([raycam.poses_of(home_with_ball(ref_model, 1.5))] * 16)
+    return ray_inputs.stack_poses([ray_inputs.poses_of(home_with_ball(ref_model, 1.5))] * 16)
 
 
 def _hue_deg(rgb):
     """Hue (deg, -180..180, red 0) of colours [..., 3]."""
-    h, _, _ = image_randomization._rgb_to_hsv(jnp.asarray(rgb, jnp.float32))
+    h, _, _ = randomization._rgb_to_hsv(jnp.asarray(rgb, jnp.float32))
     return (np.asarray(h) + 0.5) % 1.0 * 360.0 - 180.0
 
 
 def test_zero_ranges_and_nominal_looks_give_todays_frames(env, ref_model, camera):
     """Randomization off (zero ranges: every Looks field None) and the randomized path with
     the model's own values in every field both draw today's frames, bit for bit."""
-    states = raycheck.random_states(env.mj_model, np.random.default_rng(9), 6)
-    stacked = raycam.stack_poses(_poses(ref_model, states))
+    states = crosscheck.random_states(env.mj_model, np.random.default_rng(9), 6)
+    stacked = ray_inputs.stack_poses(_poses(ref_model, states))
     plain = np.asarray(jax.jit(camera.render_batch)(stacked))
-    off = image_randomization.ImageRandomizer(camera, image_ranges.NONE, env.mj_model)
+    off = randomization.ImageRandomizer(camera, NONE, env.mj_model)
     looks = off.draw(jax.random.PRNGKey(0), 6)
     assert all(field is None for field in looks)
     drawn = jax.jit(lambda p, lk: camera.render_segment_batch(p, lk))(stacked, looks)
@@ -273,7 +285,7 @@ def test_zero_ranges_and_nominal_looks_give_todays_frames(env, ref_model, camera
 
 def test_draws_stay_in_their_ranges_and_differ_per_env_and_reset(env, randomizers):
     m = env.mj_model
-    r = image_ranges.TRAINING
+    r = TRAINING
     randomizer = randomizers["training"]
     camera, n = randomizer.camera, 64
     looks = jax.tree.map(np.asarray, randomizer.draw(jax.random.PRNGKey(1), n))
@@ -295,12 +307,12 @@ def test_draws_stay_in_their_ranges_and_differ_per_env_and_reset(env, randomizer
         assert np.abs(getattr(looks, name) - 1).max() <= scale + 1e-6, name
     assert 0 <= looks.noise.min() and looks.noise.max() <= r.noise
     classes = randomizer._classes
-    ball = classes == image_randomization.CLASSES.index("ball")
+    ball = classes == randomization.CLASSES.index("ball")
     lit = (nominal.rgb > 0.05) & ~ball[:, None]
     ratio = looks.rgb[:, lit] / nominal.rgb[lit]
     assert ratio.min() >= 1 - r.colour - 1e-6 and ratio.max() <= 1 + r.colour + 1e-6
     # one gain per class and channel: the ten trees share theirs
-    trees = np.nonzero(classes == image_randomization.CLASSES.index("trees"))[0]
+    trees = np.nonzero(classes == randomization.CLASSES.index("trees"))[0]
     np.testing.assert_allclose(looks.rgb[:, trees], looks.rgb[:, trees[:1]].repeat(10, 1))
     hue = _hue_deg(looks.rgb[:, ball])
     assert np.abs(hue).max() <= r.ball_hue_deg + 1e-3 and np.abs(hue).max() > 0.5 * r.ball_hue_deg
@@ -339,25 +351,25 @@ def test_draws_stay_in_their_ranges_and_differ_per_env_and_reset(env, randomizer
 
 
 def test_visual_shift_draws_lie_outside_the_training_ranges(randomizers):
-    r = image_ranges.TRAINING
+    r = TRAINING
     randomizer = randomizers["visual-shift"]
     looks = jax.tree.map(np.asarray, randomizer.draw(jax.random.PRNGKey(4), 64))
     assert np.abs(looks.mount_pos).min() >= r.mount_m - 1e-7
     assert np.abs(looks.exposure - 1).min() >= r.exposure - 1e-6
     assert np.abs(looks.gamma - 1).min() >= r.gamma - 1e-6
     assert looks.noise.min() >= r.noise - 1e-7
-    ball = randomizer._classes == image_randomization.CLASSES.index("ball")
+    ball = randomizer._classes == randomization.CLASSES.index("ball")
     hue = np.abs(_hue_deg(looks.rgb[:, ball]))
-    assert hue.min() >= r.ball_hue_deg - 1e-3 and hue.max() <= image_ranges.BALL_HUE_BAND + 1e-3
+    assert hue.min() >= r.ball_hue_deg - 1e-3 and hue.max() <= BALL_HUE_BAND + 1e-3
 
 
-QUANTITIES = [f.name for f in dataclasses.fields(image_ranges.ImageRandomization)][:-1]  # not band
+QUANTITIES = [f.name for f in dataclasses.fields(ImageRandomization)][:-1]  # not band
 
 
 def _filled(looks, camera, n):
     """``looks`` [n] with every None field the model's own (one structure: one compile)."""
     nominal = camera.nominal_looks()
-    return raycam.Looks(*(
+    return ray_inputs.Looks(*(
         jnp.broadcast_to(jnp.asarray(own), (n, *np.shape(own))) if drawn is None else drawn
         for drawn, own in zip(looks, nominal, strict=True)
     ))  # fmt: skip
@@ -380,23 +392,21 @@ def test_held_out_looks_lie_outside_the_training_support(env, ahead, randomizers
     def frame(looks):
         return np.asarray(draw(poses, _filled(looks, camera, n), keys)[0])
 
-    plain = frame(raycam.Looks())
+    plain = frame(ray_inputs.Looks())
     assert len(QUANTITIES) == 16
     for q in QUANTITIES:
-        ranges = image_ranges.ImageRandomization(**{q: getattr(image_ranges.TRAINING, q)})
-        held = dataclasses.replace(ranges, band=image_ranges.VISUAL_SHIFT.band)
-        looks = image_randomization.ImageRandomizer(camera, held, env.mj_model).draw(
+        ranges = ImageRandomization(**{q: getattr(TRAINING, q)})
+        held = dataclasses.replace(ranges, band=VISUAL_SHIFT.band)
+        looks = randomization.ImageRandomizer(camera, held, env.mj_model).draw(
             jax.random.PRNGKey(6), n
         )
         change = np.abs(frame(looks).astype(int) - plain).max(axis=(1, 2, 3))
         assert change.min() >= 1, (q, change)  # no held-out draw renders the model's frame
     # the texture offset: a held-out draw, then its equivalents one period and half a period
     # (both axes) away, which render its frame; none of them lies in the training range
-    r = image_ranges.TRAINING.texture_offset
-    held = image_ranges.ImageRandomization(texture_offset=r, band=image_ranges.VISUAL_SHIFT.band)
-    looks = image_randomization.ImageRandomizer(camera, held, env.mj_model).draw(
-        jax.random.PRNGKey(7), n
-    )
+    r = TRAINING.texture_offset
+    held = ImageRandomization(texture_offset=r, band=VISUAL_SHIFT.band)
+    looks = randomization.ImageRandomizer(camera, held, env.mj_model).draw(jax.random.PRNGKey(7), n)
     textured = np.asarray(camera.textured)
     offset = np.asarray(looks.texture)[:, textured][:, 0, 2:]  # [n, 2] periods
     base = frame(looks)
@@ -414,7 +424,7 @@ def test_held_out_looks_lie_outside_the_training_support(env, ahead, randomizers
     for name, value in drawn._asdict().items():
         if value is None:
             continue
-        alone = frame(raycam.Looks(**{name: value}))
+        alone = frame(ray_inputs.Looks(**{name: value}))
         assert np.abs(alone.astype(int) - plain).max() >= 1, f"Looks.{name} changes nothing"
     assert drawn.light_ambient is None  # directional lights only: ``base`` carries it
 
@@ -446,7 +456,7 @@ def test_ray_renderer_draws_looks_at_each_episode_start(env, ahead, randomizers)
     (info["step"] 0) and kept while it runs; the sensor noise is new in every frame."""
     from pentapede.env import State
 
-    renderer = raycam.RayRenderer(env, SIZE, SIZE, randomizer=randomizers["training"], seed=3)
+    renderer = ray_renderer.RayRenderer(env, SIZE, SIZE, randomizer=randomizers["training"], seed=3)
 
     def state(steps):  # what RayRenderer reads of a State: its data's poses, info["step"]
         return State(ahead, {}, None, None, {}, {"step": jnp.asarray(steps)})

@@ -21,8 +21,8 @@ import pytest
 
 import pentapede
 from pentapede import model as pmodel
-from pentapede import render
-from pentapede.raycheck import random_direction
+from pentapede.camera import gl_frames, gl_renderer, settings
+from pentapede.camera.crosscheck import random_direction, red_mask
 
 SIZE = 64
 HALF_FOV = math.radians(40.0)
@@ -42,7 +42,7 @@ class Poser:
         mujoco.mj_forward(m, self.data)
         self.home_qpos = self.data.qpos.copy()
         self.home_mocap = self.data.mocap_pos.copy()
-        self.cam = m.camera(render.HAND_CAMERA).id
+        self.cam = m.camera(settings.HAND_CAMERA).id
         self.ball_mocap = int(m.body_mocapid[m.body("ball").id])
         self.ball_body = m.body("ball").id
         trees = range(pmodel.NUM_TREES) if env.config.obstacles else ()
@@ -103,13 +103,13 @@ def forest_env():
 
 @pytest.fixture(scope="session")
 def clear_setup(clear_env):
-    with render.HandCameraRenderer(clear_env, SIZE, SIZE) as renderer:
+    with gl_renderer.HandCameraRenderer(clear_env, SIZE, SIZE) as renderer:
         yield Poser(clear_env), renderer
 
 
 @pytest.fixture(scope="session")
 def forest_setup(forest_env):
-    with render.HandCameraRenderer(forest_env, SIZE, SIZE) as renderer:
+    with gl_renderer.HandCameraRenderer(forest_env, SIZE, SIZE) as renderer:
         yield Poser(forest_env), renderer
 
 
@@ -128,7 +128,7 @@ def test_ball_ahead_is_red_at_centre_and_behind_is_absent(clear_setup):
         poser.pose(qpos, mocap)
         assert poser.alpha(mocap) == float(expect)
         frame = _frame(poser, renderer, qpos, mocap)
-        red = render.red_mask(frame)
+        red = red_mask(frame)
         c = SIZE // 2
         if expect:
             assert red[c - 2 : c + 2, c - 2 : c + 2].all(), "the ball straight ahead is not red"
@@ -148,7 +148,7 @@ def test_no_red_without_ball(clear_setup):
         qpos[poser.quat] = _yaw_quat(rng.uniform(-math.pi, math.pi))
         qpos[poser.arm] = rng.uniform(poser.arm_ranges[:, 0], poser.arm_ranges[:, 1])
         poser.pose(qpos, mocap)
-        assert not render.red_mask(_frame(poser, renderer, qpos, mocap)).any()
+        assert not red_mask(_frame(poser, renderer, qpos, mocap)).any()
 
 
 def _agreement(poser, renderer, rng, n, place_tree=False):
@@ -182,7 +182,7 @@ def _agreement(poser, renderer, rng, n, place_tree=False):
         if poser.env.config.obstacles:
             gap = _tree_gap(poser, mocap, cam_pos, ball)
         alpha = poser.alpha(mocap)
-        red = int(render.red_mask(_frame(poser, renderer, qpos, mocap)).sum())
+        red = int(red_mask(_frame(poser, renderer, qpos, mocap)).sum())
         margin = math.asin(min(1.0, pmodel.BALL_RADIUS / dist))
         rows.append((alpha, red, theta, dist, margin, gap))
     return rows
@@ -245,13 +245,13 @@ def test_batch_depth_and_workers_match(clear_env, clear_setup, monkeypatch):
     """A batched State renders like the arrays; depth is finite; 2 workers give the same
     frames, also when the batch passes through the shared block in chunks."""
     poser, renderer = clear_setup
-    monkeypatch.setattr(render, "SHARED_BYTES", 2 * SIZE * SIZE * (3 + 4))  # 2 frames a chunk
+    monkeypatch.setattr(gl_renderer, "SHARED_BYTES", 2 * SIZE * SIZE * (3 + 4))  # 2 frames a chunk
     state = jax.vmap(clear_env.reset)(jax.random.split(jax.random.PRNGKey(0), 3))
     frames = renderer.render(state)
     assert frames.shape == (3, SIZE, SIZE, 3) and frames.dtype == np.uint8
     single = renderer.render(jax.tree.map(lambda x: x[1], state))
     _same_frames(single, frames[1])
-    with render.HandCameraRenderer(clear_env, SIZE, SIZE, depth=True, workers=2) as pool:
+    with gl_renderer.HandCameraRenderer(clear_env, SIZE, SIZE, depth=True, workers=2) as pool:
         assert len(pool.gl_renderers) == 2
         rgb, depth = pool.render(state)
         rgb_again, depth_again = pool.render(jax.tree.map(lambda x: x[:2], state))
@@ -267,15 +267,15 @@ def test_tiles_match_frame_by_frame(clear_env, monkeypatch):
     row of tiles, and a 2 x 2 grid) equal frames drawn and read one at a time, in the same
     order; so does depth."""
     state = jax.vmap(clear_env.reset)(jax.random.split(jax.random.PRNGKey(3), 11))
-    arrays = render.state_arrays(state)
+    arrays = gl_renderer.state_arrays(state)
     arrays["qpos"][:, -6:] += np.random.default_rng(0).normal(0.0, 0.6, (11, 6))  # arm joints
-    with render.HandCameraRenderer(clear_env, SIZE, SIZE, depth=True, tiles=1) as one:
+    with gl_renderer.HandCameraRenderer(clear_env, SIZE, SIZE, depth=True, tiles=1) as one:
         rgb_one, depth_one = one.render_arrays(**arrays)
     assert len({frame.tobytes() for frame in rgb_one}) == 11  # the frames differ
     for grid in ((1, 4), (2, 2)):
         if grid == (2, 2):
-            monkeypatch.setattr(render, "MAX_BUFFER_PX", 2 * SIZE)  # 2 tiles a row at most
-        with render.HandCameraRenderer(clear_env, SIZE, SIZE, depth=True, tiles=4) as tiled:
+            monkeypatch.setattr(gl_frames, "MAX_BUFFER_PX", 2 * SIZE)  # 2 tiles a row at most
+        with gl_renderer.HandCameraRenderer(clear_env, SIZE, SIZE, depth=True, tiles=4) as tiled:
             assert (tiled._maker.rows, tiled._maker.cols) == grid
             rgb_tiled, depth_tiled = tiled.render_arrays(**arrays)
         _same_frames(rgb_tiled, rgb_one)
@@ -284,7 +284,7 @@ def test_tiles_match_frame_by_frame(clear_env, monkeypatch):
 
 
 def test_tracking_renderer_shares_code(clear_env):
-    with render.TrackingRenderer(clear_env, 96, 72) as track:
+    with gl_renderer.TrackingRenderer(clear_env, 96, 72) as track:
         state = clear_env.reset(jax.random.PRNGKey(0))
         frame = track.render(state)
     assert frame.shape == (72, 96, 3) and frame.std() > 1.0
@@ -294,13 +294,13 @@ def test_tracking_renderer_shares_code(clear_env):
 def test_backend_is_chosen_before_mujoco(first):
     """In a fresh process without MUJOCO_GL, importing pentapede picks the backend and
     mujoco's GL context is that backend's, whether mujoco was imported after pentapede (it
-    reads MUJOCO_GL then) or before it (pentapede.gl replaces the context class)."""
-    from pentapede import gl
+    reads MUJOCO_GL then) or before it (pentapede.camera.gl_backend replaces the context class)."""
+    from pentapede.camera import gl_backend
 
-    assert gl.BACKEND in ("egl", "osmesa", "glfw")
-    assert "MUJOCO_GL=" in gl.describe()
+    assert gl_backend.BACKEND in ("egl", "osmesa", "glfw")
+    assert "MUJOCO_GL=" in gl_backend.describe()
     with pytest.raises(ValueError, match="no camera"):
-        render.CameraRenderer(mujoco.MjModel.from_xml_string("<mujoco/>"), "nope")
+        gl_renderer.CameraRenderer(mujoco.MjModel.from_xml_string("<mujoco/>"), "nope")
     second = "mujoco" if first == "pentapede" else "pentapede"
     code = (
         f"import os, {first}, {second}; import mujoco; "

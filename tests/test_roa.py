@@ -15,10 +15,11 @@ import pytest
 import pentapede
 import teacher
 from pentapede import cli, provenance, robustness
-from teacher import checkpoint, config, roa, trainer
+from teacher import checkpoint, config, presets, roa, trainer
 from teacher import export as teacher_export
 from teacher.losses import LossSettings, ppo_loss
 from teacher.networks import Critic
+from teacher.overrides import apply_overrides
 
 # The smoke preset with ROA at a tiny size: 16 envs x 8 steps, an 8-step history, and only
 # the dynamics that 8 noise-free steps of standing reveal (friction and kp: an offline fit of
@@ -56,10 +57,10 @@ EVAL_EVERY = 40  # the in-training evaluation, oracle and adapted: iterations 0,
 def roa_config(*extra: str) -> config.Config:
     """The tiny run's config: teacher-roa's schedule (lambda 0 to 30 % of the budget, 0.1 from
     70 %; every 20th rollout on z_hat) on the run's own budget."""
-    base = config.with_roa(config.smoke_config(), "smoke-roa")
+    base = presets.with_roa(presets.smoke_config(), "smoke-roa")
     budget = [f"train.total_steps={16 * 8 * ITERATIONS}", f"train.eval_every={EVAL_EVERY}",
               "train.eval_envs=8"]  # fmt: skip
-    return config.apply_overrides(base, [*TINY_ROA, *budget, *extra])
+    return apply_overrides(base, [*TINY_ROA, *budget, *extra])
 
 
 # ----------------------------------------------------------------- the networks alone
@@ -195,7 +196,7 @@ def test_roa_needs_its_observations_and_history():
 
 
 def test_teacher_roa_is_the_teacher_plus_randomization_and_roa():
-    v2, roa_cfg = config.make_config("teacher"), config.make_config("teacher-roa")
+    v2, roa_cfg = presets.make_config("teacher"), presets.make_config("teacher-roa")
     assert roa_cfg.roa.enabled and not v2.roa.enabled
     assert {k: v for k, v in roa_cfg.env.items() if k in v2.env} == v2.env  # v2's recipe
     assert roa_cfg.env["randomize_dynamics"] and roa_cfg.ppo == v2.ppo
@@ -391,14 +392,15 @@ def test_reward_recipes_of_the_sweep():
 
 
 def test_the_student_never_reads_extrinsics():
-    """The student acts on its images and obs["state"] alone (student/device_dagger.py's act,
+    """The student acts on its images and obs["state"] alone (student/dagger/device.py's act,
     the one DAgger and evaluation run): extrinsics, privileged values and the history could
     be anything (docs/BENCHMARKS.md says why the student takes z_hat from phi instead)."""
-    from student import device_dagger, networks
+    from student import networks
+    from student.dagger import device
 
     net = networks.NetworkConfig(image_height=16, image_width=16, conv_channels=(4,))
     params = networks.init_params(net, jax.random.PRNGKey(0))
-    act = jax.jit(device_dagger.make_student_act(net))
+    act = jax.jit(device.make_student_act(net))
     images = jnp.zeros((2, 16, 16, 3), jnp.uint8)
     state = jax.random.normal(jax.random.PRNGKey(1), (2, networks.STATE_SIZE))
     clean = act(params, networks.identity_normalizer(), images, {"state": state})

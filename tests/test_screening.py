@@ -1,4 +1,4 @@
-"""Screening recipe variants (teacher/screening.py, scripts/screen_recipes.py): the shipped
+"""Screening recipe variants (experiments/screening.py, scripts/screen_recipes.py): the shipped
 screen file, its refusals, the ranking rule, and a tiny screen end to end on the CPU, whose
 variants each compute what they compute trained alone."""
 
@@ -11,11 +11,12 @@ import pytest
 from test_experiments import _distance
 
 import pentapede
+from experiments import screening
 from pentapede import evaluation
 from pentapede.config import PENALTY_SCALES
-from teacher import checkpoint, policy, population, screening, trainer
-from teacher import config as config_lib
+from teacher import checkpoint, policy, population_configs, presets, trainer
 from teacher.config import phase_env_overrides
+from teacher.overrides import apply_overrides
 
 ROOT = Path(__file__).resolve().parents[1]
 SCREEN = ROOT / "experiments" / "teacher_v3_screen.toml"
@@ -63,19 +64,19 @@ def test_the_shipped_screen_is_one_population_of_v3_variants():
         assert "'timeout, far'" in v.why or "'tree'" in v.why, v.name
     cfgs = screening.configs(screen)
     assert {c.train.total_steps for c in cfgs} == {screen.total_steps}
-    assert cfgs[0] == config_lib.apply_overrides(
-        config_lib.make_config("teacher"),
+    assert cfgs[0] == apply_overrides(
+        presets.make_config("teacher"),
         [*screen.overrides, f"train.total_steps={screen.total_steps}", "train.seed=0"],
     )
     # one program: every term of any variant, at its largest; each variant's own scales
-    shared = population.shared_config(cfgs)
+    shared = population_configs.shared_config(cfgs)
     assert shared.env["approach_scale"] == max(c.env["approach_scale"] for c in cfgs)
-    scales = population.member_scales(cfgs, 2)
+    scales = population_configs.member_scales(cfgs, 2)
     for k, c in enumerate(cfgs):
         assert float(scales["approach"][k]) == pytest.approx(c.env["approach_scale"])
         assert float(scales["tree_proximity"][k]) == pytest.approx(c.env["tree_proximity_scale"])
     # phase 1 keeps the approach term and drops every penalty (teacher v3's schedule)
-    phase1 = population.member_scales(cfgs, 1)
+    phase1 = population_configs.member_scales(cfgs, 1)
     assert "approach" in phase1 and not set(phase1) & {n.removesuffix("_scale") for n in
                                                         PENALTY_SCALES}  # fmt: skip
 

@@ -20,6 +20,7 @@ import pytest
 
 import teacher
 from pentapede import provenance
+from pentapede import reference as reference_lib
 from student import policy as student_policy
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -100,7 +101,7 @@ def test_a_teacher_with_weaker_actions_fails_its_reference():
     wrapper alone moves the chaotic rollouts): why a reference needs many episodes. The old
     4-episode reference let it pass (issue 32)."""
     evaluate = _evaluate_script()
-    reference = evaluate.read_reference(DATA / "teacher")
+    reference = reference_lib.read(DATA / "teacher")
     directory, kind, policy, env = evaluate.load(DATA / "teacher", reference["env_overrides"])
     weak = dataclasses.replace(policy, policy_fn=jax.jit(lambda obs: 0.7 * policy.policy_fn(obs)))
     metrics = evaluate.run(
@@ -110,7 +111,7 @@ def test_a_teacher_with_weaker_actions_fails_its_reference():
         reference["env_overrides"],
         log_fn=lambda line: None,
     )
-    problems = evaluate.compare(reference, metrics)
+    problems = reference_lib.compare(reference, metrics)
     assert any(p.startswith("return") for p in problems), (metrics["return"], problems)
 
 
@@ -129,14 +130,14 @@ def test_a_reference_of_another_robot_model_is_refused(copy, tmp_path, capsys):
     the full hashes and the command that records it again."""
     evaluate = _evaluate_script()
     directory = _copy(DATA / "teacher", tmp_path)
-    reference = json.loads((directory / evaluate.REFERENCE).read_text())
+    reference = json.loads((directory / reference_lib.REFERENCE).read_text())
     now = reference["model_hash"]
     assert len(now) == 64 and reference["provenance"]["model_hash"] == now
     if copy == "top level":
         reference["model_hash"] = "0" * 64
     else:
         reference["provenance"]["model_hash"] = "0" * 64
-    (directory / evaluate.REFERENCE).write_text(json.dumps(reference))
+    (directory / reference_lib.REFERENCE).write_text(json.dumps(reference))
     ran = []
     assert evaluate.check_reference(directory, log_fn=ran.append) == 1
     line = capsys.readouterr().err.strip()
@@ -149,11 +150,11 @@ def test_a_student_reference_replays_its_renderer(tmp_path, capsys):
     """A reference stores what drew its frames; a student whose default renderer is now
     another is refused before any episode runs (its figures would not be comparable)."""
     evaluate = _evaluate_script()
-    reference = json.loads((DATA / "student" / evaluate.REFERENCE).read_text())
+    reference = json.loads((DATA / "student" / reference_lib.REFERENCE).read_text())
     assert reference["frames"] == {"renderer": "raycam", "randomization": "none"}  # student v2
     directory = _copy(DATA / "student", tmp_path)
     reference["frames"]["renderer"] = "gl"
-    (directory / evaluate.REFERENCE).write_text(json.dumps(reference))
+    (directory / reference_lib.REFERENCE).write_text(json.dumps(reference))
     ran = []
     assert evaluate.check_reference(directory, log_fn=ran.append) == 1
     line = capsys.readouterr().err.strip()

@@ -29,10 +29,12 @@ import pentapede
 import teacher as teacher_lib
 from pentapede import evaluation
 from pentapede import model as pmodel
-from pentapede.raycam import RayRenderer
-from pentapede.render import HandCameraRenderer, red_mask
-from student import ball_labels, collect, dagger, dataset, device_dagger, networks, policy, video
+from pentapede.camera.crosscheck import red_mask
+from pentapede.camera.gl_renderer import HandCameraRenderer
+from pentapede.camera.ray_renderer import RayRenderer
+from student import ball_labels, closed_loop, collect, dataset, networks, policy, video
 from student import train as train_lib
+from student.dagger import common, device, host, ring_buffer
 from teacher import checkpoint, ppo
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -103,7 +105,7 @@ def net_cfg():
 def dataset_dir(teacher, teacher_dirs, env, renderer, net_cfg, tmp_path_factory):
     """256 frames: 4 envs x 128 steps, every 2nd kept, the teacher driving (beta = 1)."""
     out = tmp_path_factory.mktemp("images")
-    collector = train_lib.DaggerCollector(env, teacher.policy_fn, net_cfg, NUM_ENVS)
+    collector = host.DaggerCollector(env, teacher.policy_fn, net_cfg, NUM_ENVS)
     params = networks.init_params(net_cfg, jax.random.PRNGKey(0))
     norm = {k: jnp.asarray(v) for k, v in networks.identity_normalizer().items()}
     arrays, _ = collector.rollout(
@@ -288,7 +290,7 @@ def test_dagger_round(distilled, teacher):
     np.testing.assert_allclose(
         teacher_label(teacher, shard["ball"], shard["state"]), shard["action"], atol=1e-5
     )
-    assert np.all(shard["episode"] >= train_lib.DAGGER_EPISODE_OFFSET)
+    assert np.all(shard["episode"] >= common.DAGGER_EPISODE_OFFSET)
     dagger = [r for r in distilled["records"] if r.get("phase") == "dagger"]
     assert len(dagger) == 1 and dagger[0]["beta"] == 0.5 and dagger[0]["recorded"] == 20
     assert 0.0 < dagger[0]["teacher_driven"] < 1.0
@@ -310,7 +312,7 @@ def test_closed_loop_evaluation(distilled, renderer):
     m = env.mj_model
     ball_mocap, base_body = int(m.body_mocapid[m.body(pmodel.BALL).id]), m.body("base").id
 
-    class Recording(policy.ClosedLoopStudent):
+    class Recording(closed_loop.ClosedLoopStudent):
         def __call__(self, state):
             # the ball's truth by hand, from the state it acts on: ball - base, base frame
             ball = np.asarray(state.data.mocap_pos)[:, ball_mocap]  # where the ball is now
@@ -447,7 +449,7 @@ def test_the_student_v2_recipe(teacher_dirs, tmp_path, capsys):
         assert (r.collect.renderer, r.collect.randomization) == ("raycam", "training")
         assert (r.dagger.backend, r.dagger.randomization) == ("device", "training")
         assert r.dagger.rounds >= 1 and r.train.bc_steps >= 1
-        assert r.train.prev_action_dropout == 0.5  # no copycat (scripts/bench_copycat.py)
+        assert r.train.prev_action_dropout == 0.5  # no copycat (benchmarks/bench_copycat.py)
     main = _script("distill_student").main
     out = str(tmp_path / "v2")
     teacher = str(teacher_dirs[0])
@@ -530,8 +532,8 @@ def device_distilled(distilled, dataset_dir, teacher_dirs, tmp_path_factory):
 @pytest.fixture(scope="session")
 def device_collect(teacher, env, net_cfg):
     """(the device round's jitted collect of the test env, student params, normaliser)."""
-    camera, _ = device_dagger.make_camera(env, net_cfg)
-    collect = device_dagger.make_collect_fn(
+    camera, _ = device.make_camera(env, net_cfg)
+    collect = device.make_collect_fn(
         env, teacher.policy_fn, camera, net_cfg, NUM_ENVS, DEVICE_STEPS, STRIDE
     )
     params = networks.init_params(net_cfg, jax.random.PRNGKey(0))
@@ -544,11 +546,11 @@ def test_device_collect_is_the_host_rollout(dataset_dir, teacher, env, net_cfg, 
     the dataset's states (DaggerCollector's): the same labels, steps and episodes; its
     ray-cast frames are the GL frames but for edges and shading."""
     collect, params, norm = device_collect
-    buffer = device_dagger.make_buffer(20, net_cfg)
+    buffer = ring_buffer.make_buffer(20, net_cfg)
     buffer = buffer.replace(write=jnp.int32(8))  # 16 rows from row 8: the ring wraps
     buffer, totals, meta = collect(params, norm, buffer, jax.random.PRNGKey(3), 1.0)
     assert (int(buffer.write), int(buffer.count)) == (4, 16)
-    got = device_dagger.round_arrays(buffer, 8, meta, STRIDE, episode_base=0)
+    got = device.round_arrays(buffer, 8, meta, STRIDE, episode_base=0)
     want = {k: v[:16] for k, v in dataset.load_dataset(dataset_dir).items()}
     # Two XLA programs of one rollout round differently (most without XLA's CPU fusion
     # emitters, pentapede.xla_cpu) and the contact solver carries it on: the first frames
@@ -566,7 +568,7 @@ def test_device_collect_is_the_host_rollout(dataset_dir, teacher, env, net_cfg, 
     assert mask_diff.sum() <= 8, mask_diff.sum()
     diff = np.abs(got["images"].astype(int) - want["images"].astype(int))
     assert diff.mean() < 2.0 and np.mean(diff.max(-1) > 32) < 0.02
-    stats = dagger.summarize(jax.device_get(totals), DEVICE_STEPS * NUM_ENVS, 16)
+    stats = common.summarize(jax.device_get(totals), DEVICE_STEPS * NUM_ENVS, 16)
     assert stats["teacher_driven"] == 1.0 and stats["recorded"] == 16
 
 
@@ -577,7 +579,7 @@ def test_device_dagger_round(device_distilled, distilled, teacher):
     np.testing.assert_allclose(
         teacher_label(teacher, shard["ball"], shard["state"]), shard["action"], atol=1e-5
     )
-    assert np.all(shard["episode"] >= 2 * train_lib.DAGGER_EPISODE_OFFSET)
+    assert np.all(shard["episode"] >= 2 * common.DAGGER_EPISODE_OFFSET)
     records = device_distilled["records"]
     (buffer,) = [r for r in records if r["phase"] == "dagger_buffer"]
     # the training rows: the dataset's and round 1's (aggregated again), then round 2's
@@ -631,13 +633,13 @@ def test_the_device_collect_never_shows_the_student_the_ball_values(
     obs["privileged"][:7] is bumped: the same states, frames, ball masks and truth; only the
     teacher's labels move."""
     collect, params, norm = device_collect
-    camera, _ = device_dagger.make_camera(env, net_cfg)
-    bumped = device_dagger.make_collect_fn(
+    camera, _ = device.make_camera(env, net_cfg)
+    bumped = device.make_collect_fn(
         BumpedBall(env), teacher.policy_fn, camera, net_cfg, NUM_ENVS, DEVICE_STEPS, STRIDE
     )
     rows = []
     for fn in (collect, bumped):
-        buffer = device_dagger.make_buffer(20, net_cfg)
+        buffer = ring_buffer.make_buffer(20, net_cfg)
         buffer, totals, _ = fn(params, norm, buffer, jax.random.PRNGKey(6), 0.0)
         rows.append(jax.device_get(buffer.take(jnp.arange(16))))
         assert float(totals["teacher_driven"]) == 0.0
@@ -662,7 +664,7 @@ def test_student_action_ignores_the_ball_values(distilled, teacher, env, rendere
     state = jax.jit(pentapede.VecEnv(env, 2).reset)(jax.random.PRNGKey(4))
     privileged = state.obs["privileged"].at[:, :7].add(BUMP)
     perturbed = state.replace(obs={**state.obs, "privileged": privileged})
-    act = device_dagger.make_student_act(student.network)
+    act = device.make_student_act(student.network)
     images = jnp.asarray(renderer.render(state))
     norm = {k: jnp.asarray(v) for k, v in student.normalizer.items()}
     for a, b in zip(
@@ -672,7 +674,8 @@ def test_student_action_ignores_the_ball_values(distilled, teacher, env, rendere
     ):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     closed = [
-        policy.ClosedLoopStudent(student, env, renderer=renderer)(s) for s in (state, perturbed)
+        closed_loop.ClosedLoopStudent(student, env, renderer=renderer)(s)
+        for s in (state, perturbed)
     ]
     np.testing.assert_array_equal(np.asarray(closed[0]), np.asarray(closed[1]))
     view = video.StudentView(student, env, 3 * SIZE)

@@ -13,8 +13,7 @@ import numpy as np
 import pytest
 
 import pentapede
-from student import configs, export, networks, policy, training
-from student import train as train_lib
+from student import configs, export, networks, policy, samples, training
 
 SMALL = networks.NetworkConfig(image_height=32, image_width=32, conv_channels=(8, 16, 16))
 
@@ -51,10 +50,10 @@ def test_shapes_and_size(frame_stack):
 
 
 def test_sizes_match_the_env():
-    from pentapede import env
+    from pentapede import observations
 
-    assert networks.BALL_SIZE == env.BALL_SIZE
-    assert networks.STATE_SIZE == env.PRIVILEGED_SIZE - env.BALL_SIZE
+    assert networks.BALL_SIZE == observations.BALL_SIZE
+    assert networks.STATE_SIZE == observations.PRIVILEGED_SIZE - observations.BALL_SIZE
     assert configs.ACTION_SIZE == pentapede.make_env().action_size
     assert set(networks.ACTIVATIONS) == set(configs.ACTIVATIONS)  # the names configs accepts
 
@@ -81,7 +80,7 @@ def test_stack_index_and_the_runtime_stacker_agree():
     # them (one row per env per recorded step): episode 7 at steps 0, 2, 4; episode 9 at 6, 8.
     episode = np.array([7, 9, 7, 9, 7])
     step = np.array([0, 6, 2, 8, 4])
-    idx = train_lib.stack_index(episode, step, 3)
+    idx = samples.stack_index(episode, step, 3)
     # Oldest first; an episode's first row stands in for the frames before it.
     np.testing.assert_array_equal(idx, [[0, 0, 0], [1, 1, 1], [0, 0, 2], [1, 1, 3], [0, 2, 4]])
 
@@ -92,7 +91,7 @@ def test_stack_index_and_the_runtime_stacker_agree():
     got = [stacker.push(frames[t][None], np.array([t == 0]))[0] for t in range(5)]
     recorded = frames[[0, 2, 4]]  # what the dataset holds for episode 7: steps 0, 2, 4
     for row, t in ((0, 0), (2, 2), (4, 4)):
-        expected = train_lib.gather_images(recorded, np.array([[0, 0, 0], [0, 0, 1], [0, 1, 2]]))
+        expected = samples.gather_images(recorded, np.array([[0, 0, 0], [0, 0, 1], [0, 1, 2]]))
         np.testing.assert_array_equal(got[t], expected[row // 2])
     # A new episode refills the history with its first frame.
     again = stacker.push(frames[1][None], np.array([True]))[0]
@@ -107,7 +106,7 @@ def test_losses_worked_example():
     }
     action = jnp.array([[0.0, 0.0], [0.0, 1.0]])  # squared errors 1 and 1 over 4 values
     aux = jnp.array([[0.0, 1, 1, 1, 2, 2, 0], [0.0, 5, 5, 5, 5, 5, 5]])  # logits 0
-    t = train_lib.losses(action, aux, batch)
+    t = training.losses(action, aux, batch)
     assert float(t["action_mse"]) == pytest.approx(0.5)
     assert float(t["alpha_bce"]) == pytest.approx(np.log(2.0))  # sigmoid(0) = 0.5 both
     # Only the visible sample counts: one displacement off by 2 -> 4 / (6 * 1).
@@ -117,18 +116,18 @@ def test_losses_worked_example():
 
 
 def test_augmentation():
-    cfg = train_lib.TrainConfig(brightness=0.3, color=0.2, max_shift=3)
+    cfg = configs.TrainConfig(brightness=0.3, color=0.2, max_shift=3)
     x = networks.image_to_float(
         jax.random.randint(jax.random.PRNGKey(0), (4, 16, 16, 6), 0, 256).astype(jnp.uint8)
     )
-    y, shift = train_lib.augment_images(jax.random.PRNGKey(1), x, cfg)
+    y, shift = training.augment_images(jax.random.PRNGKey(1), x, cfg)
     assert shift.shape == (4, 2) and int(jnp.abs(shift).max()) <= 3
     assert y.shape == x.shape and float(y.min()) >= -0.5 and float(y.max()) <= 0.5
     assert not np.allclose(y, x)
-    np.testing.assert_array_equal(y, train_lib.augment_images(jax.random.PRNGKey(1), x, cfg)[0])
-    off = train_lib.TrainConfig(brightness=0.0, color=0.0, max_shift=0)
+    np.testing.assert_array_equal(y, training.augment_images(jax.random.PRNGKey(1), x, cfg)[0])
+    off = configs.TrainConfig(brightness=0.0, color=0.0, max_shift=0)
     np.testing.assert_allclose(
-        train_lib.augment_images(jax.random.PRNGKey(1), x, off)[0], x, atol=1e-6
+        training.augment_images(jax.random.PRNGKey(1), x, off)[0], x, atol=1e-6
     )
 
 
@@ -155,7 +154,7 @@ def test_prev_action_dropout_blanks_only_that_input():
     norm = {k: jnp.asarray(v) for k, v in networks.identity_normalizer().items()}
 
     def loss(rate, column):
-        cfg = train_lib.TrainConfig(prev_action_dropout=rate, augment=False)
+        cfg = configs.TrainConfig(prev_action_dropout=rate, augment=False)
         step = training.make_train_step(SMALL, cfg)
         params = networks.init_params(SMALL, jax.random.PRNGKey(0))
         opt_state = training.make_optimizer(cfg).init(params)
@@ -168,7 +167,7 @@ def test_prev_action_dropout_blanks_only_that_input():
     assert loss(1.0, prev) == base and loss(1.0, other) != base
     assert loss(0.0, prev) != loss(0.0, slice(0, 0))
     with pytest.raises(ValueError, match="prev_action_dropout must be in"):
-        train_lib.TrainConfig(prev_action_dropout=1.5)
+        configs.TrainConfig(prev_action_dropout=1.5)
 
 
 def save_small(tmp_path, cfg=SMALL, env_config=None):
@@ -269,7 +268,7 @@ def test_the_deployable_student_reads_only_what_a_robot_measures():
     """state_input="measured": the trees' true positions and the true base velocity (the
     privileged truth in obs["state"]) change nothing, in JAX and in ONNX, while the
     report's student reads them; everything else still counts."""
-    from pentapede.env import UNMEASURED, state_slices
+    from pentapede.observations import UNMEASURED, state_slices
 
     measured = dataclasses.replace(SMALL, state_input="measured")
     rng = np.random.default_rng(4)

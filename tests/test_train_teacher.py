@@ -15,7 +15,8 @@ import jax
 import numpy as np
 import pytest
 
-from teacher import checkpoint, config, distributed, trainer
+from teacher import checkpoint, config, distributed, presets, trainer
+from teacher.overrides import apply_overrides
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -48,7 +49,7 @@ TINY = [
 
 
 def tiny_config(*extra: str) -> config.Config:
-    return config.make_config("smoke", TINY + list(extra))
+    return presets.make_config("smoke", TINY + list(extra))
 
 
 _RUNS: dict = {}
@@ -140,7 +141,7 @@ def test_nan_params_stop_without_poisoning_checkpoint(tiny_runs, tmp_path):
     )
     (tmp_path / "checkpoint.msgpack").write_bytes(flax.serialization.msgpack_serialize(payload))
     poisoned = (tmp_path / "checkpoint.msgpack").read_bytes()
-    cfg = config.apply_overrides(tiny_runs["cfg"], ["train.total_steps=256"])
+    cfg = apply_overrides(tiny_runs["cfg"], ["train.total_steps=256"])
     with pytest.raises(trainer.TrainingDiverged, match=r"non-finite .* at iteration 5"):
         trainer.train(cfg, tmp_path, resume=True, log_fn=None)
     assert (tmp_path / "checkpoint.msgpack").read_bytes() == poisoned

@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import pentapede
-from pentapede import render
+from pentapede.camera import video
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -20,7 +20,7 @@ def test_video_reads_back(tmp_path):
     # tests/test_student.py's env (its student video compiled this one-env step already)
     env = pentapede.make_env(obstacles=False, moving_ball=False)
     path = tmp_path / "clip.mp4"
-    frames = render.write_video(
+    frames = video.write_video(
         env, lambda obs: jnp.zeros((1, 18)), str(path), seconds=0.2, width=160, height=120
     )
     assert frames == 10  # 0.2 s at 50 Hz
@@ -40,7 +40,7 @@ def test_video_reads_back(tmp_path):
 def test_compose_frame_places_inset_and_text():
     main = np.zeros((120, 160, 3), np.uint8)
     inset = np.full((40, 40, 3), (255, 0, 0), np.uint8)  # red in RGB
-    frame = render.compose_frame(main, inset, ["alpha 1"])
+    frame = video.compose_frame(main, inset, ["alpha 1"])
     assert frame.shape == (120, 160, 3)
     assert tuple(frame[20, 160 - 8 - 20]) == (0, 0, 255)  # red in BGR, top-right corner
     assert frame[:40, :60].max() == 255  # the text

@@ -11,7 +11,7 @@ Public API:
   load_screen(path) -> Screen                     a screen file (experiments/teacher_v3_screen.toml)
 """
 
-import importlib
+from pentapede.lazy_names import module_getattr
 
 _LAZY = {  # name: its module, loaded on first use (PEP 562): a script's refusals skip JAX
     "ExperimentError": "experiments.cells",
@@ -31,8 +31,4 @@ _LAZY = {  # name: its module, loaded on first use (PEP 562): a script's refusal
 }
 __all__ = sorted(_LAZY)
 
-
-def __getattr__(name: str):
-    if name not in _LAZY:
-        raise AttributeError(f"module 'experiments' has no attribute {name!r}")
-    return getattr(importlib.import_module(_LAZY[name]), name)
+__getattr__ = module_getattr(__name__, _LAZY)

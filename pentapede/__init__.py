@@ -4,11 +4,10 @@ The env's names below load on first use (PEP 562), so that a script's ``--help``
 argument refusals answer before JAX and MJX are imported (about 5 s on 2 cores).
 """
 
-import importlib
-
 # First: pick MuJoCo's OpenGL backend (MUJOCO_GL) before anything imports mujoco
 # (pentapede.camera's __init__ imports nothing, so this loads gl_backend alone).
 from pentapede.camera import gl_backend  # noqa: F401  isort: skip
+from pentapede.lazy_names import module_getattr  # isort: skip
 
 _LAZY = {
     "EnvConfig": "pentapede.config",
@@ -22,8 +21,4 @@ _LAZY = {
 }
 __all__ = sorted(_LAZY)
 
-
-def __getattr__(name: str):
-    if name not in _LAZY:
-        raise AttributeError(f"module 'pentapede' has no attribute {name!r}")
-    return getattr(importlib.import_module(_LAZY[name]), name)
+__getattr__ = module_getattr(__name__, _LAZY)

@@ -6,7 +6,7 @@ Public API:
   load_policy(dir, env=None) -> TeacherPolicy     deterministic policy_fn(obs) -> [B, 18]
 """
 
-import importlib
+from pentapede.lazy_names import module_getattr
 
 _LAZY = {  # name: its module, loaded on first use (PEP 562): a script's refusals skip JAX
     "CheckpointError": "teacher.checkpoint",
@@ -23,8 +23,4 @@ _LAZY = {  # name: its module, loaded on first use (PEP 562): a script's refusal
 }
 __all__ = sorted(_LAZY)
 
-
-def __getattr__(name: str):
-    if name not in _LAZY:
-        raise AttributeError(f"module 'teacher' has no attribute {name!r}")
-    return getattr(importlib.import_module(_LAZY[name]), name)
+__getattr__ = module_getattr(__name__, _LAZY)

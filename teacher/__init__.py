@@ -1,20 +1,20 @@
 """PPO teacher for Pentapede: trains on the privileged state in MJX.
 
 Public API:
-  make_config(preset, overrides) -> Config       presets: smoke, paper, fast
+  make_config(preset, overrides) -> Config       teacher/presets.py: smoke, paper, fast, ...
   train(cfg, out_dir, ...) -> TrainResult         the training loop
   load_policy(dir, env=None) -> TeacherPolicy     deterministic policy_fn(obs) -> [B, 18]
 """
 
-import importlib
+from pentapede.lazy_names import module_getattr
 
 _LAZY = {  # name: its module, loaded on first use (PEP 562): a script's refusals skip JAX
     "CheckpointError": "teacher.checkpoint",
     "CheckpointMismatchError": "teacher.checkpoint",
     "Config": "teacher.config",
     "ConfigError": "teacher.config",
-    "apply_overrides": "teacher.config",
-    "make_config": "teacher.config",
+    "apply_overrides": "teacher.overrides",
+    "make_config": "teacher.presets",
     "TeacherPolicy": "teacher.policy",
     "load_policy": "teacher.policy",
     "TrainingDiverged": "teacher.trainer",
@@ -23,8 +23,4 @@ _LAZY = {  # name: its module, loaded on first use (PEP 562): a script's refusal
 }
 __all__ = sorted(_LAZY)
 
-
-def __getattr__(name: str):
-    if name not in _LAZY:
-        raise AttributeError(f"module 'teacher' has no attribute {name!r}")
-    return getattr(importlib.import_module(_LAZY[name]), name)
+__getattr__ = module_getattr(__name__, _LAZY)

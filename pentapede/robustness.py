@@ -37,6 +37,7 @@ RATES = ("fall_rate", "tree_collision_rate", "arm_hit_rate")  # shares of episod
 KEPT = (*SHOWN, "return_std", "in_view_std", "xy_distance", "settled_share",
         "falls_per_1000_steps", "episode_length", "joint_speed_within_limit")  # fmt: skip
 Z95 = 1.959964  # the normal quantile of a two-sided 95 % interval
+SHARES = ("in_view",)  # means of a per-episode share of steps: their interval stays in [0, 1]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -161,7 +162,8 @@ def _fmt(value) -> str:
 def interval(cell: dict, metric: str, episodes: int) -> tuple[float, float] | None:
     """The 95 % interval of a cell's ``metric`` over its ``episodes``: Wilson's for a share
     of episodes (falls, tree contacts, arm hits), the normal one of a mean (return, in view:
-    mean +- 1.96 std / sqrt(n)); None where the cell has no value or spread."""
+    mean +- 1.96 std / sqrt(n), in view's cut to [0, 1]); None where the cell has no value or
+    spread."""
     value = cell.get(metric)
     if value is None:
         return None
@@ -174,6 +176,8 @@ def interval(cell: dict, metric: str, episodes: int) -> tuple[float, float] | No
     if std is None:
         return None
     half = Z95 * std / math.sqrt(episodes)
+    if metric in SHARES:  # the normal interval would reach past what a share can be
+        return max(value - half, 0.0), min(value + half, 1.0)
     return value - half, value + half
 
 
@@ -211,8 +215,8 @@ def markdown(result: dict) -> str:
     note = (
         f"\nEach cell over {episodes} episodes of seed {result['seed']} (the same episodes in "
         "every cell), in brackets its 95 % interval (Wilson's for the shares of episodes, "
-        "mean +- 1.96 std / sqrt(n) for return and in view); each policy in its own env, with "
-        f"the cell's dynamics (env overrides: {overrides}).\n"
+        "mean +- 1.96 std / sqrt(n) for return and in view, in view's cut to [0, 1]); each "
+        f"policy in its own env, with the cell's dynamics (env overrides: {overrides}).\n"
     )
     return "\n\n".join(parts) + "\n" + note
 

@@ -391,6 +391,22 @@ def test_reward_recipes_of_the_sweep():
     assert same != robustness.reward_recipe(dataclasses.replace(cfg, power_scale=1e-4))
 
 
+def test_the_sweeps_intervals_on_known_numbers():
+    """Wilson's interval of 1 fall in 4 episodes, worked out (z = 1.96, z^2 = 3.8415): centre
+    (p + z^2 / 2n) / (1 + z^2 / n) = 0.7302 / 1.9604 = 0.3725, half width z / 1.9604 x
+    sqrt(p (1 - p) / n + z^2 / 4n^2) = 0.9998 x sqrt(0.0469 + 0.0600) = 0.3269: [0.046,
+    0.699]; a return's normal interval, mean +- z std / sqrt(n); an in-view mean near 1
+    whose normal interval would pass 1 is cut there (a share of steps is at most 1)."""
+    from pentapede import robustness
+
+    lo, hi = robustness.interval({"fall_rate": 0.25}, "fall_rate", 4)
+    assert (lo, hi) == pytest.approx((0.0456, 0.6994), abs=1e-4)
+    lo, hi = robustness.interval({"return": 100.0, "return_std": 20.0}, "return", 16)
+    assert (lo, hi) == pytest.approx((100 - 1.959964 * 5, 100 + 1.959964 * 5))
+    lo, hi = robustness.interval({"in_view": 0.95, "in_view_std": 0.2}, "in_view", 16)
+    assert lo == pytest.approx(0.95 - 1.959964 * 0.05) and hi == 1.0
+
+
 def test_the_student_never_reads_extrinsics():
     """The student acts on its images and obs["state"] alone (student/dagger/device.py's act,
     the one DAgger and evaluation run): extrinsics, privileged values and the history could

@@ -12,6 +12,8 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from pentapede.camera.settings import HAND_CAMERA
+
 MODEL_PATH = Path(__file__).resolve().parent.parent / "assets" / "pentapede.xml"
 
 LEGS = ("LF", "RF", "LH", "RH")
@@ -59,7 +61,7 @@ TREE_BODIES = tuple(f"tree_{i}" for i in range(NUM_TREES))  # geoms share the na
 BALL = "ball"  # mocap body and its geom
 BALL_RADIUS = 0.1  # m
 
-CAMERA = "hand_camera"  # looks along its local -z, i.e. the gripper's +x
+CAMERA = HAND_CAMERA  # looks along its local -z, i.e. the gripper's +x
 CAMERA_FOVY = 80.0  # deg
 HOME_KEY = "home"
 

@@ -134,6 +134,12 @@ def term_names(cfg: EnvConfig) -> list[str]:
     return list(scales(cfg))
 
 
+# EnvConfig fields that the terms read besides their scales: with ``scales``, what a return
+# counts (``pentapede.robustness.reward_recipe``); a field a term starts to read goes here
+RECIPE_FIELDS = ("reward", "only_positive_rewards", "eq3_a", "eq3_b", "ctrl_dt", "tree_margin",
+                 "base_height_target", "soft_joint_speed", "joint_speed_cap")  # fmt: skip
+
+
 def scales(cfg: EnvConfig) -> dict[str, float]:
     """Each term's scale, in ``term_names`` order: a term is there when its scale is > 0
     (the task's two always). The env keeps these in its state (``info["reward_scales"]``),

@@ -136,11 +136,6 @@ def run(
     return done
 
 
-# EnvConfig fields that the reward terms read besides their scales (pentapede/rewards.py)
-REWARD_FIELDS = ("reward", "only_positive_rewards", "eq3_a", "eq3_b", "ctrl_dt", "tree_margin",
-                 "base_height_target", "soft_joint_speed", "joint_speed_cap")  # fmt: skip
-
-
 def reward_recipe(config) -> dict:
     """What a policy's return counts (an EnvConfig): the task's equation, each term's scale
     and every other field the terms read (the clip at 0 included); two policies' returns
@@ -148,7 +143,7 @@ def reward_recipe(config) -> dict:
     from pentapede import rewards
 
     scales = {f"scale/{name}": float(v) for name, v in rewards.scales(config).items()}
-    return {**{name: getattr(config, name) for name in REWARD_FIELDS}, **scales}
+    return {**{name: getattr(config, name) for name in rewards.RECIPE_FIELDS}, **scales}
 
 
 def cell_key(factor: str, value: float) -> str:

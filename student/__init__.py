@@ -12,13 +12,12 @@ Submodules import lazily: ``student.dataset`` and ``student.collect`` need no JA
 
 from __future__ import annotations
 
+from pentapede.lazy_names import module_getattr
 
-def __getattr__(name):
-    if name in ("load_student", "StudentPolicy", "is_student_dir"):
-        from student import policy
-
-        return getattr(policy, name)
-    raise AttributeError(f"module 'student' has no attribute {name!r}")
-
-
-__all__ = ["StudentPolicy", "is_student_dir", "load_student"]
+_LAZY = {  # name: its module, loaded on first use (PEP 562)
+    "StudentPolicy": "student.policy",
+    "load_student": "student.policy",
+    "is_student_dir": "student.checkpoint_file",  # light: no JAX
+}
+__all__ = sorted(_LAZY)
+__getattr__ = module_getattr(__name__, _LAZY)

@@ -5,9 +5,11 @@ import ast
 import pathlib
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-# Each package and the layer it stands in: a module imports only from its own layer's package or
-# from lower layers. student and experiments are siblings over teacher: neither reads the other.
-LAYERS = {"pentapede": 0, "teacher": 1, "student": 2, "experiments": 2}
+# Each package (or folder of scripts) and the layer it stands in: a module imports only from its
+# own layer's package or from lower layers. student and experiments are siblings over teacher:
+# neither reads the other; the scripts and benchmarks stand on top, and nothing imports them.
+LAYERS = {"pentapede": 0, "teacher": 1, "student": 2, "experiments": 2, "scripts": 3,
+          "benchmarks": 3}  # fmt: skip
 MAX_LINES = 500
 
 
@@ -22,8 +24,25 @@ def _modules():
     }
 
 
-def _imports(name, path, modules):
-    """The project modules that `name` imports (at any depth of its code, lazy imports too)."""
+def _lazy_tables(modules):
+    """Per package, its ``_LAZY`` table (name -> the module it loads on first use, PEP 562): a
+    ``from package import name`` reaches that module, though no import statement names it."""
+    tables = {}
+    for name, path in modules.items():
+        if path.name != "__init__.py":
+            continue
+        for node in ast.parse(path.read_text(), str(path)).body:
+            if isinstance(node, ast.Assign) and any(
+                isinstance(t, ast.Name) and t.id == "_LAZY" for t in node.targets
+            ):
+                tables[name] = ast.literal_eval(node.value)
+    return tables
+
+
+def _imports(name, path, modules, lazy):
+    """The project modules that `name` imports (at any depth of its code, lazy imports too:
+    imports inside functions, names a package's ``_LAZY`` table loads, and
+    ``importlib.import_module`` of a constant name)."""
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]
     found = set()
     for node in ast.walk(ast.parse(path.read_text(), str(path))):
@@ -35,8 +54,19 @@ def _imports(name, path, modules):
                 anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
                 base = ".".join(anchor + ([base] if base else []))
             targets = [
-                f"{base}.{a.name}" if f"{base}.{a.name}" in modules else base for a in node.names
+                f"{base}.{a.name}"
+                if f"{base}.{a.name}" in modules
+                else lazy.get(base, {}).get(a.name, base)
+                for a in node.names
             ]
+        elif (
+            isinstance(node, ast.Call)
+            and getattr(node.func, "attr", getattr(node.func, "id", None)) == "import_module"
+            and node.args
+            and isinstance(node.args[0], ast.Constant)
+            and isinstance(node.args[0].value, str)
+        ):
+            targets = [node.args[0].value]
         else:
             continue
         for target in targets:
@@ -49,7 +79,8 @@ def _imports(name, path, modules):
 
 def _graph():
     modules = _modules()
-    return {name: _imports(name, path, modules) for name, path in modules.items()}
+    lazy = _lazy_tables(modules)
+    return {name: _imports(name, path, modules, lazy) for name, path in modules.items()}
 
 
 def test_imports_run_down_the_layers_only():
@@ -65,9 +96,9 @@ def test_imports_run_down_the_layers_only():
 
 def test_the_import_graph_has_no_circle():
     graph = _graph()
-    # A package's __init__ re-exporting its modules is not a circle of ideas: a module that
-    # imports its own package's name reaches its siblings through it, so only edges between
-    # modules count, and a package name stands for its __init__ alone.
+    # A name from a package's _LAZY table counts as an import of the module that holds it
+    # (_imports), so a circle through a lazily loaded name is seen; the package node itself
+    # stands for its __init__'s own imports alone, which load nothing on import.
     state, circles = {}, []
 
     def visit(node, trail):
@@ -87,7 +118,6 @@ def test_the_import_graph_has_no_circle():
 
 def test_no_module_is_over_about_500_lines():
     paths = [p for package in LAYERS for p in (ROOT / package).rglob("*.py")]
-    paths += list((ROOT / "scripts").rglob("*.py")) + list((ROOT / "benchmarks").rglob("*.py"))
     long = {
         str(p.relative_to(ROOT)): n
         for p in paths

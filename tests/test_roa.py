@@ -178,9 +178,9 @@ def test_a_config_saved_with_the_step_schedule_loads_as_it_was_meant():
     """Configs saved before the schedule became shares of the budget (teacher v3's screen,
     shipped) load: the ramp's steps as the share of their budget they were, and what that
     version did not do (a pause before the ramp, z_hat rollouts, phi's own rate) off."""
-    raw = json.loads(open("data/teacher-v3-screen/winner/config.json").read())
+    raw = json.loads(open("data/teacher-v3-screen/no-approach/config.json").read())
     assert "regularizer_ramp_steps" in raw["roa"]
-    r = checkpoint.read_config("data/teacher-v3-screen/winner").roa
+    r = checkpoint.read_config("data/teacher-v3-screen/no-approach").roa
     steps, total = raw["roa"]["regularizer_ramp_steps"], raw["train"]["total_steps"]
     assert r.regularizer_ramp == pytest.approx(min(steps / total, 1.0))
     assert (r.regularizer_start, r.adapted_rollout_every, r.adaptation_learning_rate) == (0, 0, 0)

@@ -1,4 +1,4 @@
-"""ROA's tiny CPU run (tests/test_roa.py's config) with overrides: phi's error against z's spread.
+"""ROA's tiny CPU run (the smoke-roa preset) with overrides: phi's error against z's spread.
 
   python benchmarks/bench_roa_cpu.py                          # teacher-roa's schedule
   python benchmarks/bench_roa_cpu.py roa.regularizer_weight=0 # lambda 0 throughout
@@ -25,18 +25,16 @@ def main(argv=None) -> int:
     p = cli.Parser(__doc__, prog=PROG)
     p.add_argument("overrides", nargs="*", metavar="SECTION.FIELD=VALUE")
     args = p.parse_args(argv)
-    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
-    from test_roa import ITERATIONS, roa_config
-
     from teacher import config as config_lib
-    from teacher import trainer
+    from teacher import presets, trainer
 
     try:
-        cfg = roa_config("train.eval_every=0", *args.overrides)
+        cfg = presets.make_config("smoke-roa", ["train.eval_every=0", *args.overrides])
     except config_lib.ConfigError as e:
         return cli.refuse(PROG, e)
+    iterations = cfg.train.total_steps // (cfg.train.num_envs * cfg.train.horizon)
     with tempfile.TemporaryDirectory() as out:
-        print(f"{PROG}: {ITERATIONS} iterations of the tiny ROA run {args.overrides}", flush=True)
+        print(f"{PROG}: {iterations} iterations of the tiny ROA run {args.overrides}", flush=True)
         trainer.train(cfg, out, log_fn=None)
         rows = [json.loads(x) for x in (Path(out) / "metrics.jsonl").read_text().splitlines()]
     for name, part in (("iterations 20-23", rows[20:24]), ("last 10", rows[-10:])):

@@ -24,7 +24,6 @@ SIGMAS = 3.0  # tolerance: this many standard errors of the difference of two N-
 FLOORS = {"return": 0.01, "in_view": 0.01}  # least tolerance: 1% of the return, 0.01 in view
 RATE_FLOOR_EPISODES = 2  # least tolerance of a rate: this many episodes of the N
 MIN_REFERENCE_EPISODES = 32
-MIN_REFERENCE_SECONDS = 5.0  # pentapede.evaluation.SETTLE_SECONDS: xy_distance needs them
 
 
 def tolerances(metrics: dict, episodes: int) -> dict:

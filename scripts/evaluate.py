@@ -55,7 +55,7 @@ from pathlib import Path
 
 from pentapede import atomic_files, cli
 from pentapede import reference as reference_lib
-from pentapede.reference import MIN_REFERENCE_EPISODES, MIN_REFERENCE_SECONDS, REFERENCE
+from pentapede.reference import MIN_REFERENCE_EPISODES, REFERENCE
 
 # Why a printed metric has no value (JSON null), each in its own words.
 NO_VALUE = {
@@ -178,12 +178,14 @@ def main(argv=None) -> int:
         return cli.refuse(PROG, "--renderer and --image-randomization are a student's options")
     if args.image_randomization != "none" and (args.renderer or loaded[2].renderer) != "raycam":
         return cli.refuse(PROG, "--image-randomization needs the ray camera: add --renderer raycam")
+    from pentapede.evaluation import SETTLE_SECONDS
+
     seconds = loaded[3].config.episode_seconds
-    if args.reference and seconds < MIN_REFERENCE_SECONDS:
+    if args.reference and seconds < SETTLE_SECONDS:
         return cli.refuse(
             PROG,
-            f"--reference needs episodes of >= {MIN_REFERENCE_SECONDS:g} s (xy_distance counts "
-            f"after 5 s), got episode_seconds={seconds:g}",
+            f"--reference needs episodes of >= {SETTLE_SECONDS:g} s (xy_distance counts "
+            f"after {SETTLE_SECONDS:g} s), got episode_seconds={seconds:g}",
         )
     metrics = run(loaded, args.episodes, args.seed, overrides, args.workers, frames=frames)
     if args.json:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-STUDENT_FILE = "student.msgpack"  # a student's checkpoint file (student.policy's CHECKPOINT)
+STUDENT_FILE = "student.msgpack"  # a student's checkpoint file
 
 
 def is_student_dir(path: str | Path) -> bool:

@@ -36,7 +36,6 @@ from teacher.checkpoint import (
 )
 
 FORMAT_VERSION = 1
-CHECKPOINT = STUDENT_FILE
 CONFIG = "config.json"
 METRICS = "metrics.jsonl"
 # Where a student's frames come from (config.json's "renderer"; "gl" when absent): MuJoCo's
@@ -79,13 +78,13 @@ def save_checkpoint(
     }
     if training is not None:
         payload["training"] = flax.serialization.to_state_dict(_host(training))
-    atomic_write(directory / CHECKPOINT, flax.serialization.msgpack_serialize(payload))
+    atomic_write(directory / STUDENT_FILE, flax.serialization.msgpack_serialize(payload))
 
 
 def check_student_dir(directory: str | Path) -> None:
     """StudentCheckpointError, saying so when it is a teacher's, if ``directory`` holds no
     student (cheap: nothing is read)."""
-    path = Path(directory) / CHECKPOINT
+    path = Path(directory) / STUDENT_FILE
     if not path.is_file():
         kind = f" (it is a teacher run: it holds {TEACHER_CHECKPOINT})"
         kind = kind if (Path(directory) / TEACHER_CHECKPOINT).is_file() else ""
@@ -98,7 +97,7 @@ def _read(directory: Path) -> dict:
     """The raw payload of ``directory``'s student.msgpack; StudentCheckpointError if missing
     (saying so when the directory is a teacher's) or unreadable."""
     check_student_dir(directory)
-    path = directory / CHECKPOINT
+    path = directory / STUDENT_FILE
     try:
         return flax.serialization.msgpack_restore(path.read_bytes())
     except Exception as e:  # msgpack raises several types on truncated or garbled data
@@ -252,7 +251,7 @@ def load_student(
     do not fit the config, or an env / image size / frame stack other than the student's).
     """
     directory = Path(directory)
-    path = directory / CHECKPOINT
+    path = directory / STUDENT_FILE
     raw = _read(directory)
     try:
         version = raw["format_version"]

@@ -14,23 +14,8 @@ import typing
 from collections.abc import Sequence
 from typing import Any
 
+from pentapede.config import EnvConfig
 from teacher.config import Config, ConfigError, validate
-
-
-def _env_config_class() -> type | None:
-    """The env's config dataclass, used to check and coerce `env.*` overrides."""
-    try:
-        import pentapede
-    except ImportError:
-        return None
-    cls = getattr(pentapede, "EnvConfig", None)
-    if cls is None:
-        try:
-            cls = type(pentapede.make_env().config)
-        except Exception:  # the env is not importable yet: accept overrides as parsed
-            return None
-    return cls if dataclasses.is_dataclass(cls) else None
-
 
 _TRUE = {"true", "1", "yes", "on"}
 _FALSE = {"false", "0", "no", "off"}
@@ -79,25 +64,10 @@ def _coerce(text: str, hint: Any, name: str) -> Any:
     raise ConfigError(f"{name}: cannot parse a value of type {hint}")
 
 
-def _guess(text: str) -> Any:
-    """Best-effort value for an env override when the env's dataclass is unavailable."""
-    low = text.lower()
-    if low in ("true", "false"):
-        return low == "true"
-    for cast in (int, float):
-        try:
-            return cast(text)
-        except ValueError:
-            pass
-    return text
-
-
-def _env_hints() -> dict[str, Any] | None:
-    cls = _env_config_class()
-    if cls is None:
-        return None
-    hints = typing.get_type_hints(cls)
-    return {f.name: hints.get(f.name, type(f.default)) for f in dataclasses.fields(cls)}
+def _env_hints() -> dict[str, Any]:
+    """EnvConfig's fields and their types, to check and coerce `env.*` overrides."""
+    hints = typing.get_type_hints(EnvConfig)
+    return {f.name: hints[f.name] for f in dataclasses.fields(EnvConfig)}
 
 
 def _unknown(key: str, field: str, names, where: str) -> ConfigError:
@@ -112,7 +82,7 @@ def apply_overrides(cfg: Config, overrides: Sequence[str]) -> Config:
     sections = {f.name for f in dataclasses.fields(cfg) if f.name not in ("preset", "env")}
     env = dict(cfg.env)
     changes: dict[str, dict[str, Any]] = {}
-    env_hints: dict[str, Any] | None = None
+    env_hints = _env_hints()
     for item in overrides:
         if "=" not in item:
             raise ConfigError(f"override {item!r} is not of the form section.field=value")
@@ -122,14 +92,9 @@ def apply_overrides(cfg: Config, overrides: Sequence[str]) -> Config:
             raise ConfigError(f"override key {key!r} needs a section: env., network., ppo., train.")
         section, field = key.split(".", 1)
         if section == "env":
-            if env_hints is None:
-                env_hints = _env_hints() or {}
-            if env_hints:
-                if field not in env_hints:
-                    raise _unknown(key, field, env_hints, "EnvConfig")
-                env[field] = _coerce(text, env_hints[field], key)
-            else:
-                env[field] = _guess(text)
+            if field not in env_hints:
+                raise _unknown(key, field, env_hints, "EnvConfig")
+            env[field] = _coerce(text, env_hints[field], key)
             continue
         if section not in sections:
             raise ConfigError(

@@ -2,7 +2,8 @@
 
 `smoke_config` (a CPU check of the pipeline), `paper_config` (the original's rl_games
 PPO), `fast_config` (tuned for one H100), `teacher_v2_config`, `teacher_config` (teacher
-v3) and `teacher_roa_config` (the teacher on randomized dynamics, with ROA: `with_roa`);
+v3), `teacher_roa_config` (the teacher on randomized dynamics, with ROA: `with_roa`) and
+`smoke_roa_config` (ROA at a CPU size: tests/test_roa.py, benchmarks/bench_roa_cpu.py);
 `make_config` looks one up by name in PRESETS and applies dotted overrides. The env terms
 of each recipe (TEACHER_ENV, TEACHER_V3_ENV, ROA_ENV) are EnvConfig fields.
 """
@@ -199,6 +200,47 @@ def smoke_config() -> Config:
     )
 
 
+# ROA at a tiny size: 16 envs x 8 steps, an 8-step history, and only the dynamics that 8
+# noise-free steps of standing reveal (friction and kp: an offline fit of phi to the
+# extrinsics reads them with R^2 0.5 and 0.3, the others near 0; kp over a wider range,
+# 0.5-1.5, so that its tracking error shows), so that phi has something to learn in a few
+# minutes of CPU.
+SMOKE_ROA = (
+    "env.proprio_history_length=8",
+    "roa.latent_size=4",
+    "roa.encoder_hidden=16",
+    "roa.adaptation_channels=16,16",
+    "roa.adaptation_kernel=2",
+    "train.num_envs=16",
+    "train.horizon=8",
+    "ppo.minibatch_size=64",
+    "network.actor_hidden=32,32",
+    "network.critic_hidden=32,32",
+    "train.checkpoint_every=1000",
+    "env.observation_noise=0",
+    "env.base_payload=0,0",
+    "env.base_com_shift=0",
+    "env.link_mass_scale=1,1",
+    "env.kp_scale=0.5,1.5",
+    "env.kd_scale=1,1",
+    "env.torque_scale=1,1",
+    "env.armature_scale=1,1",
+    "env.hand_payload=0,0",
+    "env.action_delay=0,0",
+    "env.push_speed=0,0",
+    f"train.total_steps={16 * 8 * 80}",  # 80 iterations
+    "train.eval_every=40",  # the in-training evaluation, oracle and adapted: 0, 40 and 79
+    "train.eval_envs=8",
+)
+
+
+def smoke_roa_config() -> Config:
+    """smoke-roa: the smoke preset with ROA at a CPU size (SMOKE_ROA), teacher-roa's
+    schedule (lambda 0 to 30 % of the budget, 0.1 from 70 %; every 20th rollout on z_hat)
+    on its own budget of 80 iterations."""
+    return apply_overrides(with_roa(smoke_config(), "smoke-roa"), SMOKE_ROA)
+
+
 PRESETS: dict[str, Callable[[], Config]] = {
     "smoke": smoke_config,
     "paper": paper_config,
@@ -206,6 +248,7 @@ PRESETS: dict[str, Callable[[], Config]] = {
     "teacher": teacher_config,
     "teacher-v2": teacher_v2_config,
     "teacher-roa": teacher_roa_config,
+    "smoke-roa": smoke_roa_config,
 }
 
 

@@ -152,9 +152,8 @@ def test_a_kill_between_the_files_never_pairs_a_config_with_other_params(tmp_pat
 
 
 def test_the_light_reader_names_the_checkpoint_files_as_the_loaders_do():
-    """student/saved_env.py spells out the file names (teacher.checkpoint needs flax)."""
-    from student import policy, saved_env
+    """student/saved_env.py spells out the teacher's file names (teacher.checkpoint needs flax)."""
+    from student import saved_env
 
     assert saved_env.TEACHER_FILE == checkpoint.CHECKPOINT
     assert saved_env.TEACHER_CONFIG == checkpoint.CONFIG
-    assert saved_env.STUDENT_FILE == policy.CHECKPOINT

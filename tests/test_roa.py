@@ -19,48 +19,13 @@ from teacher import checkpoint, config, presets, roa, trainer
 from teacher import export as teacher_export
 from teacher.losses import LossSettings, ppo_loss
 from teacher.networks import Critic
-from teacher.overrides import apply_overrides
 
-# The smoke preset with ROA at a tiny size: 16 envs x 8 steps, an 8-step history, and only
-# the dynamics that 8 noise-free steps of standing reveal (friction and kp: an offline fit of
-# phi to the extrinsics reads them with R^2 0.5 and 0.3, the others near 0; kp over a wider
-# range, 0.5-1.5, so that its tracking error shows), so that phi has something to learn in a
-# few minutes of CPU.
-TINY_ROA = [
-    "env.proprio_history_length=8",
-    "roa.latent_size=4",
-    "roa.encoder_hidden=16",
-    "roa.adaptation_channels=16,16",
-    "roa.adaptation_kernel=2",
-    "train.num_envs=16",
-    "train.horizon=8",
-    "ppo.minibatch_size=64",
-    "network.actor_hidden=32,32",
-    "network.critic_hidden=32,32",
-    "train.checkpoint_every=1000",
-    "env.observation_noise=0",
-    "env.base_payload=0,0",
-    "env.base_com_shift=0",
-    "env.link_mass_scale=1,1",
-    "env.kp_scale=0.5,1.5",
-    "env.kd_scale=1,1",
-    "env.torque_scale=1,1",
-    "env.armature_scale=1,1",
-    "env.hand_payload=0,0",
-    "env.action_delay=0,0",
-    "env.push_speed=0,0",
-]
-ITERATIONS = 80
-EVAL_EVERY = 40  # the in-training evaluation, oracle and adapted: iterations 0, 40 and 79
+ITERATIONS = 80  # the smoke-roa preset's budget
 
 
 def roa_config(*extra: str) -> config.Config:
-    """The tiny run's config: teacher-roa's schedule (lambda 0 to 30 % of the budget, 0.1 from
-    70 %; every 20th rollout on z_hat) on the run's own budget."""
-    base = presets.with_roa(presets.smoke_config(), "smoke-roa")
-    budget = [f"train.total_steps={16 * 8 * ITERATIONS}", f"train.eval_every={EVAL_EVERY}",
-              "train.eval_envs=8"]  # fmt: skip
-    return apply_overrides(base, [*TINY_ROA, *budget, *extra])
+    """The tiny run's config (teacher.presets.SMOKE_ROA) with ``extra`` overrides."""
+    return presets.make_config("smoke-roa", extra)
 
 
 # ----------------------------------------------------------------- the networks alone

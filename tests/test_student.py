@@ -399,7 +399,7 @@ def test_distill_script_errors(dataset_dir, teacher_dirs, tmp_path, capsys):
     assert "no field 'latent'" in _one_error_line(capsys)
     assert main([str(dataset_dir), "--out", out, "network.image_height=64"]) == 1
     assert "dataset's images are 32x32" in _one_error_line(capsys)
-    assert not (tmp_path / "student" / policy.CHECKPOINT).exists()
+    assert not (tmp_path / "student" / policy.STUDENT_FILE).exists()
 
 
 def test_export_and_evaluate_scripts(distilled, tmp_path, capsys):

@@ -221,18 +221,18 @@ def test_checkpoint_mismatch_and_corruption(tmp_path):
     student.check_env(pentapede.make_env(obstacles=False, action_mode="absolute"))
 
     # A config.json network that the saved params do not fit: refused, not half-loaded.
-    raw = flax.serialization.msgpack_restore((tmp_path / policy.CHECKPOINT).read_bytes())
+    raw = flax.serialization.msgpack_restore((tmp_path / policy.STUDENT_FILE).read_bytes())
     config = json.loads(raw["config"])
     config["network"]["latent_size"] = 32
     raw["config"] = json.dumps(config)
-    (tmp_path / policy.CHECKPOINT).write_bytes(flax.serialization.msgpack_serialize(raw))
+    (tmp_path / policy.STUDENT_FILE).write_bytes(flax.serialization.msgpack_serialize(raw))
     with pytest.raises(
         policy.StudentMismatchError,
         match=r"has shape \(\d+, 64\), the network config needs \(\d+, 64\)",
     ):
         policy.load_student(tmp_path)
 
-    (tmp_path / policy.CHECKPOINT).write_bytes(b"\x00garbage")
+    (tmp_path / policy.STUDENT_FILE).write_bytes(b"\x00garbage")
     with pytest.raises(policy.StudentCheckpointError, match="corrupt student checkpoint"):
         policy.load_student(tmp_path)
     with pytest.raises(policy.StudentCheckpointError, match="no student checkpoint"):

@@ -49,9 +49,12 @@ def test_shipped_teacher_loads_and_acts():
     assert _eval(DATA / "teacher" / "eval.json")["episodes"] == 256
 
 
-@pytest.mark.skipif(not (DATA / "student").is_dir(), reason="no student shipped")
-def test_shipped_student_loads_and_acts():
-    student = student_policy.load_student(DATA / "student")
+STUDENTS = ("student", "student-deployable")  # the report's student, the one a robot can run
+
+
+@pytest.mark.parametrize("name", STUDENTS)
+def test_shipped_student_loads_and_acts(name):
+    student = student_policy.load_student(DATA / name)
     env = student.make_env()
     student.check_env(env)
     h, w, c = student.network.image_shape
@@ -64,18 +67,23 @@ def test_shipped_student_loads_and_acts():
     # it reads its pixels: the red patch moves its ball estimate and its action
     assert np.abs(np.asarray(ball[1]) - np.asarray(ball[0])).max() > 1e-3
     assert np.abs(np.asarray(action[1]) - np.asarray(action[0])).max() > 1e-3
-    _eval(DATA / "student" / "eval.json")
+    if name == "student-deployable":  # blind to the trees' positions and its true velocity
+        assert student.network.state_input == "measured"
+        hidden = ~np.asarray(student.network.state_mask, bool)
+        assert hidden.sum() == 33
+        shifted = state.copy()
+        shifted[:, hidden] = 5.0
+        assert np.array_equal(np.asarray(student.infer(images, shifted)[0]), np.asarray(action))
+    _eval(DATA / name / "eval.json")
 
 
-@pytest.mark.parametrize("kind", ["teacher", "student"])
+@pytest.mark.parametrize("kind", ["teacher", *STUDENTS])
 def test_shipped_policy_keeps_its_reference(kind, capsys):
     """Re-evaluated as data/<kind>/reference.json says (a few seeded episodes), the shipped
     policy is within the tolerances recorded there: a physics or code change that breaks it
     fails here. A checkpoint replaced without recording its reference fails too, naming the
     command that records it."""
     directory = DATA / kind
-    if kind == "student" and not directory.is_dir():
-        pytest.skip("no student shipped")
     spec = importlib.util.spec_from_file_location("evaluate", ROOT / "scripts" / "evaluate.py")
     evaluate = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(evaluate)
@@ -162,7 +170,7 @@ def test_a_student_reference_replays_its_renderer(tmp_path, capsys):
     assert ran == [], ran
 
 
-@pytest.mark.parametrize("kind", ["teacher", "student"])
+@pytest.mark.parametrize("kind", ["teacher", *STUDENTS])
 def test_shipped_figures_say_what_they_were_measured_on(kind):
     """Each shipped eval.json and reference.json carries the provenance block: the file of
     these very params, and a commit (40 hex digits) and the current robot's model hash, or

@@ -21,7 +21,8 @@ import mujoco
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-CODE = ("pentapede", "teacher", "student", "scripts", "assets")  # what a figure depends on
+# What a figure depends on: its code (with experiments/ and benchmarks/, their own figures').
+CODE = ("pentapede", "teacher", "student", "experiments", "scripts", "benchmarks", "assets")
 
 # The env's in_view, the teacher's alpha (SPEC eq. 1): the one label a teacher's figures use.
 IN_VIEW = (

@@ -32,7 +32,7 @@ def main(argv=None) -> int:
         cfg = presets.make_config("smoke-roa", ["train.eval_every=0", *args.overrides])
     except config_lib.ConfigError as e:
         return cli.refuse(PROG, e)
-    iterations = cfg.train.total_steps // (cfg.train.num_envs * cfg.train.horizon)
+    iterations = config_lib.iterations(cfg)
     with tempfile.TemporaryDirectory() as out:
         print(f"{PROG}: {iterations} iterations of the tiny ROA run {args.overrides}", flush=True)
         trainer.train(cfg, out, log_fn=None)

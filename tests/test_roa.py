@@ -20,12 +20,13 @@ from teacher import export as teacher_export
 from teacher.losses import LossSettings, ppo_loss
 from teacher.networks import Critic
 
-ITERATIONS = 80  # the smoke-roa preset's budget
-
 
 def roa_config(*extra: str) -> config.Config:
     """The tiny run's config (teacher.presets.SMOKE_ROA) with ``extra`` overrides."""
     return presets.make_config("smoke-roa", extra)
+
+
+ITERATIONS = config.iterations(roa_config())  # the smoke-roa preset's budget: 80
 
 
 # ----------------------------------------------------------------- the networks alone

@@ -77,25 +77,21 @@ def test_shipped_student_loads_and_acts(name):
     _eval(DATA / name / "eval.json")
 
 
+def _evaluate_script():
+    spec = importlib.util.spec_from_file_location("evaluate", ROOT / "scripts" / "evaluate.py")
+    evaluate = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(evaluate)
+    return evaluate
+
+
 @pytest.mark.parametrize("kind", ["teacher", *STUDENTS])
 def test_shipped_policy_keeps_its_reference(kind, capsys):
     """Re-evaluated as data/<kind>/reference.json says (a few seeded episodes), the shipped
     policy is within the tolerances recorded there: a physics or code change that breaks it
     fails here. A checkpoint replaced without recording its reference fails too, naming the
     command that records it."""
-    directory = DATA / kind
-    spec = importlib.util.spec_from_file_location("evaluate", ROOT / "scripts" / "evaluate.py")
-    evaluate = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(evaluate)
-    status = evaluate.check_reference(directory, log_fn=lambda line: None)
+    status = _evaluate_script().check_reference(DATA / kind, log_fn=lambda line: None)
     assert status == 0, capsys.readouterr().err
-
-
-def _evaluate_script():
-    spec = importlib.util.spec_from_file_location("evaluate", ROOT / "scripts" / "evaluate.py")
-    evaluate = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(evaluate)
-    return evaluate
 
 
 def test_a_teacher_with_weaker_actions_fails_its_reference():

@@ -22,6 +22,7 @@ import teacher
 from pentapede import provenance
 from pentapede import reference as reference_lib
 from student import policy as student_policy
+from teacher import export as teacher_export
 
 ROOT = Path(__file__).resolve().parent.parent
 DATA = ROOT / "data"
@@ -47,6 +48,31 @@ def test_shipped_teacher_loads_and_acts():
         np.array([1.0, 0.0, 2.0, 0.5, 0.0, 2.0, 0.5]))}  # fmt: skip
     assert np.abs(np.asarray(policy.policy_fn(moved)) - action).max() > 1e-3
     assert _eval(DATA / "teacher" / "eval.json")["episodes"] == 256
+
+
+def test_shipped_roa_teacher_adapts_and_its_onnx_is_its_own():
+    """data/teacher-roa (the sim-to-real teacher, stage 3 of the GPU queue): its adapted
+    policy acts on the proprioception history alone, the oracle reads the extrinsics, and
+    the shipped ONNX file is this checkpoint's adapted policy."""
+    adapted = teacher.load_policy(DATA / "teacher-roa", latent="adapted")
+    oracle = teacher.load_policy(DATA / "teacher-roa", latent="oracle")
+    env = adapted.make_env()
+    adapted.check_env(env)
+    assert env.config.randomize_dynamics
+    state = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    obs = jax.tree.map(lambda x: x[None], state.obs)
+    action = np.asarray(adapted(obs))
+    assert action.shape == (1, env.action_size) and np.isfinite(action).all()
+    other = {**obs, "extrinsics": obs["extrinsics"] + 2.0}
+    assert np.array_equal(np.asarray(adapted(other)), action)
+    assert not np.array_equal(np.asarray(oracle(other)), np.asarray(oracle(obs)))
+    assert teacher_export.parity(adapted, DATA / "teacher-roa" / "teacher.onnx", batch=4) < 1e-4
+    sha = provenance.sha256_file(DATA / "teacher-roa" / "checkpoint.msgpack")
+    for latent in ("oracle", "adapted"):
+        for seed in (2000, 1000):
+            metrics = _eval(DATA / "teacher-roa" / f"final_eval_{latent}_{seed}.json")
+            assert (metrics["episodes"], metrics["latent"], metrics["seed"]) == (256, latent, seed)
+            assert metrics["provenance"]["checkpoint_sha256"] == sha
 
 
 STUDENTS = ("student", "student-deployable")  # the report's student, the one a robot can run

@@ -216,6 +216,71 @@ def markdown(result: dict) -> str:
     return "\n\n".join(parts) + "\n" + note
 
 
+def comparison(sweeps: Sequence[dict], names: dict[str, str] | None = None) -> str:
+    """Several sweeps' lines side by side (a column each): falls and in view per cell, and
+    over the cells inside teacher-roa's ranges the worst and the mean, tree contacts and
+    falls per 1000 steps; the nominal cell's XY distance and episode length. No returns:
+    the point is to compare sweeps whose returns count different rewards. The sweeps must
+    hold the same episodes, seed and cells, every cell done (ValueError); ``names``
+    renames line labels."""
+    if not sweeps:
+        raise ValueError("no sweeps to compare")
+    first = sweeps[0]
+    keys = [cell_key(f, v) for f, v in first["cells"]]
+    inside = [cell_key(f, v) for f, v in first["cells"] if in_training_range(f, v)]
+    lines = {}
+    for sweep in sweeps:
+        differ = [k for k in ("episodes", "seed", "cells") if sweep.get(k) != first.get(k)]
+        if differ:
+            raise ValueError(f"the sweeps differ in their {', '.join(differ)}: not comparable")
+        for label, entry in sweep["policies"].items():
+            if label in lines:
+                raise ValueError(f"{label!r} is in two sweeps")
+            missing = [k for k in keys if k not in entry["cells"]]
+            if missing:
+                raise ValueError(f"{label!r}: its sweep is unfinished ({missing[0]} not run)")
+            lines[label] = entry["cells"]
+    labels, names = list(lines), names or {}
+
+    def mean_inside(label: str, metric: str) -> float:
+        return float(np.mean([lines[label][k][metric] for k in inside]))
+
+    def worst_inside(label: str) -> str:
+        falls = max(lines[label][k]["fall_rate"] for k in inside)
+        return f"{falls:.0%} / {min(lines[label][k]['in_view'] for k in inside):.2f}"
+
+    head = " | ".join(names.get(label, label) for label in labels)
+    rows = [f"| factor | value | in range | {head} |", "|---|---|---|" + "---|" * len(labels)]
+    for (factor, value), key in zip(first["cells"], keys, strict=True):
+        shown = [f"{lines[lb][key]['fall_rate']:.0%} / {lines[lb][key]['in_view']:.2f}"
+                 for lb in labels]  # fmt: skip
+        value_s = "-" if factor == NOMINAL else f"{value:g}"
+        in_range = "yes" if in_training_range(factor, value) else "**no**"
+        rows.append(f"| {factor} | {value_s} | {in_range} | " + " | ".join(shown) + " |")
+    summaries = {
+        f"**the {len(inside)} cells in range: worst**": worst_inside,
+        f"**the {len(inside)} cells in range: mean**": lambda lb: (
+            f"{mean_inside(lb, 'fall_rate'):.1%} / {mean_inside(lb, 'in_view'):.2f}"
+        ),
+        "tree contacts (episodes), in range mean": lambda lb: (
+            f"{mean_inside(lb, 'tree_collision_rate'):.0%}"
+        ),
+        "falls per 1000 steps, in range mean": lambda lb: (
+            f"{mean_inside(lb, 'falls_per_1000_steps'):.2f}"
+        ),
+        "nominal: XY (m) / episode (steps)": lambda lb: (
+            f"{lines[lb][NOMINAL]['xy_distance']:.2f} / {lines[lb][NOMINAL]['episode_length']:.0f}"
+        ),
+    }
+    for title, text in summaries.items():
+        rows.append(f"| {title} | | | " + " | ".join(text(lb) for lb in labels) + " |")
+    note = (
+        f"\nFalls (share of the {first['episodes']} episodes of seed {first['seed']}) / in "
+        "view, each line in its own sweep's env.\n"
+    )
+    return "\n".join(rows).replace("%", " %") + "\n" + note
+
+
 def plot(result: dict, path: str | Path) -> None:
     """Each shown metric (SHOWN) against each factor, a line per policy with its 95 % interval
     shaded; the nominal cell at each factor's nominal value; teacher-roa's training range

@@ -29,6 +29,7 @@ from teacher.overrides import apply_overrides
 ROOT = Path(__file__).resolve().parents[1]
 TEACHER, STUDENT = ROOT / "data" / "teacher", ROOT / "data" / "student"
 SCREEN = ROOT / "experiments" / "teacher_v3_screen.toml"
+SWEEP = ROOT / "docs" / "robustness" / "shipped_teacher.json"
 tiny_runs = test_train_teacher.tiny_runs  # the session fixture of the training tests
 
 
@@ -163,6 +164,9 @@ BAD_VALUES = [
     ("run_experiments", ["--root", "{out}", "--only", "nowhere"], "--only nowhere: "),
     ("run_experiments", ["--root", "{out}", "--unpack", "{file}"], "x.json: no such file"),
     ("run_experiments", ["--root", "{out}", "--unpack", str(ROOT / "README.md")], "not a part of"),
+    ("compare_sweeps", [str(ROOT / "README.md")], "README.md is not JSON"),
+    ("compare_sweeps", [str(SWEEP), "--name", "old teacher"], "--name takes LABEL=NAME"),
+    ("compare_sweeps", [str(SWEEP), "--name", "data/teachr=old"], "no line is labelled"),
 ]
 
 
@@ -219,6 +223,7 @@ FAST_REFUSALS = [
     ("reward_terms", ["stand", "--num-envs", "0"]),
     ("episode_outcomes", [str(TEACHER), "--episodes", "0"]),
     ("screen_recipes", [str(SCREEN), "--out", "{out}", "--max-minutes", "0"]),
+    ("compare_sweeps", [str(SWEEP), "--name", "old teacher"]),
 ]
 HEAVY = ("jax", "mujoco.mjx", "flax")
 IMPORTS_AFTER = """

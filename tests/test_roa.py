@@ -5,6 +5,7 @@ student that never reads the extrinsics."""
 
 import dataclasses
 import json
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -371,6 +372,52 @@ def test_the_sweeps_intervals_on_known_numbers():
     assert (lo, hi) == pytest.approx((100 - 1.959964 * 5, 100 + 1.959964 * 5))
     lo, hi = robustness.interval({"in_view": 0.95, "in_view_std": 0.2}, "in_view", 16)
     assert lo == pytest.approx(0.95 - 1.959964 * 0.05) and hi == 1.0
+
+
+def test_sweeps_of_different_rewards_compare_side_by_side(tmp_path):
+    """scripts/compare_sweeps.py on the committed sweeps (docs/robustness/: the old teacher's
+    and teacher-roa's, whose rewards differ): a column per line, the worst and the mean over
+    the cells inside the ranges as worked out from the JSONs; sweeps of other episodes or an
+    unfinished one are refused in one line."""
+    from test_faults import run_main
+
+    from pentapede import robustness
+
+    def pct(share: float, digits: int) -> str:  # as the table writes a share: "47 %"
+        return f"{share:.{digits}%}".replace("%", " %")
+
+    docs = Path(__file__).resolve().parent.parent / "docs" / "robustness"
+    old, roa = (
+        json.loads((docs / f"{n}.json").read_text()) for n in ("shipped_teacher", "teacher_roa")
+    )
+    out = tmp_path / "compare.md"
+    argv = [str(docs / "shipped_teacher.json"), str(docs / "teacher_roa.json"), "--out", str(out),
+            "--name", "data/teacher=old teacher"]  # fmt: skip
+    assert run_main("compare_sweeps", argv) == 0
+    table = out.read_text()
+    assert "| old teacher | data/teacher-roa (oracle) | data/teacher-roa (adapted) |" in table
+    cells = old["policies"]["data/teacher"]["cells"]
+    f03 = cells["friction=0.3"]
+    assert f"| friction | 0.3 | yes | {pct(f03['fall_rate'], 0)} / {f03['in_view']:.2f} |" in table
+    inside = [
+        robustness.cell_key(f, v) for f, v in old["cells"] if robustness.in_training_range(f, v)
+    ]
+    worst = max(cells[k]["fall_rate"] for k in inside)
+    mean = sum(cells[k]["fall_rate"] for k in inside) / len(inside)
+    row = next(line for line in table.splitlines() if "cells in range: worst" in line)
+    assert f"| {pct(worst, 0)} / " in row and len(inside) == 16
+    row = next(line for line in table.splitlines() if "cells in range: mean" in line)
+    assert f"| {pct(mean, 1)} / " in row
+    other = dict(roa, episodes=256)
+    (tmp_path / "other.json").write_text(json.dumps(other))
+    with pytest.raises(ValueError, match="differ in their episodes"):
+        robustness.comparison([old, other])
+    unfinished = json.loads(json.dumps(roa))
+    del unfinished["policies"]["data/teacher-roa (oracle)"]["cells"]["push=2"]
+    with pytest.raises(ValueError, match="unfinished"):
+        robustness.comparison([old, unfinished])
+    refused = [str(docs / "shipped_teacher.json"), str(tmp_path / "other.json")]
+    assert run_main("compare_sweeps", refused) == cli.BAD_INPUT
 
 
 def test_the_student_never_reads_extrinsics():

@@ -26,7 +26,7 @@ def main(argv=None) -> int:
     p.add_argument("overrides", nargs="*", metavar="SECTION.FIELD=VALUE")
     args = p.parse_args(argv)
     from teacher import config as config_lib
-    from teacher import presets, trainer
+    from teacher import presets, report, trainer
 
     try:
         cfg = presets.make_config("smoke-roa", ["train.eval_every=0", *args.overrides])
@@ -38,9 +38,9 @@ def main(argv=None) -> int:
         trainer.train(cfg, out, log_fn=None)
         rows = [json.loads(x) for x in (Path(out) / "metrics.jsonl").read_text().splitlines()]
     for name, part in (("iterations 20-23", rows[20:24]), ("last 10", rows[-10:])):
-        error = sum(r["loss/latent_error"] for r in part) / len(part)
-        spread = sum(r["loss/latent_spread"] for r in part) / len(part)
-        print(f"  {name:16s} error {error:.3f}  spread {spread:.3f}  ratio {error / spread:.2f}")
+        fit = report.latent_fit(part)
+        print(f"  {name:16s} error {fit['error']:.3f}  spread {fit['spread']:.3f}  "
+              f"ratio {fit['ratio']:.2f}")  # fmt: skip
     return 0
 
 

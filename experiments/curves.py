@@ -23,7 +23,7 @@ CURVE_KEYS = (
 CURVE_POINTS = 200
 
 
-def _stretches(records: Sequence[dict], calls: Sequence[dict]) -> list[tuple[int, int, float]]:
+def stretches(records: Sequence[dict], calls: Sequence[dict]) -> list[tuple[int, int, float]]:
     """The records cut into the calls that logged them: (first index, end index, the call's
     wall seconds). A record belongs to the call of calls.jsonl whose (from_iteration,
     to_iteration] holds its iteration; records no call line covers (a call killed before it
@@ -46,7 +46,7 @@ def cumulative_times(records: Sequence[dict], calls: Sequence[dict] = ()) -> lis
     """Wall seconds since the run's start at each record, across resumed calls: `time_s`
     (since its call began) plus the wall time of the calls before it, from calls.jsonl."""
     out, offset = [], 0.0
-    for lo, hi, wall in _stretches(records, calls):
+    for lo, hi, wall in stretches(records, calls):
         out += [offset + float(r.get("time_s", 0.0)) for r in records[lo:hi]]
         offset += wall
     return out
@@ -56,7 +56,7 @@ def run_wall_s(records: Sequence[dict], calls: Sequence[dict]) -> float:
     """The run's wall time: every call's wall_s in calls.jsonl (compiles, saves and the
     population's shared iterations included), and the last time_s of any stretch of records
     that no call line covers."""
-    return sum(wall for _, _, wall in _stretches(records, calls))
+    return sum(wall for _, _, wall in stretches(records, calls))
 
 
 def time_to_level(

@@ -222,7 +222,7 @@ def comparison(sweeps: Sequence[dict], names: dict[str, str] | None = None) -> s
     falls per 1000 steps; the nominal cell's XY distance and episode length. No returns:
     the point is to compare sweeps whose returns count different rewards. The sweeps must
     hold the same episodes, seed and cells, every cell done (ValueError); ``names``
-    renames line labels."""
+    renames line labels (one that names no line: ValueError)."""
     if not sweeps:
         raise ValueError("no sweeps to compare")
     first = sweeps[0]
@@ -241,6 +241,9 @@ def comparison(sweeps: Sequence[dict], names: dict[str, str] | None = None) -> s
                 raise ValueError(f"{label!r}: its sweep is unfinished ({missing[0]} not run)")
             lines[label] = entry["cells"]
     labels, names = list(lines), names or {}
+    unknown = sorted(set(names) - set(labels))
+    if unknown:
+        raise ValueError(f"no line is labelled {unknown[0]!r} (the labels: {', '.join(labels)})")
 
     def mean_inside(label: str, metric: str) -> float:
         return float(np.mean([lines[label][k][metric] for k in inside]))

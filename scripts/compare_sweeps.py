@@ -32,6 +32,7 @@ def parse_args(argv=None):
     args = p.parse_args(argv)
     for item in args.name:
         p.need("=" in item, f"--name takes LABEL=NAME, got {item!r}")
+    p.need(args.out is None or args.out.endswith(".md"), f"--out takes a FILE.md, got {args.out}")
     p.need_output(args.out, "--out")
     return args
 
@@ -43,9 +44,6 @@ def main(argv=None) -> int:
     names = dict(item.split("=", 1) for item in args.name)
     try:
         sweeps = [read_sweep(path) for path in args.sweeps]
-        unknown = sorted(set(names) - {label for s in sweeps for label in s["policies"]})
-        if unknown:
-            raise ValueError(f"--name: no line is labelled {unknown[0]!r}")
         table = robustness.comparison(sweeps, names)
     except (OSError, ValueError) as e:
         return cli.refuse(PROG, e)

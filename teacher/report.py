@@ -51,6 +51,19 @@ def read_metrics(path: str | os.PathLike) -> list[dict]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
+def latent_fit(records: list[dict]) -> dict[str, float]:
+    """An ROA run's phi against z over ``records`` (a stretch of its log): the means of phi's
+    error |z - z_hat|, z's spread |z - mean z| and lambda, and error / spread (phi reads the
+    dynamics beyond z's average below 1)."""
+
+    def mean(key: str) -> float:
+        return sum(r[key] for r in records) / len(records)
+
+    error, spread = mean("loss/latent_error"), mean("loss/latent_spread")
+    return {"error": error, "spread": spread, "lambda": mean("train/roa_lambda"),
+            "ratio": error / spread}  # fmt: skip
+
+
 def plot_curves(metrics_path: str | os.PathLike, png_path: str | os.PathLike) -> None:
     """Plot the CURVE_KEYS present in the log against env steps (one panel each)."""
     import matplotlib

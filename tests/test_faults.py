@@ -167,6 +167,9 @@ BAD_VALUES = [
     ("compare_sweeps", [str(ROOT / "README.md")], "README.md is not JSON"),
     ("compare_sweeps", [str(SWEEP), "--name", "old teacher"], "--name takes LABEL=NAME"),
     ("compare_sweeps", [str(SWEEP), "--name", "data/teachr=old"], "no line is labelled"),
+    ("training_log", [str(ROOT / "docs")], "holds no metrics.jsonl(.gz): not a teacher run"),
+    ("training_log", [str(TEACHER), "--ranges", "3-1"], "--ranges takes FIRST-LAST"),
+    ("training_log", [str(TEACHER), "--ranges", "1-3"], "is not an ROA run"),
 ]
 
 
@@ -224,6 +227,7 @@ FAST_REFUSALS = [
     ("episode_outcomes", [str(TEACHER), "--episodes", "0"]),
     ("screen_recipes", [str(SCREEN), "--out", "{out}", "--max-minutes", "0"]),
     ("compare_sweeps", [str(SWEEP), "--name", "old teacher"]),
+    ("training_log", [str(TEACHER), "--ranges", "3-1"]),
 ]
 HEAVY = ("jax", "mujoco.mjx", "flax")
 IMPORTS_AFTER = """

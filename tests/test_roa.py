@@ -420,6 +420,30 @@ def test_sweeps_of_different_rewards_compare_side_by_side(tmp_path):
     assert run_main("compare_sweeps", refused) == cli.BAD_INPUT
 
 
+def test_the_shipped_roa_runs_log_read_back(capsys):
+    """scripts/training_log.py on data/teacher-roa (two chunks: 275 iterations, then the
+    resume to 1526): each chunk's rate percentiles after its first iteration, and phi's error
+    against z's spread over an iteration range, as worked out from the log itself."""
+    import gzip
+
+    from test_faults import run_main
+
+    run = Path(__file__).resolve().parent.parent / "data" / "teacher-roa"
+    with gzip.open(run / "metrics.jsonl.gz", "rt") as f:
+        records = [json.loads(line) for line in f]
+    assert run_main("training_log", [str(run), "--ranges", "1517-1526"]) == 0
+    out = capsys.readouterr().out
+    second = [r["train/env_steps_per_s"] for r in records if r["iteration"] > 276]
+    assert "chunk 2: iterations 276-1526 (300,023,808 env steps), env steps/s p5 " in out
+    assert f"median {np.median(second):,.0f}" in out and "chunk 3" not in out
+    last = [r for r in records if r["iteration"] >= 1517]
+    error = np.mean([r["loss/latent_error"] for r in last])
+    spread = np.mean([r["loss/latent_spread"] for r in last])
+    assert (
+        f"| 1517-1526 (300 M) | 0.100 | {error:.3f} | {spread:.3f} | {error / spread:.2f} |" in out
+    )
+
+
 def test_the_student_never_reads_extrinsics():
     """The student acts on its images and obs["state"] alone (student/dagger/device.py's act,
     the one DAgger and evaluation run): extrinsics, privileged values and the history could

@@ -64,7 +64,7 @@ def collect(table: Table, layout: Layout) -> dict:
             run = {"seed": seed, "state": s.state}
             if s.state == "done":
                 ship = layout.ship_dir(cell.name, seed)
-                run["directory"] = str(ship)
+                run["directory"] = layout.shown(ship)
                 run["metrics"] = read_shipped(ship / "eval.json")
                 run["run"] = read_shipped(ship / "run.json")
             elif s.note:

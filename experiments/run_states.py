@@ -34,8 +34,9 @@ SHIPPED = ("checkpoint.msgpack", "config.json", "eval.json", "run.json", "curve.
 
 @dataclasses.dataclass(frozen=True)
 class Layout:
-    """The table's folders: working runs, shipped runs, docs."""
+    """The table's folders under one root: working runs, shipped runs, docs."""
 
+    root: Path
     runs: Path
     data: Path
     docs: Path
@@ -43,7 +44,14 @@ class Layout:
     @classmethod
     def under(cls, root: str | Path) -> Layout:
         root = Path(root)
-        return cls(root / "runs" / "experiments", root / "data" / "experiments", root / "docs")
+        return cls(
+            root, root / "runs" / "experiments", root / "data" / "experiments", root / "docs"
+        )
+
+    def shown(self, path: Path) -> str:
+        """`path` as the shipped files name it: relative to the root, so that a clone
+        elsewhere reads the same JSON."""
+        return str(path.relative_to(self.root))
 
     def run_dir(self, cell: str, seed: int) -> Path:
         return self.runs / cell / str(seed)

@@ -121,7 +121,7 @@ def ship_run(table: Table, layout: Layout, cell: Cell, seed: int, metrics: dict)
     shutil.rmtree(tmp, ignore_errors=True)
     checkpoint.save_checkpoint(tmp, ckpt.config, policy, ckpt.counters, ckpt.meta)
     shipped_sha = provenance.sha256_file(tmp / checkpoint.CHECKPOINT)  # the actor's params
-    metrics = {**metrics, "policy_dir": str(ship)}
+    metrics = {**metrics, "policy_dir": layout.shown(ship)}
     metrics["provenance"] = {**metrics["provenance"], "checkpoint_sha256": shipped_sha}
     for name, payload in (
         ("eval.json", metrics),

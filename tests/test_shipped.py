@@ -12,6 +12,7 @@ import dataclasses
 import importlib.util
 import json
 import re
+import shutil
 from pathlib import Path
 
 import jax
@@ -75,6 +76,61 @@ def test_shipped_roa_teacher_adapts_and_its_onnx_is_its_own():
             assert metrics["provenance"]["checkpoint_sha256"] == sha
 
 
+def _script(name: str):
+    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_shipped_experiment_runs_are_their_cells_and_the_docs_their_table(tmp_path, capsys):
+    """data/experiments (stage 4 of the GPU queue, shipped in chunks): every shipped run is a
+    cell and seed of experiments/cells.toml trained to its budget with that cell's config,
+    its policy loads, its evaluation is the table's held-out episodes of its own checkpoint,
+    and docs/EXPERIMENTS.md and docs/experiments.json are what --report writes from them."""
+    from experiments import cells, run_states
+
+    shipped = DATA / "experiments"
+    shutil.copytree(shipped, tmp_path / "data" / "experiments")
+    table = cells.load_table(ROOT / "experiments" / "cells.toml")
+    layout = run_states.Layout.under(tmp_path)
+    done = [s for s in run_states.table_states(table, layout) if s.state == "done"]
+    assert {(s.cell, str(s.seed)) for s in done} == {
+        (p.parent.name, p.name) for p in shipped.glob("*/*") if p.is_dir()
+    }, "data/experiments holds a folder that is no run of the table"
+    for s in done:
+        ship = layout.ship_dir(s.cell, s.seed)
+        cfg = cells.cell_config(table, table.cell(s.cell), s.seed)
+        assert teacher.load_policy(ship).config == cfg
+        metrics = _eval(ship / "eval.json")
+        assert (metrics["episodes"], metrics["seed"]) == (table.eval_episodes, table.eval_seed)
+        assert metrics["policy_dir"] == f"data/experiments/{s.cell}/{s.seed}"
+        sha = provenance.sha256_file(ship / "checkpoint.msgpack")
+        assert metrics["provenance"]["checkpoint_sha256"] == sha
+        run = json.loads((ship / "run.json").read_text())
+        assert run["env_steps"] >= cfg.train.total_steps
+    assert _script("run_experiments").main(["--report", "--root", str(tmp_path)]) == 0
+    capsys.readouterr()
+    md = (tmp_path / "docs" / "EXPERIMENTS.md").read_text()
+    assert md == (ROOT / "docs" / "EXPERIMENTS.md").read_text(), "docs/EXPERIMENTS.md is stale"
+    # the JSON also says how far the unshipped runs got, from runs/ (not committed)
+    got, want = (
+        _shipped_part(json.loads(p.read_text()))
+        for p in (tmp_path / "docs" / "experiments.json", ROOT / "docs" / "experiments.json")
+    )
+    assert got == want, "docs/experiments.json is not its data's table"
+
+
+def _shipped_part(doc: dict) -> dict:
+    """experiments.json without what its unshipped runs' working folders said."""
+    for cell in doc["cells"]:
+        for run in cell["runs"]:
+            if run["state"] != "done":
+                run.pop("note", None)
+                run["state"] = "not shipped"
+    return doc
+
+
 STUDENTS = ("student", "student-deployable")  # the report's student, the one a robot can run
 
 
@@ -103,20 +159,13 @@ def test_shipped_student_loads_and_acts(name):
     _eval(DATA / name / "eval.json")
 
 
-def _evaluate_script():
-    spec = importlib.util.spec_from_file_location("evaluate", ROOT / "scripts" / "evaluate.py")
-    evaluate = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(evaluate)
-    return evaluate
-
-
 @pytest.mark.parametrize("kind", ["teacher", *STUDENTS])
 def test_shipped_policy_keeps_its_reference(kind, capsys):
     """Re-evaluated as data/<kind>/reference.json says (a few seeded episodes), the shipped
     policy is within the tolerances recorded there: a physics or code change that breaks it
     fails here. A checkpoint replaced without recording its reference fails too, naming the
     command that records it."""
-    status = _evaluate_script().check_reference(DATA / kind, log_fn=lambda line: None)
+    status = _script("evaluate").check_reference(DATA / kind, log_fn=lambda line: None)
     assert status == 0, capsys.readouterr().err
 
 
@@ -130,7 +179,7 @@ def test_a_teacher_with_weaker_actions_fails_its_reference():
     32 episodes the same weak teacher measured 485 and 573 in two programs (the jitted
     wrapper alone moves the chaotic rollouts): why a reference needs many episodes. The old
     4-episode reference let it pass (issue 32)."""
-    evaluate = _evaluate_script()
+    evaluate = _script("evaluate")
     reference = reference_lib.read(DATA / "teacher")
     directory, kind, policy, env = evaluate.load(DATA / "teacher", reference["env_overrides"])
     weak = dataclasses.replace(policy, policy_fn=jax.jit(lambda obs: 0.7 * policy.policy_fn(obs)))
@@ -158,7 +207,7 @@ def test_a_reference_of_another_robot_model_is_refused(copy, tmp_path, capsys):
     """--check-reference compares both copies of the model hash a reference was recorded on
     with the current model's, and refuses another robot's before any episode runs, naming
     the full hashes and the command that records it again."""
-    evaluate = _evaluate_script()
+    evaluate = _script("evaluate")
     directory = _copy(DATA / "teacher", tmp_path)
     reference = json.loads((directory / reference_lib.REFERENCE).read_text())
     now = reference["model_hash"]
@@ -179,7 +228,7 @@ def test_a_reference_of_another_robot_model_is_refused(copy, tmp_path, capsys):
 def test_a_student_reference_replays_its_renderer(tmp_path, capsys):
     """A reference stores what drew its frames; a student whose default renderer is now
     another is refused before any episode runs (its figures would not be comparable)."""
-    evaluate = _evaluate_script()
+    evaluate = _script("evaluate")
     reference = json.loads((DATA / "student" / reference_lib.REFERENCE).read_text())
     assert reference["frames"] == {"renderer": "raycam", "randomization": "none"}  # student v2
     directory = _copy(DATA / "student", tmp_path)

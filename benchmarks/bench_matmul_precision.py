@@ -1,0 +1,209 @@
+"""What the GPU's default float32 matmuls do to the physics and to a policy's evaluation, and
+what full float32 costs, side by side in one process.
+
+  python benchmarks/bench_matmul_precision.py data/experiments/open-eih/1 --json out.json
+
+On Ampere and later GPUs (the H100, the H200) XLA runs a float32 dot at JAX's default
+precision in TF32 (a 10-bit mantissa); `jax.default_matmul_precision("highest")` makes it
+float32 (MuJoCo Playground's note on its issue 86). For each precision of --precisions,
+every program below is traced inside `jax.default_matmul_precision(p)`:
+  accuracy  the accelerations (qacc) of mjx.forward at --states states of the policy's own
+            episodes against C MuJoCo's mj_forward in float64 at the same states: the
+            relative error |qacc - qacc_ref| / |qacc_ref| per state, its median and p90
+  speed     the policy's env stepped: --num-envs envs x --steps steps with noisy actions,
+            the median of --repeats calls, the precisions interleaved call by call (the
+            time printed against the first precision's)
+  eval      the policy on --episodes held-out episodes of seed --seed (pentapede.evaluation,
+            as the comparison table evaluates): return, in view, XY, falls
+On a CPU every precision is the same program (XLA's CPU dots are float32 whatever the
+setting): the rows then differ only by noise, and show the float32 figures.
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import sys
+import time
+
+import jax
+import mujoco
+import numpy as np
+
+import pentapede
+import teacher
+from pentapede import cli, evaluation
+from pentapede.quiet_mjx import mjx
+
+PROG = "bench_matmul_precision.py"
+PRECISIONS = ("default", "high", "highest")
+EVAL_KEYS = ("return", "in_view", "xy_distance", "fall_rate", "tree_collision_rate")
+
+
+def episode_states(policy, env, count: int, steps: int, seed: int) -> mjx.Data:
+    """`count` states of the policy's episodes (full precision): `count` envs after
+    `steps` control steps of seed `seed`, stacked."""
+    vec = pentapede.VecEnv(env, count)
+    arrays = (policy.params, policy.obs_stats)
+
+    def run(key):
+        def body(state, _):
+            return vec.step(state, policy.apply_fn(*arrays, state.obs)), None
+
+        return jax.lax.scan(body, vec.reset(key), None, length=steps)[0].data
+
+    with jax.default_matmul_precision("highest"):
+        return jax.jit(run)(jax.random.PRNGKey(seed))
+
+
+def reference_qacc(mj_model: mujoco.MjModel, states: mjx.Data) -> np.ndarray:
+    """C MuJoCo's qacc (float64) at each state: positions, velocities, controls, mocaps and
+    the solver's warm start, as MJX had them."""
+    data = mujoco.MjData(mj_model)
+    fields = ("qpos", "qvel", "ctrl", "mocap_pos", "mocap_quat", "qacc_warmstart")
+    host = [np.asarray(getattr(states, f)) for f in fields]
+    out = []
+    for values in zip(*host, strict=True):
+        for name, value in zip(fields, values, strict=True):
+            getattr(data, name)[:] = value
+        mujoco.mj_forward(mj_model, data)
+        out.append(data.qacc.copy())
+    return np.stack(out)
+
+
+def accuracy(env, states: mjx.Data, ref: np.ndarray, precision: str) -> dict:
+    """mjx.forward's qacc at `precision` against the float64 reference, per state."""
+    with jax.default_matmul_precision(precision):
+        forward = jax.jit(jax.vmap(lambda d: mjx.forward(env.mjx_model, d).qacc))
+        qacc = np.asarray(forward(states), np.float64)
+    err = np.linalg.norm(qacc - ref, axis=1) / np.maximum(np.linalg.norm(ref, axis=1), 1e-9)
+    return {
+        "states": len(err),
+        "qacc_rel_error_median": float(np.median(err)),
+        "qacc_rel_error_p90": float(np.percentile(err, 90)),
+    }
+
+
+class Stepper:
+    """The env's batched step at one precision, compiled; its timed calls."""
+
+    def __init__(self, env, precision: str, num_envs: int, steps: int):
+        vec = pentapede.VecEnv(env, num_envs)
+
+        def run(state, key):
+            def body(s, k):
+                a = 0.3 * jax.random.normal(k, (num_envs, env.action_size))
+                return vec.step(s, a), None
+
+            return jax.lax.scan(body, state, jax.random.split(key, steps))[0]
+
+        with jax.default_matmul_precision(precision):
+            self.state = jax.jit(vec.reset)(jax.random.PRNGKey(0))
+            self.run = jax.jit(run).lower(self.state, jax.random.PRNGKey(1)).compile()
+        self.env_steps = num_envs * steps
+        self.times: list[float] = []
+
+    def call(self, timed: bool) -> None:
+        t0 = time.perf_counter()
+        self.state = self.run(self.state, jax.random.PRNGKey(len(self.times)))
+        jax.block_until_ready(self.state)
+        if timed:
+            self.times.append(time.perf_counter() - t0)
+
+    def env_steps_per_s(self) -> float:
+        return self.env_steps / statistics.median(self.times)
+
+
+def evaluate(policy, env, precision: str, episodes: int, seed: int) -> dict:
+    arrays = (policy.params, policy.obs_stats)
+    with jax.default_matmul_precision(precision):
+        t0 = time.perf_counter()
+        metrics = evaluation.evaluate(
+            env, lambda s, a: policy.apply_fn(*a, s.obs), episodes, seed, params=arrays
+        )
+    out = {k: metrics[k] for k in EVAL_KEYS}
+    out.update(episodes=episodes, seed=seed, wall_s=time.perf_counter() - t0)
+    return out
+
+
+def main(argv=None) -> int:
+    ap = cli.Parser(__doc__, prog=PROG)
+    ap.add_argument("policy_dir", help="a teacher's run or shipped directory")
+    ap.add_argument("--precisions", default="default,highest", help=f"of {PRECISIONS}")
+    ap.add_argument("--states", type=int, default=256, help="states for the accuracy rows")
+    ap.add_argument("--state-steps", type=int, default=200, help="control steps into episodes")
+    ap.add_argument("--num-envs", type=int, default=8192)
+    ap.add_argument("--steps", type=int, default=20, help="control steps per timed call")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--episodes", type=int, default=256, help="0: no evaluation rows")
+    ap.add_argument("--seed", type=int, default=1000)
+    ap.add_argument("--json", help="write the figures here (after every part)")
+    args = ap.parse_args(argv)
+    precisions = args.precisions.split(",")
+    for p in precisions:
+        ap.need(p in PRECISIONS, f"--precisions: {p!r} is none of {PRECISIONS}")
+    for name in ("states", "state_steps", "num_envs", "steps", "repeats"):
+        value = getattr(args, name)
+        ap.need(value >= 1, f"--{name.replace('_', '-')} must be >= 1, got {value}")
+    ap.need(args.episodes >= 0, f"--episodes must be >= 0, got {args.episodes}")
+    ap.need_output(args.json, "--json")
+    try:
+        policy = teacher.load_policy(args.policy_dir)
+    except (OSError, ValueError) as e:
+        return cli.refuse(PROG, e)
+    env = policy.make_env()
+    policy.check_env(env)
+    device = jax.devices()[0].device_kind
+    out = {"device": device, "policy_dir": args.policy_dir, "precisions": {}}
+    rows = {p: out["precisions"].setdefault(p, {}) for p in precisions}
+
+    def write():
+        if args.json:
+            with open(args.json, "w") as f:
+                json.dump(out, f, indent=1)
+
+    print(f"device: {device}; {args.policy_dir}", flush=True)
+    states = episode_states(policy, env, args.states, args.state_steps, args.seed + 1)
+    ref = reference_qacc(env.mj_model, states)
+    for p in precisions:
+        rows[p]["accuracy"] = accuracy(env, states, ref, p)
+        a = rows[p]["accuracy"]
+        median, p90 = a["qacc_rel_error_median"], a["qacc_rel_error_p90"]
+        print(
+            f"  {p:8s} qacc vs C MuJoCo (float64): median {median:.2e}, p90 {p90:.2e} "
+            f"over {a['states']} states",
+            flush=True,
+        )
+    write()
+
+    steppers = {p: Stepper(env, p, args.num_envs, args.steps) for p in precisions}
+    for s in steppers.values():
+        s.call(timed=False)
+    for _ in range(args.repeats):
+        for s in steppers.values():
+            s.call(timed=True)
+    base = None
+    for p, s in steppers.items():
+        rate = s.env_steps_per_s()
+        base = base or rate
+        rows[p]["speed"] = {"num_envs": args.num_envs, "env_steps_per_s": rate}
+        more = 100 * (base / rate - 1)
+        print(f"  {p:8s} env step {rate:12,.0f} env steps/s ({more:+.1f} % time)", flush=True)
+        s.state = None
+    write()
+
+    for p in precisions if args.episodes else ():
+        rows[p]["eval"] = e = evaluate(policy, env, p, args.episodes, args.seed)
+        xy = "-" if e["xy_distance"] is None else f"{e['xy_distance']:.2f} m"
+        print(
+            f"  {p:8s} eval: return {e['return']:.1f}, in view {e['in_view']:.3f}, XY {xy}, "
+            f"falls {e['fall_rate']:.3f} ({e['episodes']} episodes, seed {e['seed']}, "
+            f"{e['wall_s']:.0f} s)",
+            flush=True,
+        )
+        write()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

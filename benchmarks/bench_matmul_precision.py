@@ -34,6 +34,7 @@ import pentapede
 import teacher
 from pentapede import cli, evaluation
 from pentapede.quiet_mjx import mjx
+from teacher import checkpoint
 
 PROG = "bench_matmul_precision.py"
 PRECISIONS = ("default", "high", "highest")
@@ -149,7 +150,7 @@ def main(argv=None) -> int:
     ap.need_output(args.json, "--json")
     try:
         policy = teacher.load_policy(args.policy_dir)
-    except (OSError, ValueError) as e:
+    except (OSError, ValueError, checkpoint.CheckpointError) as e:
         return cli.refuse(PROG, e)
     env = policy.make_env()
     policy.check_env(env)

@@ -151,6 +151,8 @@ BAD_VALUES = [
     ("bench_copycat", ["{out}/d", "--out", "{out}", "--bc-steps", "0"], "--bc-steps must be >= 1"),
     ("bench_roa_cpu", ["roa.nope=1"], "unknown override 'roa.nope'"),
     ("bench_population", ["--iterations", "0", "--json", "{file}"], "--iterations must be"),
+    ("bench_matmul_precision", [str(TEACHER), "--precisions", "tf32"], "'tf32' is none of"),
+    ("bench_matmul_precision", [str(ROOT / "docs"), "--json", "{file}"], "no checkpoint at"),
     ("run_experiments", ["--population", "0", "--pack", "{out}"], "--population must be >= 1"),
     ("run_experiments", ["--root", "{out}", "--steps", "0"], "--steps must be >= 1"),
     ("run_experiments", ["--root", "{out}", "--seeds", "a,b"], "--seeds must be comma-separated"),

@@ -26,8 +26,8 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from experiments import cells, runner
-from pentapede import cli
+from experiments import cells
+from pentapede import cli, provenance
 from teacher import config, population, presets
 from teacher.overrides import apply_overrides
 
@@ -122,7 +122,7 @@ def main(argv=None) -> int:
         return cli.refuse(PROG, e)
     doc = {
         "jax": jax.__version__,
-        **runner.device_line(),
+        **provenance.device(),
         "config": args.preset or f"{args.cells.name}:{args.cell}",
         "overrides": args.overrides,
         "horizon": base.train.horizon,

@@ -28,17 +28,6 @@ from teacher import config as config_lib
 
 
 # ------------------------------------------------------------------ evaluate and ship
-def device_line() -> dict:
-    import jax
-
-    devices = jax.devices()
-    return {
-        "backend": jax.default_backend(),
-        "device": devices[0].device_kind,
-        "devices": len(devices),
-    }
-
-
 def record_call(run_dir: Path, size: int, start_iteration: int, end_iteration: int, wall_s: float):
     """One line of calls.jsonl: who trained which iterations of this run, on what."""
     line = {
@@ -46,7 +35,7 @@ def record_call(run_dir: Path, size: int, start_iteration: int, end_iteration: i
         "from_iteration": start_iteration,
         "to_iteration": end_iteration,
         "wall_s": round(wall_s, 3),
-        **device_line(),
+        **provenance.device(),
     }
     report.append_metrics(run_dir / CALLS, line)
 
@@ -115,7 +104,7 @@ def ship_run(table: Table, layout: Layout, cell: Cell, seed: int, metrics: dict)
         "steps_to_in_view": steps,
         "wall_to_in_view": wall,
         "calls": calls,
-        "evaluated_on": device_line(),
+        "evaluated_on": provenance.device(),
     }
     tmp = ship.with_name(f".{ship.name}.tmp")
     shutil.rmtree(tmp, ignore_errors=True)

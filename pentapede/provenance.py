@@ -7,7 +7,10 @@ carries ``describe(...)``'s block:
   renderer           what drew the policy's frames (None for a policy that sees no image);
   checkpoint_sha256  sha256 of the file that holds the policy's parameters;
   labels             what the figures' labels mean (``IN_VIEW`` and, for a student, its
-                     picture labels).
+                     picture labels);
+  device             ``device()``: the backend, the accelerator and JAX's float32 matmul
+                     precision (on an Ampere or later GPU its default is TF32, which moves
+                     the physics: benchmarks/bench_matmul_precision.py).
 A figure whose model hash is not the current model's was measured on another robot.
 """
 
@@ -54,6 +57,19 @@ def model_hash(mj_model: mujoco.MjModel) -> str:
     return hashlib.sha256(buffer.tobytes()).hexdigest()
 
 
+def device() -> dict:
+    """What JAX computed on: backend, accelerator kind and count, matmul precision."""
+    import jax
+
+    devices = jax.devices()
+    return {
+        "backend": jax.default_backend(),
+        "device": devices[0].device_kind,
+        "devices": len(devices),
+        "matmul_precision": jax.config.jax_default_matmul_precision or "default",
+    }
+
+
 def sha256_file(path: str | Path, chunk: int = 1 << 20) -> str:
     """Hex sha256 of a file's bytes."""
     digest = hashlib.sha256()
@@ -87,4 +103,5 @@ def describe(
         "renderer": renderer,
         "checkpoint_sha256": checkpoint_sha256,
         "labels": {"in_view": IN_VIEW, **(labels or {})},
+        "device": device(),
     }

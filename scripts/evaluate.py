@@ -26,7 +26,8 @@ on the pixels and obs["state"], and its ball head is scored against its own pict
 ball_position_rmse (m, its image-predicted ball - base against the truth, on steps with
 the ball in the picture; also in camera-ball distance bins < 1 m, 1-2 m, > 2 m) and
 ball_alpha_accuracy. in_view stays eq. 1 (the teacher's alpha). Every JSON carries a
-provenance block: commit, model hash, renderer, checkpoint sha256, label definitions.
+provenance block: commit, model hash, renderer, checkpoint sha256, label definitions, and the
+device with its float32 matmul precision.
 
 Reference figures of a shipped policy (what CI checks it against, tests/test_shipped.py):
 

@@ -9,7 +9,9 @@ float32 (MuJoCo Playground's note on its issue 86). For each precision of --prec
 every program below is traced inside `jax.default_matmul_precision(p)`:
   accuracy  the accelerations (qacc) of mjx.forward at --states states of the policy's own
             episodes against C MuJoCo's mj_forward in float64 at the same states: the
-            relative error |qacc - qacc_ref| / |qacc_ref| per state, its median and p90
+            relative error |qacc - qacc_ref| / |qacc_ref| per state, its percentiles, the
+            states over 1 % and their contacts (and how often C's solver stopped at the
+            model's iteration cap: an unconverged solve's answer depends on the arithmetic)
   speed     the policy's env stepped: --num-envs envs x --steps steps with noisy actions,
             the median of --repeats calls, the precisions interleaved call by call (the
             time printed against the first precision's)
@@ -57,31 +59,39 @@ def episode_states(policy, env, count: int, steps: int, seed: int) -> mjx.Data:
         return jax.jit(run)(jax.random.PRNGKey(seed))
 
 
-def reference_qacc(mj_model: mujoco.MjModel, states: mjx.Data) -> np.ndarray:
-    """C MuJoCo's qacc (float64) at each state: positions, velocities, controls, mocaps and
-    the solver's warm start, as MJX had them."""
+def reference(mj_model: mujoco.MjModel, states: mjx.Data) -> dict:
+    """C MuJoCo's mj_forward (float64) at each state (positions, velocities, controls, mocaps
+    and the solver's warm start, as MJX had them): its qacc, contact count and solver
+    iterations."""
     data = mujoco.MjData(mj_model)
     fields = ("qpos", "qvel", "ctrl", "mocap_pos", "mocap_quat", "qacc_warmstart")
     host = [np.asarray(getattr(states, f)) for f in fields]
-    out = []
+    out = {"qacc": [], "contacts": [], "iterations": []}
     for values in zip(*host, strict=True):
         for name, value in zip(fields, values, strict=True):
             getattr(data, name)[:] = value
         mujoco.mj_forward(mj_model, data)
-        out.append(data.qacc.copy())
-    return np.stack(out)
+        out["qacc"].append(data.qacc.copy())
+        out["contacts"].append(data.ncon)
+        out["iterations"].append(int(data.solver_niter[0]))
+    return {k: np.asarray(v) for k, v in out.items()}
 
 
-def accuracy(env, states: mjx.Data, ref: np.ndarray, precision: str) -> dict:
-    """mjx.forward's qacc at `precision` against the float64 reference, per state."""
+def accuracy(env, states: mjx.Data, ref: dict, precision: str) -> dict:
+    """mjx.forward's qacc at `precision` against the float64 reference, per state; the
+    reference's contacts on the states that err by over 1 % and on the others."""
     with jax.default_matmul_precision(precision):
         forward = jax.jit(jax.vmap(lambda d: mjx.forward(env.mjx_model, d).qacc))
         qacc = np.asarray(forward(states), np.float64)
-    err = np.linalg.norm(qacc - ref, axis=1) / np.maximum(np.linalg.norm(ref, axis=1), 1e-9)
+    norm = np.maximum(np.linalg.norm(ref["qacc"], axis=1), 1e-9)
+    err = np.linalg.norm(qacc - ref["qacc"], axis=1) / norm
+    far = err > 0.01
     return {
         "states": len(err),
-        "qacc_rel_error_median": float(np.median(err)),
-        "qacc_rel_error_p90": float(np.percentile(err, 90)),
+        **{f"qacc_rel_error_p{q}": float(np.percentile(err, q)) for q in (50, 80, 90, 99)},
+        "states_over_1pc": int(far.sum()),
+        "contacts_over_1pc": float(ref["contacts"][far].mean()) if far.any() else None,
+        "contacts_others": float(ref["contacts"][~far].mean()) if (~far).any() else None,
     }
 
 
@@ -165,14 +175,20 @@ def main(argv=None) -> int:
 
     print(f"device: {device}; {args.policy_dir}", flush=True)
     states = episode_states(policy, env, args.states, args.state_steps, args.seed + 1)
-    ref = reference_qacc(env.mj_model, states)
+    ref = reference(env.mj_model, states)
+    cap = env.mj_model.opt.iterations
+    at_cap = int((ref["iterations"] >= cap).sum())
+    out["reference"] = {"solver_iterations_cap": cap, "states_at_cap": at_cap}
+    print(
+        f"  C MuJoCo's solver stopped at its {cap} iterations in {at_cap} of {args.states} states"
+    )
     for p in precisions:
         rows[p]["accuracy"] = accuracy(env, states, ref, p)
         a = rows[p]["accuracy"]
-        median, p90 = a["qacc_rel_error_median"], a["qacc_rel_error_p90"]
         print(
-            f"  {p:8s} qacc vs C MuJoCo (float64): median {median:.2e}, p90 {p90:.2e} "
-            f"over {a['states']} states",
+            f"  {p:8s} qacc vs C MuJoCo (float64): median {a['qacc_rel_error_p50']:.2e}, p90 "
+            f"{a['qacc_rel_error_p90']:.2e}, p99 {a['qacc_rel_error_p99']:.2e}; over 1 % in "
+            f"{a['states_over_1pc']} of {a['states']} states",
             flush=True,
         )
     write()

@@ -14,6 +14,9 @@ Stages, each a jitted ``lax.scan`` of ``--steps`` control steps of ``--num-envs`
   randomized  the whole VecEnv step of teacher-roa's env: + per-env dynamics drawn at each
               reset and applied every substep, pushes, observation noise, the 32-step
               proprioception history (pentapede/dynamics_randomization.py)
+With ``--precisions default,highest`` every stage is also traced at the other float32 matmul
+precisions (``jax.default_matmul_precision``; TF32 is the default on an Ampere or later GPU,
+``highest`` is float32), named ``STAGE@PRECISION``, and timed in the same rounds.
 Then ``--train-iterations`` PPO iterations of each ``--train-presets`` (teacher, and
 teacher-roa with its encoder and adaptation module) at the same number of envs, interleaved
 round by round after a first, compiling one (trainer.train): env steps/s end to end.
@@ -33,7 +36,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import pentapede
-from pentapede import actuators, cli
+from pentapede import actuators, cli, provenance
+from pentapede.provenance import MATMUL_PRECISIONS
 from pentapede.quiet_mjx import mjx
 from teacher import config, presets, trainer
 from teacher.overrides import apply_overrides
@@ -82,8 +86,9 @@ def stage_step(env, stage: str):
 class Stage:
     """A stage's batch, its compiled rollout and its timings."""
 
-    def __init__(self, env, stage: str, num_envs: int, steps: int):
-        self.name, self.n, self.steps = stage, num_envs, steps
+    def __init__(self, env, stage: str, num_envs: int, steps: int, precision: str = "default"):
+        self.name = stage if precision == "default" else f"{stage}@{precision}"
+        self.n, self.steps = num_envs, steps
         vec = pentapede.VecEnv(env, num_envs)
         home = env.home_targets
         scale = 0.3 * env._action_scale
@@ -97,7 +102,8 @@ class Stage:
 
                 return jax.lax.scan(body, state, jax.random.split(key, steps))[0]
 
-            state = jax.jit(vec.reset)(jax.random.PRNGKey(0))
+            with jax.default_matmul_precision(precision):
+                state = jax.jit(vec.reset)(jax.random.PRNGKey(0))
         else:
             one = jax.vmap(stage_step(env, stage))
 
@@ -112,7 +118,8 @@ class Stage:
                 lambda x: jnp.broadcast_to(x, (num_envs, *x.shape)), env._init_data
             )
         self.state = jax.tree.map(lambda x: jnp.asarray(np.asarray(x)), state)
-        self.lowered = jax.jit(run).lower(self.state, jax.random.PRNGKey(1))
+        with jax.default_matmul_precision(precision):  # the dots' precision is set in tracing
+            self.lowered = jax.jit(run).lower(self.state, jax.random.PRNGKey(1))
         self.run, self.compile_s = None, float("nan")
         self.times: list[float] = []
         self.calls = 0
@@ -141,6 +148,9 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=20, help="control steps per timed call")
     ap.add_argument("--repeats", type=int, default=5, help="timed calls per stage")
     ap.add_argument("--stages", nargs="+", choices=STAGES, default=list(STAGES))
+    ap.add_argument(
+        "--precisions", default="default", help=f"matmul precisions, of {MATMUL_PRECISIONS}"
+    )
     ap.add_argument("--train-iterations", type=int, default=3, help="0: no training case")
     ap.add_argument(
         "--train-presets", nargs="+", choices=("teacher", "teacher-roa"), default=["teacher"]
@@ -153,6 +163,9 @@ def main(argv=None) -> int:
     ap.need(
         args.train_iterations >= 0, f"--train-iterations must be >= 0, got {args.train_iterations}"
     )
+    precisions = args.precisions.split(",")
+    for p in precisions:
+        ap.need(p in MATMUL_PRECISIONS, f"--precisions: {p!r} is none of {MATMUL_PRECISIONS}")
     ap.need_output(args.json, "--json")
     cfgs = {name: sized(name, args.num_envs) for name in ("teacher", "teacher-roa")}
     batch = args.num_envs * cfgs["teacher"].train.horizon
@@ -162,7 +175,7 @@ def main(argv=None) -> int:
     env = envs["teacher"]
     device = jax.devices()[0].device_kind
     print(f"device: {device}; {args.num_envs} envs, {env.substeps} substeps", flush=True)
-    out = {"device": device, "num_envs": args.num_envs, "stages": {}}
+    out = {**provenance.device(), "num_envs": args.num_envs, "stages": {}}
 
     def write():
         if args.json:
@@ -171,10 +184,11 @@ def main(argv=None) -> int:
 
     # Trace one by one (Python), compile side by side (XLA releases the GIL).
     t0 = time.perf_counter()
-    with ThreadPoolExecutor(max_workers=len(args.stages)) as pool:
+    cases = [(n, p) for p in precisions for n in args.stages]
+    with ThreadPoolExecutor(max_workers=len(cases)) as pool:
         jobs = [
-            pool.submit(Stage(envs[stage_env(n)], n, args.num_envs, args.steps).compile)
-            for n in args.stages
+            pool.submit(Stage(envs[stage_env(n)], n, args.num_envs, args.steps, p).compile)
+            for n, p in cases
         ]
         stages = [job.result() for job in jobs]
     print(

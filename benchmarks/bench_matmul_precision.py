@@ -1,5 +1,5 @@
-"""What the GPU's default float32 matmuls do to the physics and to a policy's evaluation, and
-what full float32 costs, side by side in one process.
+"""What the GPU's default float32 matmuls do to the physics and to a policy's evaluation, side
+by side in one process (what full float32 costs: bench_env_costs.py --precisions).
 
   python benchmarks/bench_matmul_precision.py data/experiments/open-eih/1 --json out.json
 
@@ -12,19 +12,17 @@ every program below is traced inside `jax.default_matmul_precision(p)`:
             relative error |qacc - qacc_ref| / |qacc_ref| per state, its percentiles, the
             states over 1 % and their contacts (and how often C's solver stopped at the
             model's iteration cap: an unconverged solve's answer depends on the arithmetic)
-  speed     the policy's env stepped: --num-envs envs x --steps steps with noisy actions,
-            the median of --repeats calls, the precisions interleaved call by call (the
-            time printed against the first precision's)
   eval      the policy on --episodes held-out episodes of seed --seed (pentapede.evaluation,
             as the comparison table evaluates): return, in view, XY, falls
 On a CPU every precision is the same program (XLA's CPU dots are float32 whatever the
 setting): the rows then differ only by noise, and show the float32 figures.
+The cost of each precision, the stages of the env step timed side by side:
+  python benchmarks/bench_env_costs.py --num-envs 8192 --stages env --precisions default,highest
 """
 
 from __future__ import annotations
 
 import json
-import statistics
 import sys
 import time
 
@@ -34,12 +32,12 @@ import numpy as np
 
 import pentapede
 import teacher
-from pentapede import cli, evaluation
+from pentapede import cli, evaluation, provenance
+from pentapede.provenance import MATMUL_PRECISIONS
 from pentapede.quiet_mjx import mjx
 from teacher import checkpoint
 
 PROG = "bench_matmul_precision.py"
-PRECISIONS = ("default", "high", "highest")
 EVAL_KEYS = ("return", "in_view", "xy_distance", "fall_rate", "tree_collision_rate")
 
 
@@ -95,36 +93,6 @@ def accuracy(env, states: mjx.Data, ref: dict, precision: str) -> dict:
     }
 
 
-class Stepper:
-    """The env's batched step at one precision, compiled; its timed calls."""
-
-    def __init__(self, env, precision: str, num_envs: int, steps: int):
-        vec = pentapede.VecEnv(env, num_envs)
-
-        def run(state, key):
-            def body(s, k):
-                a = 0.3 * jax.random.normal(k, (num_envs, env.action_size))
-                return vec.step(s, a), None
-
-            return jax.lax.scan(body, state, jax.random.split(key, steps))[0]
-
-        with jax.default_matmul_precision(precision):
-            self.state = jax.jit(vec.reset)(jax.random.PRNGKey(0))
-            self.run = jax.jit(run).lower(self.state, jax.random.PRNGKey(1)).compile()
-        self.env_steps = num_envs * steps
-        self.times: list[float] = []
-
-    def call(self, timed: bool) -> None:
-        t0 = time.perf_counter()
-        self.state = self.run(self.state, jax.random.PRNGKey(len(self.times)))
-        jax.block_until_ready(self.state)
-        if timed:
-            self.times.append(time.perf_counter() - t0)
-
-    def env_steps_per_s(self) -> float:
-        return self.env_steps / statistics.median(self.times)
-
-
 def evaluate(policy, env, precision: str, episodes: int, seed: int) -> dict:
     arrays = (policy.params, policy.obs_stats)
     with jax.default_matmul_precision(precision):
@@ -140,20 +108,17 @@ def evaluate(policy, env, precision: str, episodes: int, seed: int) -> dict:
 def main(argv=None) -> int:
     ap = cli.Parser(__doc__, prog=PROG)
     ap.add_argument("policy_dir", help="a teacher's run or shipped directory")
-    ap.add_argument("--precisions", default="default,highest", help=f"of {PRECISIONS}")
+    ap.add_argument("--precisions", default="default,highest", help=f"of {MATMUL_PRECISIONS}")
     ap.add_argument("--states", type=int, default=256, help="states for the accuracy rows")
     ap.add_argument("--state-steps", type=int, default=200, help="control steps into episodes")
-    ap.add_argument("--num-envs", type=int, default=8192)
-    ap.add_argument("--steps", type=int, default=20, help="control steps per timed call")
-    ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--episodes", type=int, default=256, help="0: no evaluation rows")
     ap.add_argument("--seed", type=int, default=1000)
     ap.add_argument("--json", help="write the figures here (after every part)")
     args = ap.parse_args(argv)
     precisions = args.precisions.split(",")
     for p in precisions:
-        ap.need(p in PRECISIONS, f"--precisions: {p!r} is none of {PRECISIONS}")
-    for name in ("states", "state_steps", "num_envs", "steps", "repeats"):
+        ap.need(p in MATMUL_PRECISIONS, f"--precisions: {p!r} is none of {MATMUL_PRECISIONS}")
+    for name in ("states", "state_steps"):
         value = getattr(args, name)
         ap.need(value >= 1, f"--{name.replace('_', '-')} must be >= 1, got {value}")
     ap.need(args.episodes >= 0, f"--episodes must be >= 0, got {args.episodes}")
@@ -164,8 +129,7 @@ def main(argv=None) -> int:
         return cli.refuse(PROG, e)
     env = policy.make_env()
     policy.check_env(env)
-    device = jax.devices()[0].device_kind
-    out = {"device": device, "policy_dir": args.policy_dir, "precisions": {}}
+    out = {**provenance.device(), "policy_dir": args.policy_dir, "precisions": {}}
     rows = {p: out["precisions"].setdefault(p, {}) for p in precisions}
 
     def write():
@@ -173,7 +137,7 @@ def main(argv=None) -> int:
             with open(args.json, "w") as f:
                 json.dump(out, f, indent=1)
 
-    print(f"device: {device}; {args.policy_dir}", flush=True)
+    print(f"device: {out['device']}; {args.policy_dir}", flush=True)
     states = episode_states(policy, env, args.states, args.state_steps, args.seed + 1)
     ref = reference(env.mj_model, states)
     cap = env.mj_model.opt.iterations
@@ -191,22 +155,6 @@ def main(argv=None) -> int:
             f"{a['states_over_1pc']} of {a['states']} states",
             flush=True,
         )
-    write()
-
-    steppers = {p: Stepper(env, p, args.num_envs, args.steps) for p in precisions}
-    for s in steppers.values():
-        s.call(timed=False)
-    for _ in range(args.repeats):
-        for s in steppers.values():
-            s.call(timed=True)
-    base = None
-    for p, s in steppers.items():
-        rate = s.env_steps_per_s()
-        base = base or rate
-        rows[p]["speed"] = {"num_envs": args.num_envs, "env_steps_per_s": rate}
-        more = 100 * (base / rate - 1)
-        print(f"  {p:8s} env step {rate:12,.0f} env steps/s ({more:+.1f} % time)", flush=True)
-        s.state = None
     write()
 
     for p in precisions if args.episodes else ():

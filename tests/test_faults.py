@@ -136,6 +136,7 @@ BAD_VALUES = [
     ("bench_student", ["--calls", "0", "--json", "{file}"], "--calls must be >= 1"),
     ("bench_kills", ["--max-delay", "0", "--work", "{out}"], "--max-delay must be > 0"),
     ("bench_env_costs", ["--repeats", "0", "--json", "{file}"], "--repeats must be >= 1"),
+    ("bench_env_costs", ["--precisions", "tf32", "--json", "{file}"], "'tf32' is none of"),
     ("reward_terms", ["stand", "--num-envs", "0", "--json", "{file}"], "--num-envs must be >= 1"),
     ("reward_terms", [str(TEACHER), "--env", "joint_speed_cap=0"], "joint_speed_cap must be > 0"),
     ("episode_outcomes", [str(TEACHER), "--episodes", "0", "--json", "{file}"], "--episodes must"),

@@ -9,7 +9,6 @@ shipped teacher).
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
 import json
 import re
 import shutil
@@ -18,6 +17,7 @@ from pathlib import Path
 import jax
 import numpy as np
 import pytest
+from test_faults import script
 
 import teacher
 from pentapede import provenance
@@ -76,13 +76,6 @@ def test_shipped_roa_teacher_adapts_and_its_onnx_is_its_own():
             assert metrics["provenance"]["checkpoint_sha256"] == sha
 
 
-def _script(name: str):
-    spec = importlib.util.spec_from_file_location(name, ROOT / "scripts" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_shipped_experiment_runs_are_their_cells_and_the_docs_their_table(tmp_path, capsys):
     """data/experiments (stage 4 of the GPU queue, shipped in chunks): every shipped run is a
     cell and seed of experiments/cells.toml trained to its budget with that cell's config,
@@ -109,7 +102,7 @@ def test_shipped_experiment_runs_are_their_cells_and_the_docs_their_table(tmp_pa
         assert metrics["provenance"]["checkpoint_sha256"] == sha
         run = json.loads((ship / "run.json").read_text())
         assert run["env_steps"] >= cfg.train.total_steps
-    assert _script("run_experiments").main(["--report", "--root", str(tmp_path)]) == 0
+    assert script("run_experiments").main(["--report", "--root", str(tmp_path)]) == 0
     capsys.readouterr()
     md = (tmp_path / "docs" / "EXPERIMENTS.md").read_text()
     assert md == (ROOT / "docs" / "EXPERIMENTS.md").read_text(), "docs/EXPERIMENTS.md is stale"
@@ -165,7 +158,7 @@ def test_shipped_policy_keeps_its_reference(kind, capsys):
     policy is within the tolerances recorded there: a physics or code change that breaks it
     fails here. A checkpoint replaced without recording its reference fails too, naming the
     command that records it."""
-    status = _script("evaluate").check_reference(DATA / kind, log_fn=lambda line: None)
+    status = script("evaluate").check_reference(DATA / kind, log_fn=lambda line: None)
     assert status == 0, capsys.readouterr().err
 
 
@@ -179,7 +172,7 @@ def test_a_teacher_with_weaker_actions_fails_its_reference():
     32 episodes the same weak teacher measured 485 and 573 in two programs (the jitted
     wrapper alone moves the chaotic rollouts): why a reference needs many episodes. The old
     4-episode reference let it pass (issue 32)."""
-    evaluate = _script("evaluate")
+    evaluate = script("evaluate")
     reference = reference_lib.read(DATA / "teacher")
     directory, kind, policy, env = evaluate.load(DATA / "teacher", reference["env_overrides"])
     weak = dataclasses.replace(policy, policy_fn=jax.jit(lambda obs: 0.7 * policy.policy_fn(obs)))
@@ -207,7 +200,7 @@ def test_a_reference_of_another_robot_model_is_refused(copy, tmp_path, capsys):
     """--check-reference compares both copies of the model hash a reference was recorded on
     with the current model's, and refuses another robot's before any episode runs, naming
     the full hashes and the command that records it again."""
-    evaluate = _script("evaluate")
+    evaluate = script("evaluate")
     directory = _copy(DATA / "teacher", tmp_path)
     reference = json.loads((directory / reference_lib.REFERENCE).read_text())
     now = reference["model_hash"]
@@ -228,7 +221,7 @@ def test_a_reference_of_another_robot_model_is_refused(copy, tmp_path, capsys):
 def test_a_student_reference_replays_its_renderer(tmp_path, capsys):
     """A reference stores what drew its frames; a student whose default renderer is now
     another is refused before any episode runs (its figures would not be comparable)."""
-    evaluate = _script("evaluate")
+    evaluate = script("evaluate")
     reference = json.loads((DATA / "student" / reference_lib.REFERENCE).read_text())
     assert reference["frames"] == {"renderer": "raycam", "randomization": "none"}  # student v2
     directory = _copy(DATA / "student", tmp_path)

@@ -19,6 +19,8 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+import jax
+
 from experiments.cells import Cell, ExperimentError, Table, cell_config
 from experiments.curves import downsample_curve, run_wall_s, time_to_level
 from experiments.run_states import CALLS, DIVERGED, Layout, RunState, run_state, table_states
@@ -28,14 +30,17 @@ from teacher import config as config_lib
 
 
 # ------------------------------------------------------------------ evaluate and ship
-def record_call(run_dir: Path, size: int, start_iteration: int, end_iteration: int, wall_s: float):
-    """One line of calls.jsonl: who trained which iterations of this run, on what."""
+def record_call(
+    run_dir: Path, cfg: config_lib.Config, size: int, start: int, end: int, wall_s: float
+):
+    """One line of calls.jsonl: who trained iterations start to end of this run, on what."""
     line = {
         "population": size,
-        "from_iteration": start_iteration,
-        "to_iteration": end_iteration,
+        "from_iteration": start,
+        "to_iteration": end,
         "wall_s": round(wall_s, 3),
         **provenance.device(),
+        "matmul_precision": cfg.train.matmul_precision,  # what the training ran under
     }
     report.append_metrics(run_dir / CALLS, line)
 
@@ -59,18 +64,19 @@ def make_evaluator(table: Table) -> Callable[[Path], dict]:
         policy.check_env(env)
         t0 = time.perf_counter()
         arrays = (policy.params, policy.obs_stats)
-        metrics = evaluation.evaluate(
-            env, act_fn, table.eval_episodes, table.eval_seed, params=arrays
-        )
-        metrics.update(
-            seed=table.eval_seed,
-            env=policy.env_overrides,
-            wall_seconds=time.perf_counter() - t0,
-            # the checkpoint hash is the run's here; ship_run names the shipped file's
-            provenance=provenance.describe(
-                env.mj_model, provenance.sha256_file(run_dir / checkpoint.CHECKPOINT)
-            ),
-        )
+        with jax.default_matmul_precision(policy.config.train.matmul_precision):  # its training's
+            metrics = evaluation.evaluate(
+                env, act_fn, table.eval_episodes, table.eval_seed, params=arrays
+            )
+            metrics.update(
+                seed=table.eval_seed,
+                env=policy.env_overrides,
+                wall_seconds=time.perf_counter() - t0,
+                # the checkpoint hash is the run's here; ship_run names the shipped file's
+                provenance=provenance.describe(
+                    env.mj_model, provenance.sha256_file(run_dir / checkpoint.CHECKPOINT)
+                ),
+            )
         return metrics
 
     return evaluate
@@ -104,7 +110,7 @@ def ship_run(table: Table, layout: Layout, cell: Cell, seed: int, metrics: dict)
         "steps_to_in_view": steps,
         "wall_to_in_view": wall,
         "calls": calls,
-        "evaluated_on": provenance.device(),
+        "evaluated_on": metrics["provenance"]["device"],
     }
     tmp = ship.with_name(f".{ship.name}.tmp")
     shutil.rmtree(tmp, ignore_errors=True)
@@ -198,14 +204,15 @@ def _train_cell(table, layout, cell, size, budget, max_iterations, log_fn) -> bo
                         _mark_diverged(d, str(e))
                     else:
                         end = checkpoint.load_checkpoint(d).counters["iteration"]
-                        record_call(d, len(group), group[0].iteration, end, wall)
+                        record_call(d, cfgs[k], len(group), group[0].iteration, end, wall)
                 break  # regroup the others
             except trainer.TrainingDiverged as e:
                 _mark_diverged(dirs[0], str(e))
                 break
-            for d, r in zip(dirs, results, strict=True):
+            wall = time.monotonic() - t0
+            for d, c, r in zip(dirs, cfgs, results, strict=True):
                 end = int(r.counters["iteration"])
-                record_call(d, len(group), group[0].iteration, end, time.monotonic() - t0)
+                record_call(d, c, len(group), group[0].iteration, end, wall)
             if results[0].stopped_early and max_iterations is None:
                 return False  # out of time
         else:

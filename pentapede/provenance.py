@@ -19,9 +19,10 @@ from __future__ import annotations
 import hashlib
 import subprocess
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import mujoco
-import numpy as np
+if TYPE_CHECKING:  # imported where used: a script's --help and refusals load no MuJoCo
+    import mujoco
 
 ROOT = Path(__file__).resolve().parents[1]
 # What a figure depends on: its code (with experiments/ and benchmarks/, their own figures').
@@ -52,6 +53,9 @@ def model_hash(mj_model: mujoco.MjModel) -> str:
     """sha256 of a compiled model's binary form (``mj_saveModel``): every field the physics,
     the contacts and the rendering read. The same for the same model file, compile options
     and MuJoCo version, wherever the file lies; another robot, another hash."""
+    import mujoco
+    import numpy as np
+
     buffer = np.empty(mujoco.mj_sizeModel(mj_model), np.uint8)
     mujoco.mj_saveModel(mj_model, None, buffer)
     return hashlib.sha256(buffer.tobytes()).hexdigest()

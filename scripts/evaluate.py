@@ -12,6 +12,10 @@ gait: joint_speed_mean / _p99 / _max (leg joints, rad/s), joint_speed_within_lim
 of steps with every leg joint within ANYdrive's 7.5 rad/s), torque_limit_share (leg joint-
 substeps at the motor's torque bound), mechanical_power (W, legs), action_rate.
 
+A teacher's episodes run at its own training's float32 matmul precision
+(train.matmul_precision: float32 for new runs, JAX's default for runs saved before the field,
+which a GPU computes in TF32); ``--matmul-precision`` sets another.
+
 An ROA teacher (``--preset teacher-roa``, teacher/roa.py) acts on a latent of its dynamics:
 ``--latent oracle`` (the default) takes it from the encoder of the privileged extrinsics,
 ``--latent adapted`` from the adaptation module's reading of the proprioception history,
@@ -56,6 +60,7 @@ from pathlib import Path
 
 from pentapede import atomic_files, cli
 from pentapede import reference as reference_lib
+from pentapede.provenance import MATMUL_PRECISIONS
 from pentapede.reference import MIN_REFERENCE_EPISODES, REFERENCE
 
 # Why a printed metric has no value (JSON null), each in its own words.
@@ -113,6 +118,13 @@ def parse_args(argv=None):
         "(pentapede/camera/randomization.py; visual-shift: outside the training ranges)",
     )
     p.add_argument(
+        "--matmul-precision",
+        choices=MATMUL_PRECISIONS,
+        help="JAX's float32 matmul precision of the episodes (default: a teacher's own "
+        "train.matmul_precision; a student's: JAX_DEFAULT_MATMUL_PRECISION, else 'default', "
+        "which a GPU computes in TF32)",
+    )
+    p.add_argument(
         "--reference",
         action="store_true",
         help=f"write POLICY_DIR/{REFERENCE} (see above)",
@@ -135,6 +147,7 @@ def parse_args(argv=None):
                 ("--latent", None if args.latent == "oracle" else args.latent),
                 ("--renderer", args.renderer),
                 ("--image-randomization", None if args.image_randomization == "none" else 1),
+                ("--matmul-precision", args.matmul_precision),
             )
             if value is not None
         ]
@@ -188,7 +201,15 @@ def main(argv=None) -> int:
             f"--reference needs episodes of >= {SETTLE_SECONDS:g} s (xy_distance counts "
             f"after {SETTLE_SECONDS:g} s), got episode_seconds={seconds:g}",
         )
-    metrics = run(loaded, args.episodes, args.seed, overrides, args.workers, frames=frames)
+    metrics = run(
+        loaded,
+        args.episodes,
+        args.seed,
+        overrides,
+        args.workers,
+        frames=frames,
+        precision=args.matmul_precision,
+    )
     if args.json:
         try:
             atomic_files.write_json(args.json, metrics)
@@ -241,32 +262,46 @@ def load(policy_dir, overrides: dict, latent: str = "oracle") -> tuple:
 
 
 def run(
-    loaded: tuple, episodes: int, seed: int, overrides: dict, workers=0, log_fn=say, frames=None
+    loaded: tuple,
+    episodes: int,
+    seed: int,
+    overrides: dict,
+    workers=0,
+    log_fn=say,
+    frames=None,
+    precision: str | None = None,
 ) -> dict:
     """The metrics of ``episodes`` seeded episodes of a `load`-ed policy, printed; ``frames``:
-    a student's renderer and image randomization (``main``'s)."""
+    a student's renderer and image randomization (``main``'s); ``precision``: JAX's float32
+    matmul precision of the episodes (None: a teacher's own training precision, for a student
+    the process's, JAX_DEFAULT_MATMUL_PRECISION)."""
+    import jax
+
     from pentapede import evaluation
 
     policy_dir, kind, policy, env = loaded
+    if precision is None and kind == "teacher":
+        precision = policy.config.train.matmul_precision
     t0 = time.perf_counter()
     keys = (*TASK_KEYS, *SAFETY_KEYS, *GAIT_KEYS)
-    if kind == "teacher":
-        log_fn(f"evaluating {policy_dir} on {episodes} episodes (seed {seed})")
-        metrics = evaluation.evaluate(env, lambda s: policy(s.obs), episodes, seed)
-        metrics.update(policy="teacher", latent=policy.latent)
-    else:
-        frames = frames or {}
-        metrics = _evaluate_student(
-            policy, env, episodes, seed, workers, policy_dir, log_fn, **frames
+    with jax.default_matmul_precision(precision):  # its provenance names it
+        if kind == "teacher":
+            log_fn(f"evaluating {policy_dir} on {episodes} episodes (seed {seed})")
+            metrics = evaluation.evaluate(env, lambda s: policy(s.obs), episodes, seed)
+            metrics.update(policy="teacher", latent=policy.latent)
+        else:
+            frames = frames or {}
+            metrics = _evaluate_student(
+                policy, env, episodes, seed, workers, policy_dir, log_fn, **frames
+            )
+            keys += ("ball_in_picture", "ball_position_rmse", "ball_alpha_accuracy")
+        metrics.update(
+            policy_dir=str(Path(policy_dir)),
+            seed=seed,
+            env=dict(policy.env_overrides, **overrides),
+            wall_seconds=time.perf_counter() - t0,
+            provenance=provenance_of(loaded, metrics),
         )
-        keys += ("ball_in_picture", "ball_position_rmse", "ball_alpha_accuracy")
-    metrics.update(
-        policy_dir=str(Path(policy_dir)),
-        seed=seed,
-        env=dict(policy.env_overrides, **overrides),
-        wall_seconds=time.perf_counter() - t0,
-        provenance=provenance_of(loaded, metrics),
-    )
     for key in keys:
         log_fn(metric_line(key, metrics[key]))
     return metrics

@@ -130,6 +130,11 @@ class TrainConfig:
     with pentapede.evaluation's metrics (so they average every episode, not the failures)."""
     num_devices: int = 0
     """Data-parallel devices (0 = all of jax.devices(); a subset only in a single process)."""
+    matmul_precision: str = "highest"
+    """JAX's float32 matmul precision for every program of the run, physics and networks:
+    'highest' is float32; 'default' is TF32 on an Ampere or later GPU (a 10-bit mantissa),
+    whose physics fell more (docs/BENCHMARKS.md, "The GPU's float32 matmuls"); a CPU computes
+    float32 at each. A saved config from before this field ran at 'default'."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -276,6 +281,13 @@ def validate(cfg: Config, num_devices: int = 1) -> None:
         "be finite or none",
     )
     need(t.num_devices >= 0, "train.num_devices", "be >= 0 (0: all)")
+    from pentapede.provenance import MATMUL_PRECISIONS
+
+    need(
+        t.matmul_precision in MATMUL_PRECISIONS,
+        "train.matmul_precision",
+        f"be one of {', '.join(MATMUL_PRECISIONS)}",
+    )
     _validate_roa(cfg, need)
     for name in ("obs_key", "critic_obs_key"):
         need(bool(getattr(t, name)), f"train.{name}", "be an observation key, e.g. privileged")
@@ -373,6 +385,8 @@ RENAMED_ROA = {"regularizer_start_steps": "regularizer_start",
                "regularizer_ramp_steps": "regularizer_ramp"}  # fmt: skip
 OLD_ROA_DEFAULTS = {"regularizer_start": 0.0, "adapted_rollout_every": 0,
                     "adaptation_learning_rate": 0.0}  # fmt: skip
+# a saved train section from before train.matmul_precision ran at JAX's default (TF32 on a GPU)
+OLD_TRAIN_DEFAULTS = {"matmul_precision": "default"}
 
 
 def from_dict(data: Mapping[str, Any]) -> Config:
@@ -385,6 +399,8 @@ def from_dict(data: Mapping[str, Any]) -> Config:
                 roa[new] = min(roa.pop(old) / total, 1.0)
         roa = {**OLD_ROA_DEFAULTS, **roa}
         data = {**data, "roa": roa}
+    if "train" in data:
+        data = {**data, "train": {**OLD_TRAIN_DEFAULTS, **data["train"]}}
     return _build(Config, data)
 
 

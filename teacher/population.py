@@ -141,6 +141,7 @@ def member(tree: Any, k: int) -> Any:
     return jax.tree.map(lambda x: x[k], tree)
 
 
+@trainer.under_matmul_precision
 def train_population(
     cfgs: Sequence[config_lib.Config],
     out_dirs: Sequence[str | Path] | None = None,

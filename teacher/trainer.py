@@ -17,6 +17,7 @@ local clock (the wall-clock budget) are process 0's.
 """
 
 import dataclasses
+import functools
 import math
 import time
 from collections.abc import Callable
@@ -38,6 +39,21 @@ from teacher.normalizer import rebase
 from teacher.schedules import mixing_beta, penalty_weight
 
 ProgressFn = Callable[[int, dict[str, float]], None]
+
+
+def under_matmul_precision(train_fn: Callable) -> Callable:
+    """``train_fn(cfg or cfgs, ...)`` with every program it traces, physics and networks,
+    at the config's train.matmul_precision (a population's members share it)."""
+
+    @functools.wraps(train_fn)
+    def wrapped(cfgs, *args, **kwargs):
+        if not isinstance(cfgs, config_lib.Config):
+            cfgs = list(cfgs)  # train_fn refuses an empty population in its own words
+        first = cfgs if isinstance(cfgs, config_lib.Config) else next(iter(cfgs), None)
+        with jax.default_matmul_precision(first and first.train.matmul_precision):
+            return train_fn(cfgs, *args, **kwargs)
+
+    return wrapped
 
 
 class TrainingDiverged(RuntimeError):
@@ -252,6 +268,7 @@ def progress_line(it: int, total_it: int, record: dict, eta_s: float) -> str:
     )
 
 
+@under_matmul_precision
 def train(
     cfg: config_lib.Config,
     out_dir: str | Path | None = None,

@@ -56,6 +56,7 @@ def test_overrides_are_coerced():
         ("ppo.minibatch_size=1000", "must divide the rollout"),
         ("env.no_such_field=1", "no EnvConfig field 'no_such_field'; --print-config lists"),
         ("env.ball_sped=1", "no EnvConfig field 'ball_sped'; did you mean ball_speed"),
+        ("train.matmul_precision=tf32", "must be one of default, high, highest"),
     ],
 )
 def test_bad_overrides_raise(override, message):
@@ -68,6 +69,17 @@ def test_json_round_trip():
     text = config.to_json(cfg)
     json.loads(text)
     assert config.from_json(text) == cfg
+
+
+def test_matmul_precision_is_float32_and_older_runs_keep_theirs():
+    """New runs train at float32 ('highest'); a config saved before the field existed was
+    trained at JAX's default (TF32 on a GPU) and reads back as that."""
+    cfg = presets.make_config("teacher")
+    assert cfg.train.matmul_precision == "highest"
+    saved = config.to_dict(cfg)
+    del saved["train"]["matmul_precision"]
+    assert config.from_dict(saved).train.matmul_precision == "default"
+    assert config.from_dict(config.to_dict(cfg)) == cfg
 
 
 def test_teacher_preset_is_teacher_v3_and_v2_keeps_its_name():

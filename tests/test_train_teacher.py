@@ -70,8 +70,15 @@ def _make_tiny_runs(tmp_path_factory):
     b_dir = tmp_path_factory.mktemp("run_b")
     first = trainer.train(cfg, a_dir, max_iterations=1, log_fn=None)
     resumed = trainer.train(cfg, a_dir, resume=True, log_fn=None)
-    whole = trainer.train(cfg, b_dir, log_fn=None)
-    return {"cfg": cfg, "a": a_dir, "b": b_dir, "first": first, "resumed": resumed, "whole": whole}
+    precisions = []  # JAX's matmul precision while each iteration ran
+    whole = trainer.train(
+        cfg,
+        b_dir,
+        log_fn=None,
+        progress_fn=lambda s, m: precisions.append(jax.config.jax_default_matmul_precision),
+    )
+    return {"cfg": cfg, "a": a_dir, "b": b_dir, "first": first, "resumed": resumed,
+            "whole": whole, "precisions": precisions}  # fmt: skip
 
 
 def test_resume_equals_one_go(tiny_runs):
@@ -91,6 +98,13 @@ def test_resume_equals_one_go(tiny_runs):
     for ra, rb in zip(log_a, log_b, strict=True):
         assert ra["loss/total"] == pytest.approx(rb["loss/total"], rel=1e-5, abs=1e-7)
         assert ra["phase"] == rb["phase"]
+
+
+def test_training_runs_at_its_configs_matmul_precision(tiny_runs):
+    # float32 ("highest") unless the config says otherwise; the process's own is JAX's default
+    assert tiny_runs["cfg"].train.matmul_precision == "highest"
+    assert tiny_runs["precisions"] == ["highest"] * 4
+    assert jax.config.jax_default_matmul_precision is None
 
 
 def test_run_directory_layout(tiny_runs):

@@ -148,9 +148,10 @@ def _recover(root: Path) -> None:
 
 def unpack(parts: Sequence[str | Path], layout: Layout, log_fn=print) -> None:
     """Replace the layout's runs, shipped runs and docs by those of a pack's parts. The
-    whole pack is read and checked (gzip's CRC, every member, at least one run) before
-    anything is replaced; the new trees are written beside the old ones, which move aside
-    and go only once the new ones are whole (a kill leaves one or the other)."""
+    whole pack is read and checked (gzip's CRC, every member, at least one run, unfinished
+    or shipped) before anything is replaced; the new trees are written beside the old ones,
+    which move aside and go only once the new ones are whole (a kill leaves one or the
+    other)."""
     parts = check_pack_parts(parts)
     try:
         raw = gzip.decompress(b"".join(p.read_bytes() for p in parts))
@@ -168,10 +169,11 @@ def unpack(parts: Sequence[str | Path], layout: Layout, log_fn=print) -> None:
                 raise ExperimentError(f"{parts[0]}: unexpected member {m.name!r}")
             if not (m.isfile() or m.isdir()):
                 raise ExperimentError(f"{parts[0]}: {m.name!r} is not a file or a folder")
-        if not any(m.isfile() and m.name.startswith("runs/") for m in members):
+        # between two cells a pack has shipped runs and no unfinished one: that is whole
+        if not any(m.isfile() and m.name.split("/", 1)[0] in ("runs", "data") for m in members):
             raise ExperimentError(
-                f"{parts[0]}: the pack holds no run; nothing was replaced (unpacking it would "
-                "empty the local runs)"
+                f"{parts[0]}: the pack holds no run, unfinished or shipped; nothing was "
+                "replaced (unpacking it would empty the local runs)"
             )
         roots = {"runs": layout.runs, "data": layout.data, "docs": layout.docs}
         for top in ("runs", "data"):

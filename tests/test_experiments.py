@@ -814,9 +814,10 @@ def _pack_of(files: dict[str, bytes], folder: Path) -> list[Path]:
 
 
 def test_unpack_keeps_the_old_runs_until_the_new_ones_are_whole(tmp_path, monkeypatch):
-    """A pack with no run is refused and replaces nothing (it emptied every local and shipped
-    run, exit 0); a kill mid-unpack leaves the old trees whole; a kill between the two renames
-    is put back by the next unpack; a whole unpack leaves no staging or old tree behind."""
+    """A pack with no run, unfinished or shipped, is refused and replaces nothing (it emptied
+    every local and shipped run, exit 0); a kill mid-unpack leaves the old trees whole; a
+    kill between the two renames is put back by the next unpack; a whole unpack leaves no
+    staging or old tree behind."""
     layout = run_states.Layout.under(tmp_path / "root")
     old_run, old_ship = layout.run_dir("a", 0) / "x.txt", layout.ship_dir("a", 0) / "eval.json"
     for f in (old_run, old_ship):
@@ -848,3 +849,7 @@ def test_unpack_keeps_the_old_runs_until_the_new_ones_are_whole(tmp_path, monkey
     assert not old_run.exists() and not old_ship.exists()
     left = sorted(p.name for p in layout.runs.parent.iterdir())
     assert left == ["experiments"], left
+    # between two cells every started run is shipped: such a pack is whole, its runs none
+    packing.unpack(_pack_of({"data/b/0/eval.json": b"shipped"}, tmp_path / "p2"), layout, None)
+    assert (layout.ship_dir("b", 0) / "eval.json").read_bytes() == b"shipped"
+    assert layout.runs.is_dir() and not any(layout.runs.iterdir())

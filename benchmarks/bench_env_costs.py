@@ -18,8 +18,9 @@ With ``--precisions default,highest`` every stage is also traced at the other fl
 precisions (``jax.default_matmul_precision``; TF32 is the default on an Ampere or later GPU,
 ``highest`` is float32), named ``STAGE@PRECISION``, and timed in the same rounds.
 Then ``--train-iterations`` PPO iterations of each ``--train-presets`` (teacher, and
-teacher-roa with its encoder and adaptation module) at the same number of envs, interleaved
-round by round after a first, compiling one (trainer.train): env steps/s end to end.
+teacher-roa with its encoder and adaptation module) at the same number of envs and at each
+precision (train.matmul_precision; ``training@PRECISION``), interleaved round by round after
+a first, compiling one (trainer.train): env steps/s end to end.
 Timings: the median of ``--repeats`` calls of each stage, interleaved round by round.
 """
 
@@ -218,34 +219,36 @@ def main(argv=None) -> int:
     write()
 
     if args.train_iterations:
-        train_cases(args, cfgs, batch, out)
+        train_cases(args, cfgs, batch, precisions, out)
         write()
     return 0
 
 
-def train_cases(args, cfgs: dict, batch: int, out: dict) -> None:
-    """PPO iterations of each --train-presets, interleaved round by round like the stages:
-    each round one iteration of each (a fresh run of it; the compiled iteration is kept in
-    the process), the first round compiling; the median of the other rounds."""
+def train_cases(args, cfgs: dict, batch: int, precisions: list[str], out: dict) -> None:
+    """PPO iterations of each --train-presets at each precision (its train.matmul_precision),
+    interleaved round by round like the stages: each round one iteration of each (a fresh
+    run of it; the compiled iteration is kept in the process), the first round compiling;
+    the median of the other rounds."""
+    steps = [f"train.total_steps={10 * batch}", "train.phase1_steps=0", "train.eval_every=0"]
     runs = {
-        name: apply_overrides(
-            cfgs[name],
-            [f"train.total_steps={10 * batch}", "train.phase1_steps=0", "train.eval_every=0"],
-        )  # fmt: skip
+        (name, p): apply_overrides(cfgs[name], [*steps, f"train.matmul_precision={p}"])
+        for p in precisions
         for name in args.train_presets
     }
-    times: dict[str, list[float]] = {name: [] for name in runs}
+    times: dict[tuple, list[float]] = {case: [] for case in runs}
     for _ in range(args.train_iterations + 1):
-        for name, run in runs.items():
+        for case, run in runs.items():
             result = trainer.train(run, None, max_iterations=1, log_fn=None)
-            times[name].append(result.history[0]["train/iteration_s"])
-    for name, seconds in times.items():
+            times[case].append(result.history[0]["train/iteration_s"])
+    for (name, p), seconds in times.items():
         step_s = float(np.median(seconds[1:]))
         rate = batch / step_s
-        key = "training" if name == "teacher" else f"training/{name}"
+        key = ("training" if name == "teacher" else f"training/{name}") + (
+            "" if p == "default" else f"@{p}"
+        )
         out[key] = {"env_steps_per_s": rate, "iteration_s": step_s, "batch": batch}
         print(
-            f"  {'training' if name == 'teacher' else name:10s} {rate:12,.0f} env steps/s  "
+            f"  {key:10s} {rate:12,.0f} env steps/s  "
             f"({step_s:.3f} s per iteration of {batch:,} steps, PPO update included)",
             flush=True,
         )

@@ -64,7 +64,7 @@ def make_evaluator(table: Table) -> Callable[[Path], dict]:
         policy.check_env(env)
         t0 = time.perf_counter()
         arrays = (policy.params, policy.obs_stats)
-        with jax.default_matmul_precision(policy.config.train.matmul_precision):  # its training's
+        with jax.default_matmul_precision(policy.matmul_precision):  # its training's
             metrics = evaluation.evaluate(
                 env, act_fn, table.eval_episodes, table.eval_seed, params=arrays
             )

@@ -92,25 +92,28 @@ def main(argv=None) -> int:
         return cli.refuse(PROG, err)
     except (OSError, RuntimeError) as err:  # a missing, corrupt or mismatched checkpoint
         return cli.refuse(PROG, err, cli.FAILED)
-    if is_student:
-        from student.video import write_student_video
+    import jax
 
-        frames = write_student_video(
-            policy, env, args.out, args.inset or None, args.renderer,
-            seconds=args.seconds, seed=args.seed, width=args.width, height=args.height,
-        )  # fmt: skip
-        print(f"eval_video: the student's frames from {args.renderer or policy.renderer}")
-    else:
-        frames = write_video(
-            env,
-            policy.policy_fn,
-            args.out,
-            args.seconds,
-            args.seed,
-            args.width,
-            args.height,
-            args.inset or None,
-        )
+    with jax.default_matmul_precision(policy.matmul_precision):  # a teacher's own physics
+        if is_student:
+            from student.video import write_student_video
+
+            frames = write_student_video(
+                policy, env, args.out, args.inset or None, args.renderer,
+                seconds=args.seconds, seed=args.seed, width=args.width, height=args.height,
+            )  # fmt: skip
+            print(f"eval_video: the student's frames from {args.renderer or policy.renderer}")
+        else:
+            frames = write_video(
+                env,
+                policy.policy_fn,
+                args.out,
+                args.seconds,
+                args.seed,
+                args.width,
+                args.height,
+                args.inset or None,
+            )
     print(f"eval_video: wrote {frames} frames to {args.out}")
     return 0
 

@@ -280,8 +280,7 @@ def run(
     from pentapede import evaluation
 
     policy_dir, kind, policy, env = loaded
-    if precision is None and kind == "teacher":
-        precision = policy.config.train.matmul_precision
+    precision = precision or policy.matmul_precision
     t0 = time.perf_counter()
     keys = (*TASK_KEYS, *SAFETY_KEYS, *GAIT_KEYS)
     with jax.default_matmul_precision(precision):  # its provenance names it

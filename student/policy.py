@@ -151,6 +151,12 @@ class StudentPolicy:
         return dict(self.config.get("env_overrides", {}))
 
     @property
+    def matmul_precision(self) -> None:
+        """None: a student's episodes run at the process's float32 matmul precision
+        (JAX_DEFAULT_MATMUL_PRECISION); its config records none."""
+        return None
+
+    @property
     def renderer(self) -> str:
         """Which renderer draws its frames (``RENDERERS``): the one of its last DAgger rounds."""
         return self.config.get("renderer", "gl")

@@ -35,6 +35,12 @@ class TeacherPolicy:
     apply_fn: Callable[[Any, Any, dict[str, jax.Array]], jax.Array] | None = None
     latent: str = "oracle"  # an ROA teacher's latent (teacher/roa.py): oracle or adapted
 
+    @property
+    def matmul_precision(self) -> str:
+        """JAX's float32 matmul precision it was trained at (train.matmul_precision): the
+        physics its episodes run in wherever it is evaluated."""
+        return self.config.train.matmul_precision
+
     def make_env(self, **extra: Any) -> Any:
         """pentapede.make_env with this policy's overrides (plus `extra`)."""
         import pentapede

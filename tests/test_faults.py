@@ -111,6 +111,8 @@ BAD_VALUES = [
     ("collect_images", [str(TEACHER), "--out", "{out}", "--env", "speed=1"], "mean push_speed,"),
     ("evaluate", [str(TEACHER), "--env", "episode_seconds=inf"], "must be finite, got inf"),
     ("evaluate", [str(TEACHER), "--check-reference", "--seed", "3"], "leave out ['--seed']"),
+    ("evaluate", [str(TEACHER), "--matmul-precision", "tf32"], "invalid choice: 'tf32'"),
+    ("evaluate", [str(TEACHER), "--check-reference", "--matmul-precision", "high"], "leave out"),
     ("train_teacher", ["--out", "{out}", "env.episode_seconds=inf"], "must be finite, got inf"),
     ("reward_terms", [str(TEACHER), "--env", "history_length=1.5"], "'1.5' is not a int"),
     # an --out that holds work is never overwritten without being asked (issue 29)
@@ -406,6 +408,18 @@ def test_a_truncated_shard_is_named_with_what_to_do(tmp_path, capsys):
     assert run_main("collect_images", ["--verify", str(data)]) == cli.FAILED
     assert "shard_00001.npz is corrupt" in one_line(capsys)
     assert not out.exists()
+
+
+def test_a_teacher_is_evaluated_at_its_training_precision(tiny_runs, tmp_path):
+    """evaluate.py runs a teacher's episodes at its train.matmul_precision (float32 for a new
+    run), or at --matmul-precision, and its JSON's provenance says which."""
+    run = str(tiny_runs["b"])
+    for given, expected in (([], "highest"), (["--matmul-precision", "default"], "default")):
+        out = tmp_path / f"eval_{expected}.json"
+        argv = [run, "--episodes", "2", "--seed", "2000", "--json", str(out), *given]
+        assert run_main("evaluate", argv) == 0
+        device = json.loads(out.read_text())["provenance"]["device"]
+        assert device["matmul_precision"] == expected, given
 
 
 @pytest.mark.slow

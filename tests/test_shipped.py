@@ -185,6 +185,8 @@ def test_a_teacher_with_weaker_actions_fails_its_reference():
     )
     problems = reference_lib.compare(reference, metrics)
     assert any(p.startswith("return") for p in problems), (metrics["return"], problems)
+    # trained before train.matmul_precision: its episodes run at the default it trained at
+    assert metrics["provenance"]["device"]["matmul_precision"] == "default"
 
 
 def _copy(source: Path, tmp_path: Path) -> Path:

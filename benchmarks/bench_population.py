@@ -123,6 +123,7 @@ def main(argv=None) -> int:
     doc = {
         "jax": jax.__version__,
         **provenance.device(),
+        "matmul_precision": base.train.matmul_precision,  # what its training ran under
         "config": args.preset or f"{args.cells.name}:{args.cell}",
         "overrides": args.overrides,
         "horizon": base.train.horizon,

@@ -25,6 +25,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+import jax
 import jax.numpy as jnp
 
 from pentapede import atomic_files, evaluation, provenance
@@ -258,20 +259,21 @@ def evaluate_variants(screen: Screen, out: Path, log_fn=print) -> dict[str, dict
             mine = {name: jnp.broadcast_to(v, shape) for name, v in own.items()}
             return states.replace(info={**states.info, "reward_scales": mine})
 
-        metrics = evaluation.evaluate(
-            env,
-            act,
-            screen.eval_episodes,
-            screen.eval_seed,
-            params=(teacher.params, teacher.obs_stats),
-            first_state_fn=first,
-        )
-        metrics.update(
-            variant=variant.name,
-            seed=screen.eval_seed,
-            env_steps=teacher.counters["env_steps"],
-            provenance=provenance.describe(env.mj_model, sha),
-        )
+        with jax.default_matmul_precision(teacher.matmul_precision):  # as it was trained
+            metrics = evaluation.evaluate(
+                env,
+                act,
+                screen.eval_episodes,
+                screen.eval_seed,
+                params=(teacher.params, teacher.obs_stats),
+                first_state_fn=first,
+            )
+            metrics.update(
+                variant=variant.name,
+                seed=screen.eval_seed,
+                env_steps=teacher.counters["env_steps"],
+                provenance=provenance.describe(env.mj_model, sha),
+            )
         atomic_files.atomic_write(path, json.dumps(metrics, indent=2).encode())
         results[variant.name] = metrics
         if log_fn:

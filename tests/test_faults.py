@@ -411,15 +411,13 @@ def test_a_truncated_shard_is_named_with_what_to_do(tmp_path, capsys):
 
 
 def test_a_teacher_is_evaluated_at_its_training_precision(tiny_runs, tmp_path):
-    """evaluate.py runs a teacher's episodes at its train.matmul_precision (float32 for a new
-    run), or at --matmul-precision, and its JSON's provenance says which."""
-    run = str(tiny_runs["b"])
-    for given, expected in (([], "highest"), (["--matmul-precision", "default"], "default")):
-        out = tmp_path / f"eval_{expected}.json"
-        argv = [run, "--episodes", "2", "--seed", "2000", "--json", str(out), *given]
-        assert run_main("evaluate", argv) == 0
-        device = json.loads(out.read_text())["provenance"]["device"]
-        assert device["matmul_precision"] == expected, given
+    """evaluate.py runs a new teacher's episodes at its train.matmul_precision, float32, and
+    its JSON's provenance says so (the shipped teacher's, trained before the field, runs at
+    the default: test_shipped). One evaluation: each precision is a compile of its own."""
+    out = tmp_path / "eval.json"
+    argv = [str(tiny_runs["b"]), "--episodes", "2", "--seed", "2000", "--json", str(out)]
+    assert run_main("evaluate", argv) == 0
+    assert json.loads(out.read_text())["provenance"]["device"]["matmul_precision"] == "highest"
 
 
 @pytest.mark.slow

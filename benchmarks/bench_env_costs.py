@@ -48,6 +48,11 @@ STAGES = ("physics", "clamp", "contacts", "kinematics", "final_pose", "env", "ra
 WHOLE_STEPS = ("env", "randomized")  # stages that time VecEnv.step
 
 
+def case_name(name: str, precision: str) -> str:
+    """A stage's or training case's name in the output: NAME@PRECISION but at the default."""
+    return name if precision == "default" else f"{name}@{precision}"
+
+
 def stage_step(env, stage: str):
     """One env's control step (data, targets [18]) -> (data, count) for a stage below ``env``."""
     m, motors, n = env.mjx_model, env.motors, env.substeps
@@ -88,7 +93,7 @@ class Stage:
     """A stage's batch, its compiled rollout and its timings."""
 
     def __init__(self, env, stage: str, num_envs: int, steps: int, precision: str = "default"):
-        self.name = stage if precision == "default" else f"{stage}@{precision}"
+        self.name = case_name(stage, precision)
         self.n, self.steps = num_envs, steps
         vec = pentapede.VecEnv(env, num_envs)
         home = env.home_targets
@@ -243,9 +248,7 @@ def train_cases(args, cfgs: dict, batch: int, precisions: list[str], out: dict) 
     for (name, p), seconds in times.items():
         step_s = float(np.median(seconds[1:]))
         rate = batch / step_s
-        key = ("training" if name == "teacher" else f"training/{name}") + (
-            "" if p == "default" else f"@{p}"
-        )
+        key = case_name("training" if name == "teacher" else f"training/{name}", p)
         out[key] = {"env_steps_per_s": rate, "iteration_s": step_s, "batch": batch}
         print(
             f"  {key:10s} {rate:12,.0f} env steps/s  "

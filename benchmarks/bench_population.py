@@ -122,8 +122,7 @@ def main(argv=None) -> int:
         return cli.refuse(PROG, e)
     doc = {
         "jax": jax.__version__,
-        **provenance.device(),
-        "matmul_precision": base.train.matmul_precision,  # what its training ran under
+        **provenance.device(base.train.matmul_precision),  # what its training ran under
         "config": args.preset or f"{args.cells.name}:{args.cell}",
         "overrides": args.overrides,
         "horizon": base.train.horizon,

@@ -39,8 +39,7 @@ def record_call(
         "from_iteration": start,
         "to_iteration": end,
         "wall_s": round(wall_s, 3),
-        **provenance.device(),
-        "matmul_precision": cfg.train.matmul_precision,  # what the training ran under
+        **provenance.device(cfg.train.matmul_precision),  # what the training ran under
     }
     report.append_metrics(run_dir / CALLS, line)
 

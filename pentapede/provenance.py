@@ -66,8 +66,9 @@ def model_hash(mj_model: mujoco.MjModel) -> str:
 MATMUL_PRECISIONS = ("default", "high", "highest")
 
 
-def device() -> dict:
-    """What JAX computed on: backend, accelerator kind and count, matmul precision."""
+def device(matmul_precision: str | None = None) -> dict:
+    """What JAX computed on: backend, accelerator kind and count, matmul precision (the one
+    in effect, or ``matmul_precision``: what programs traced elsewhere ran at)."""
     import jax
 
     devices = jax.devices()
@@ -75,7 +76,9 @@ def device() -> dict:
         "backend": jax.default_backend(),
         "device": devices[0].device_kind,
         "devices": len(devices),
-        "matmul_precision": jax.config.jax_default_matmul_precision or "default",
+        "matmul_precision": matmul_precision
+        or jax.config.jax_default_matmul_precision
+        or "default",
     }
 
 

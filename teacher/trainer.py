@@ -47,11 +47,12 @@ def under_matmul_precision(train_fn: Callable) -> Callable:
 
     @functools.wraps(train_fn)
     def wrapped(cfgs, *args, **kwargs):
-        if not isinstance(cfgs, config_lib.Config):
-            cfgs = list(cfgs)  # train_fn refuses an empty population in its own words
-        first = cfgs if isinstance(cfgs, config_lib.Config) else next(iter(cfgs), None)
-        with jax.default_matmul_precision(first and first.train.matmul_precision):
-            return train_fn(cfgs, *args, **kwargs)
+        one = isinstance(cfgs, config_lib.Config)
+        members = [cfgs] if one else list(cfgs)
+        # no member: train_fn refuses the empty population in its own words
+        precision = members[0].train.matmul_precision if members else None
+        with jax.default_matmul_precision(precision):
+            return train_fn(cfgs if one else members, *args, **kwargs)
 
     return wrapped
 

@@ -38,7 +38,7 @@ import numpy as np
 
 import pentapede
 from pentapede import actuators, cli, provenance
-from pentapede.provenance import MATMUL_PRECISIONS
+from pentapede.matmul_precision import MATMUL_PRECISIONS
 from pentapede.quiet_mjx import mjx
 from teacher import config, presets, trainer
 from teacher.overrides import apply_overrides

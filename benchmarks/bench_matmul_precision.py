@@ -33,7 +33,7 @@ import numpy as np
 import pentapede
 import teacher
 from pentapede import cli, evaluation, provenance
-from pentapede.provenance import MATMUL_PRECISIONS
+from pentapede.matmul_precision import MATMUL_PRECISIONS
 from pentapede.quiet_mjx import mjx
 from teacher import checkpoint
 

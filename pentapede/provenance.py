@@ -61,11 +61,6 @@ def model_hash(mj_model: mujoco.MjModel) -> str:
     return hashlib.sha256(buffer.tobytes()).hexdigest()
 
 
-# JAX's float32 matmul precisions (jax.default_matmul_precision): "default" is TF32 on an
-# Ampere or later GPU, "highest" float32; a CPU computes float32 at all three.
-MATMUL_PRECISIONS = ("default", "high", "highest")
-
-
 def device(matmul_precision: str | None = None) -> dict:
     """What JAX computed on: backend, accelerator kind and count, matmul precision (the one
     in effect, or ``matmul_precision``: what programs traced elsewhere ran at)."""

@@ -125,7 +125,7 @@ def main(argv=None) -> int:
         return cli.refuse(PROG, err)
     except (OSError, RuntimeError) as err:  # a missing, corrupt or mismatched checkpoint
         return cli.refuse(PROG, err, cli.FAILED)
-    collector = Collector(env, policy.policy_fn, cfg)
+    collector = Collector(env, policy.policy_fn, cfg, policy.matmul_precision)
     try:
         manifest = collect(
             args.out, collector, checkpoint_hash(args.policy_dir), overrides, args.policy_dir

@@ -14,7 +14,8 @@ substeps at the motor's torque bound), mechanical_power (W, legs), action_rate.
 
 A teacher's episodes run at its own training's float32 matmul precision
 (train.matmul_precision: float32 for new runs, JAX's default for runs saved before the field,
-which a GPU computes in TF32); ``--matmul-precision`` sets another.
+which a GPU computes in TF32); a student's at its dataset's, the teacher's that drove it;
+``--matmul-precision`` sets another.
 
 An ROA teacher (``--preset teacher-roa``, teacher/roa.py) acts on a latent of its dynamics:
 ``--latent oracle`` (the default) takes it from the encoder of the privileged extrinsics,
@@ -60,7 +61,7 @@ from pathlib import Path
 
 from pentapede import atomic_files, cli
 from pentapede import reference as reference_lib
-from pentapede.provenance import MATMUL_PRECISIONS
+from pentapede.matmul_precision import MATMUL_PRECISIONS
 from pentapede.reference import MIN_REFERENCE_EPISODES, REFERENCE
 
 # Why a printed metric has no value (JSON null), each in its own words.
@@ -121,8 +122,8 @@ def parse_args(argv=None):
         "--matmul-precision",
         choices=MATMUL_PRECISIONS,
         help="JAX's float32 matmul precision of the episodes (default: a teacher's own "
-        "train.matmul_precision; a student's: JAX_DEFAULT_MATMUL_PRECISION, else 'default', "
-        "which a GPU computes in TF32)",
+        "train.matmul_precision; a student's, its dataset's; a student saved before it named "
+        "one: JAX_DEFAULT_MATMUL_PRECISION, else 'default', which a GPU computes in TF32)",
     )
     p.add_argument(
         "--reference",
@@ -273,8 +274,7 @@ def run(
 ) -> dict:
     """The metrics of ``episodes`` seeded episodes of a `load`-ed policy, printed; ``frames``:
     a student's renderer and image randomization (``main``'s); ``precision``: JAX's float32
-    matmul precision of the episodes (None: a teacher's own training precision, for a student
-    the process's, JAX_DEFAULT_MATMUL_PRECISION)."""
+    matmul precision of the episodes (None: the policy's own, ``policy.matmul_precision``)."""
     import jax
 
     from pentapede import evaluation

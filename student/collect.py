@@ -16,6 +16,9 @@ before the current frames are drawn, so on a GPU host the env steps while the CP
 workers draw. ``renderer="raycam"``: the ray camera draws them inside the jitted
 rollout, with image randomization (``randomization``, a
 ``pentapede.camera.randomization`` preset) drawn per env at each episode's start.
+
+The rollout runs at the teacher's float32 matmul precision (``Collector``), which the
+manifest names (``dataset.matmul_precision``).
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ from pentapede.camera import randomization_ranges
 from pentapede.camera.gl_renderer import HandCameraRenderer, default_workers
 from pentapede.camera.randomization import make_randomizer
 from pentapede.env import config_dict
+from pentapede.matmul_precision import traced_at
 from student import dataset
 from student.ball_labels import MIN_BALL_PIXELS, BallPictures
 from student.collect_config import EPISODE_STRIDE, CollectConfig
@@ -67,11 +71,16 @@ class Collector:
 
     ``policy_fn(obs_dict) -> action [B, 18]`` must be jittable (``TeacherPolicy`` is).
     ``pictures`` (``ball_labels.BallPictures``) gives the ball's truth and pixels, from the
-    randomizer's camera with image randomization.
+    randomizer's camera with image randomization. ``matmul_precision``: JAX's float32 matmul
+    precision the rollout is traced at, the teacher's (``TeacherPolicy.matmul_precision``):
+    its physics and its labels as it was trained.
     """
 
-    def __init__(self, env, policy_fn: Callable, config: CollectConfig):
+    def __init__(
+        self, env, policy_fn: Callable, config: CollectConfig, matmul_precision: str = "default"
+    ):
         self.env, self.policy_fn, self.config = env, policy_fn, config
+        self.matmul_precision = matmul_precision
         self.vec = VecEnv(env, config.num_envs)
         ranges = randomization_ranges.preset(config.randomization)
         self.randomizer = None
@@ -80,8 +89,8 @@ class Collector:
             self.pictures = BallPictures(env, self.randomizer.camera)
         else:
             self.pictures = BallPictures.for_env(env, config.height, config.width)
-        self._reset = jax.jit(self.vec.reset)
-        self._chunk = jax.jit(self._make_chunk())
+        self._reset = jax.jit(traced_at(matmul_precision, self.vec.reset))
+        self._chunk = jax.jit(traced_at(matmul_precision, self._make_chunk()))
 
     def _make_chunk(self):
         vec, policy_fn, cfg = self.vec, self.policy_fn, self.config
@@ -191,6 +200,7 @@ def collect(
             "config": {"collect": cfg.identity(), "env_overrides": dict(env_overrides)},
             "env_config": config_dict(collector.env),
             "teacher": {"path": str(teacher_path), "sha256": teacher_sha256},
+            "matmul_precision": collector.matmul_precision,
             "image_shape": [cfg.height, cfg.width, 3],
             "fields": list(dataset.SHARD_FIELDS),
         }
@@ -198,7 +208,8 @@ def collect(
     done: dict[int, dict] = {}
     if (out / dataset.MANIFEST).exists():
         old = dataset.read_manifest(out)
-        for name in ("config", "teacher", "image_shape"):
+        old = {**old, "matmul_precision": dataset.matmul_precision(old)}
+        for name in ("config", "teacher", "matmul_precision", "image_shape"):
             if _jsonish(old.get(name)) != _jsonish(header[name]):
                 raise dataset.DatasetError(
                     f"{out}: collected with a different {name} ({old.get(name)!r} vs "

@@ -99,6 +99,13 @@ def read_manifest(directory: str | Path) -> dict:
     return manifest
 
 
+def matmul_precision(manifest: dict) -> str:
+    """JAX's float32 matmul precision its episodes ran at, the teacher's
+    (``pentapede.matmul_precision``); a dataset collected before its manifest named one ran
+    at JAX's default."""
+    return manifest.get("matmul_precision", "default")
+
+
 def verify_shard(directory: str | Path, entry: dict) -> None:
     """Raise a DatasetError naming the shard if its file is missing or its sha256 differs."""
     path = Path(directory) / entry["file"]

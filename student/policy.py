@@ -151,10 +151,11 @@ class StudentPolicy:
         return dict(self.config.get("env_overrides", {}))
 
     @property
-    def matmul_precision(self) -> None:
-        """None: a student's episodes run at the process's float32 matmul precision
-        (JAX_DEFAULT_MATMUL_PRECISION); its config records none."""
-        return None
+    def matmul_precision(self) -> str | None:
+        """JAX's float32 matmul precision its episodes run at: its dataset's, the teacher's
+        (``pentapede.matmul_precision``); None for a student saved before its config named
+        one: the process's (JAX_DEFAULT_MATMUL_PRECISION)."""
+        return self.config.get("matmul_precision")
 
     @property
     def renderer(self) -> str:

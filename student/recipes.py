@@ -184,7 +184,9 @@ def run_recipe(
 
     images, student_dir = out / "images", out / "student"
     had = _shards(images)
-    collector = collect_lib.Collector(env, teacher_policy.policy_fn, rec.collect)
+    collector = collect_lib.Collector(
+        env, teacher_policy.policy_fn, rec.collect, teacher_policy.matmul_precision
+    )
     manifest = collect_lib.collect(
         images, collector, digest, overrides, str(teacher_dir), progress_fn=log_fn,
         max_minutes=left(),

@@ -20,6 +20,7 @@ import numpy as np
 
 from pentapede.atomic_files import atomic_write
 from pentapede.env import config_dict
+from student import dataset as dataset_lib
 from student import networks, policy
 from student.ball_labels import LABELS
 from student.configs import DaggerConfig, TrainConfig
@@ -45,6 +46,8 @@ def _checkpoint_config(
         "env_overrides": inputs.env_overrides,
         "env_config": config_dict(inputs.env),
         "teacher": inputs.teacher_info,
+        # JAX's float32 matmul precision of its episodes: its dataset's, the teacher's
+        "matmul_precision": dataset_lib.matmul_precision(inputs.manifest),
         "dataset": {
             "path": str(dataset_dir),
             "frames": int(len(data["state"])),
@@ -252,13 +255,14 @@ def _dagger_backend(
     backend is chosen. ``renderer`` (a GL renderer to draw with) serves the host's only: the
     device ray-casts its own frames."""
     teacher_fn = inputs.teacher_policy.policy_fn
+    precision = dataset_lib.matmul_precision(inputs.manifest)  # the teacher's physics
     if cfg.backend == "device":
         from student.dagger.device import DeviceBackend
 
-        return DeviceBackend(run, cfg, inputs.env, teacher_fn, rounds)
+        return DeviceBackend(run, cfg, inputs.env, teacher_fn, rounds, precision)
     from student.dagger.host import HostBackend
 
-    return HostBackend(run, cfg, inputs.env, teacher_fn, renderer)
+    return HostBackend(run, cfg, inputs.env, teacher_fn, renderer, precision)
 
 
 def _resume_state(student: policy.StudentPolicy, out: Path) -> dict:

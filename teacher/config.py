@@ -281,7 +281,7 @@ def validate(cfg: Config, num_devices: int = 1) -> None:
         "be finite or none",
     )
     need(t.num_devices >= 0, "train.num_devices", "be >= 0 (0: all)")
-    from pentapede.provenance import MATMUL_PRECISIONS
+    from pentapede.matmul_precision import MATMUL_PRECISIONS
 
     need(
         t.matmul_precision in MATMUL_PRECISIONS,

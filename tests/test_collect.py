@@ -11,6 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -166,6 +167,27 @@ def test_resume_refuses_another_teacher_or_env(collector, collected, tmp_path):
         collect_lib.collect(out, collector, "0" * 64, OVERRIDES, progress_fn=lambda _: None)
     with pytest.raises(dataset.DatasetError, match="different config"):
         collect_lib.collect(out, collector, "f" * 64, {}, progress_fn=lambda _: None)
+
+
+def test_the_rollout_runs_at_the_teachers_matmul_precision(collector, collected, tmp_path):
+    """The teacher's float32 matmul precision (a GPU's TF32 default moves MJX's physics): the
+    rollout's dots are traced at it, the manifest names it and a resume at another is
+    refused; a manifest from before it named one ran at JAX's default."""
+    assert collected[1]["matmul_precision"] == "default"
+    assert dataset.matmul_precision(dataset.read_manifest(collected[0])) == "default"
+    highest = collect_lib.Collector(collector.env, stand_in_teacher, CONFIG, "highest")
+    key = jax.random.PRNGKey(0)
+    assert "HIGHEST" in highest._reset.lower(key).as_text()
+    assert "HIGHEST" not in collector._reset.lower(key).as_text()
+    out = _copy(collected[0], tmp_path / "float32")
+    with pytest.raises(dataset.DatasetError, match="different matmul_precision"):
+        collect_lib.collect(out, highest, "f" * 64, OVERRIDES, progress_fn=lambda _: None)
+    old = json.loads((out / dataset.MANIFEST).read_text())
+    del old["matmul_precision"]
+    (out / dataset.MANIFEST).write_text(json.dumps(old))
+    resumed = collect_lib.collect(out, collector, "f" * 64, OVERRIDES, progress_fn=lambda _: None)
+    assert resumed["shards"] == collected[1]["shards"]  # nothing collected again
+    assert resumed["matmul_precision"] == "default"
 
 
 def test_checkpoint_hash(tmp_path):

@@ -11,6 +11,7 @@ of tests/test_evaluation.py, whose compiled step the persistent cache shares.
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import json
 import os
@@ -231,6 +232,22 @@ def test_bc_loss_falls(distilled):
     assert last["train/alpha_bce"] < first["train/alpha_bce"]
     assert "val/action_mse" in last  # whole episodes held out
     assert any(line.startswith("bc step    150/150") for line in distilled["lines"])
+
+
+def test_a_student_runs_at_its_datasets_matmul_precision(distilled, teacher, env, net_cfg):
+    """Its episodes run at the float32 matmul precision its dataset was collected at, the
+    teacher's (a GPU's TF32 default moves MJX's physics): the saved student names it, and
+    the DAgger rollouts are traced at it. This dataset's manifest names none: JAX's default,
+    though the teacher trained at float32."""
+    assert teacher.matmul_precision == "highest"
+    student = policy.load_student(distilled["out"])
+    assert student.matmul_precision == "default"
+    older = {k: v for k, v in student.config.items() if k != "matmul_precision"}
+    assert dataclasses.replace(student, config=older).matmul_precision is None  # the process's
+    key = jax.random.PRNGKey(0)
+    for precision, traced in (("highest", True), ("default", False)):
+        rollout = host.DaggerCollector(env, teacher.policy_fn, net_cfg, NUM_ENVS, precision)
+        assert ("HIGHEST" in rollout._reset.lower(key).as_text()) == traced
 
 
 def test_init_from_a_saved_student(distilled, dataset_dir, tmp_path):

@@ -32,6 +32,7 @@ import numpy as np
 
 from pentapede.camera import randomization_ranges
 from pentapede.camera.randomization import make_randomizer
+from pentapede.matmul_precision import traced_at
 from student import networks, training
 from student.ball_labels import BallPictures
 from student.configs import DaggerConfig
@@ -82,6 +83,7 @@ def make_collect_fn(
     steps: int,
     record_every: int,
     randomizer=None,
+    matmul_precision: str = "default",
 ) -> Callable:
     """Jitted ``collect(params, normalizer, buffer, key, beta) -> (buffer, totals, meta)``.
 
@@ -93,7 +95,9 @@ def make_collect_fn(
     and ``local`` (episodes the env ended before), to name the recorded rows' episodes.
     ``camera``: a ``pentapede.camera.ray_camera.RayCamera`` of the network's image size;
     ``randomizer``: its ``ImageRandomizer`` (None: the model's looks);
-    ``teacher_fn(obs) -> [B, 18]`` jittable (``TeacherPolicy.policy_fn``).
+    ``teacher_fn(obs) -> [B, 18]`` jittable (``TeacherPolicy.policy_fn``);
+    ``matmul_precision``: JAX's float32 matmul precision the rollout is traced at, the
+    dataset's (``student.dataset.matmul_precision``): the teacher's physics and labels.
     """
     from pentapede import VecEnv
 
@@ -156,7 +160,7 @@ def make_collect_fn(
         (_, _, _, buffer, _, totals), meta = jax.lax.scan(body, init, jnp.arange(steps))
         return buffer, totals, meta
 
-    return jax.jit(collect, donate_argnums=(2,))
+    return jax.jit(traced_at(matmul_precision, collect), donate_argnums=(2,))
 
 
 def make_train_fn(
@@ -249,12 +253,21 @@ class DeviceBackend:
 
     The buffer holds ``cfg.buffer_frames`` samples, filled with the newest training samples
     (0: room for all of them and the frames of the ``rounds`` rounds to come, nothing
-    overwritten: the host's aggregate).
+    overwritten: the host's aggregate). ``matmul_precision``: the rollouts'
+    (``make_collect_fn``); the gradient steps run at the process's.
     """
 
     label = " (device)"
 
-    def __init__(self, run, cfg: DaggerConfig, env, teacher_fn: Callable, rounds: int):
+    def __init__(
+        self,
+        run,
+        cfg: DaggerConfig,
+        env,
+        teacher_fn: Callable,
+        rounds: int,
+        matmul_precision: str = "default",
+    ):
         trainer = run.trainer
         net_cfg, train_cfg = trainer.net_cfg, trainer.cfg
         self.run, self.cfg = run, cfg
@@ -278,7 +291,7 @@ class DeviceBackend:
         camera, randomizer = make_camera(env, net_cfg, cfg.randomization)
         self._collect = make_collect_fn(
             env, teacher_fn, camera, net_cfg, cfg.num_envs, cfg.steps_per_round,
-            self.record_every, randomizer,
+            self.record_every, randomizer, matmul_precision,
         )  # fmt: skip
         self._train = (
             make_train_fn(net_cfg, train_cfg, cfg.train_steps) if cfg.train_steps else None

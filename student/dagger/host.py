@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pentapede.matmul_precision import traced_at
 from student import dataset as dataset_lib
 from student import networks, policy
 from student.ball_labels import BallPictures
@@ -28,14 +29,23 @@ class DaggerCollector:
     the teacher labels each state; the hand camera is rendered every control step.
 
     ``teacher_fn(obs_dict) -> [B, 18]`` must be jittable (``TeacherPolicy.policy_fn``).
+    ``matmul_precision``: JAX's float32 matmul precision the steps are traced at, the
+    dataset's (``student.dataset.matmul_precision``): the teacher's physics and labels.
     """
 
-    def __init__(self, env, teacher_fn: Callable, net_cfg: networks.NetworkConfig, num_envs: int):
+    def __init__(
+        self,
+        env,
+        teacher_fn: Callable,
+        net_cfg: networks.NetworkConfig,
+        num_envs: int,
+        matmul_precision: str = "default",
+    ):
         from pentapede import VecEnv
 
         self.env, self.net_cfg, self.num_envs = env, net_cfg, num_envs
         self.vec = VecEnv(env, num_envs)
-        self._reset = jax.jit(self.vec.reset)
+        self._reset = jax.jit(traced_at(matmul_precision, self.vec.reset))
         apply = networks.make_apply_fn(net_cfg)
         vec = self.vec
         pictures = BallPictures.for_env(env, net_cfg.image_height, net_cfg.image_width)
@@ -56,7 +66,7 @@ class DaggerCollector:
             stats = step_stats(nxt, student_action, ball, record, use_teacher)
             return nxt, record, stats
 
-        self._step = jax.jit(step)
+        self._step = jax.jit(traced_at(matmul_precision, step))
 
     def rollout(
         self,
@@ -102,16 +112,25 @@ class HostBackend:
 
     ``renderer``: a ``pentapede.camera.gl_renderer.HandCameraRenderer`` of the student's image
     size to draw with (left open); None: a renderer of its own with ``cfg.workers`` render processes
-    (0: ``default_workers()``), which ``close`` closes.
+    (0: ``default_workers()``), which ``close`` closes. ``matmul_precision``: the rollouts'
+    (``DaggerCollector``); the gradient steps run at the process's.
     """
 
     label = ""
 
-    def __init__(self, run, cfg: DaggerConfig, env, teacher_fn: Callable, renderer=None):
+    def __init__(
+        self,
+        run,
+        cfg: DaggerConfig,
+        env,
+        teacher_fn: Callable,
+        renderer=None,
+        matmul_precision: str = "default",
+    ):
         net_cfg = run.trainer.net_cfg
         self.run, self.cfg = run, cfg
         self.record_every = record_every_of(cfg, net_cfg)  # fails before the envs and renderer
-        self.collector = DaggerCollector(env, teacher_fn, net_cfg, cfg.num_envs)
+        self.collector = DaggerCollector(env, teacher_fn, net_cfg, cfg.num_envs, matmul_precision)
         self._own = renderer is None
         if self._own:
             from pentapede.camera.gl_renderer import HandCameraRenderer, default_workers

@@ -1,0 +1,34 @@
+"""JAX's float32 matmul precision, program by program.
+
+On an Ampere or later GPU JAX's default computes float32 dots in TF32, which moves MJX's
+physics (benchmarks/bench_matmul_precision.py: falls 5 of 256 against 0). So a teacher's
+episodes run at the precision it trained at (``train.matmul_precision``), and so do the
+episodes a student learns in and is scored in: its dataset's (student/collect.py).
+
+A dot's precision is fixed when it is traced (``jax.default_matmul_precision``), so a
+function ``traced_at`` a precision keeps it inside any program that calls it.
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Callable
+
+# "default" is TF32 on an Ampere or later GPU, "highest" float32; a CPU computes float32 at
+# all three.
+MATMUL_PRECISIONS = ("default", "high", "highest")
+
+
+def traced_at(precision: str | None, fn: Callable) -> Callable:
+    """``fn`` with every dot it traces at ``precision`` (None: at the caller's)."""
+    if precision is None:
+        return fn
+
+    @functools.wraps(fn)
+    def wrapped(*args, **kwargs):
+        import jax  # here: a script's --help reads MATMUL_PRECISIONS without loading JAX
+
+        with jax.default_matmul_precision(precision):
+            return fn(*args, **kwargs)
+
+    return wrapped

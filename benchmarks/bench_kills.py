@@ -240,6 +240,7 @@ class StandInCollector:
             workers=1,
         )
         self.env = type("Env", (), {"config": EnvConfig()})()
+        self.matmul_precision = "default"
 
     def rollout_shard(self, index: int, renderer=None) -> dict[str, np.ndarray]:
         n, c = self.config.frames_per_shard, self.config

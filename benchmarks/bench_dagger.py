@@ -3,9 +3,10 @@
   python benchmarks/bench_dagger.py                    # GPU: 1024 envs x 50 steps, 500 train steps
   python benchmarks/bench_dagger.py --num-envs 16 --steps 10 --train-steps 20   # a CPU
 
-Both rounds: the shipped teacher's env, the student's default network at --size px,
-the student acting (beta = 0.5: the teacher's action instead on half the env steps),
-the teacher labelling every --record-every-th state. Each phase is called once to
+Both rounds: the shipped teacher's env, the rollouts at its float32 matmul precision and
+the gradient steps at the process's (as a distillation runs them), the student's default
+network at --size px, the student acting (beta = 0.5: the teacher's action instead on half
+the env steps), the teacher labelling every --record-every-th state. Each phase is called once to
 compile and once timed:
   host collect    ``student.dagger.host.DaggerCollector.rollout``: a jitted step per control
                   step, the frames drawn by MuJoCo's OpenGL renderer (``--workers``) and
@@ -126,6 +127,7 @@ def main(argv=None) -> int:
         "batch_size": args.batch_size,
         "image": [args.size, args.size, 3],
         "host_workers": workers,
+        "rollout_matmul_precision": teacher.matmul_precision,
     }
 
     def save(line=None):
@@ -141,7 +143,8 @@ def main(argv=None) -> int:
           f"{args.batch_size}, {args.size}x{args.size} px, record every {every}")  # fmt: skip
 
     # ---- today's host round: collect, then the host-gathered training steps
-    collector = host_dagger.DaggerCollector(env, teacher.policy_fn, net, n)
+    precision = teacher.matmul_precision  # the rollouts' physics, as a distillation runs them
+    collector = host_dagger.DaggerCollector(env, teacher.policy_fn, net, n, precision)
     with HandCameraRenderer(env, args.size, args.size, workers=workers) as renderer:
 
         def host_collect():
@@ -194,7 +197,9 @@ def main(argv=None) -> int:
     buffer = jax.block_until_ready(buffer)
     fill_s = time.perf_counter() - t0
     camera, _ = device_dagger.make_camera(env, net)
-    collect = device_dagger.make_collect_fn(env, teacher.policy_fn, camera, net, n, steps, every)
+    collect = device_dagger.make_collect_fn(
+        env, teacher.policy_fn, camera, net, n, steps, every, matmul_precision=precision
+    )
     loop = args.train_loop or ("dispatch" if jax.default_backend() == "cpu" else "scan")
     train = device_dagger.make_train_fn(net, train_cfg, args.train_steps, loop)
     box = dict(zip(("params", "opt"), fresh(), strict=True), buffer=buffer)

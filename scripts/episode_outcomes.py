@@ -40,6 +40,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     from pentapede import episode_outcomes
     from pentapede.config import make_config, parse_overrides
+    from pentapede.matmul_precision import traced_at
     from teacher import checkpoint, policy
 
     try:
@@ -53,9 +54,15 @@ def main(argv=None) -> int:
     except checkpoint.CheckpointError as e:
         return cli.refuse(PROG, e, cli.FAILED)
 
-    raw = episode_outcomes.outcomes(env, lambda state: teacher(state.obs), args.episodes, args.seed)
+    outcomes = traced_at(teacher.matmul_precision, episode_outcomes.outcomes)  # as trained
+    raw = outcomes(env, lambda state: teacher(state.obs), args.episodes, args.seed)
     table = episode_outcomes.summarize(raw, env.config.ctrl_dt)
-    table.update(policy=args.policy, env_overrides=overrides, seed=args.seed)
+    table.update(
+        policy=args.policy,
+        env_overrides=overrides,
+        seed=args.seed,
+        matmul_precision=teacher.matmul_precision,
+    )
     print(episode_outcomes.format_tables(table))
     if args.json:
         try:

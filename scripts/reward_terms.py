@@ -50,6 +50,7 @@ def main(argv=None) -> int:
     import pentapede
     from pentapede import reward_breakdown
     from pentapede.config import make_config, parse_overrides
+    from pentapede.matmul_precision import traced_at
     from teacher import checkpoint, policy, presets
     from teacher.config import phase_env_overrides
 
@@ -81,8 +82,11 @@ def main(argv=None) -> int:
             return teacher(state.obs)
 
     act = reward_breakdown.noisy(act_fn, args.noise_log_std)
-    result = reward_breakdown.breakdown(env, act, args.num_envs, args.steps, args.seed)
+    precision = None if teacher is None else teacher.matmul_precision  # as it was trained
+    breakdown = traced_at(precision, reward_breakdown.breakdown)
+    result = breakdown(env, act, args.num_envs, args.steps, args.seed)
     result.update(
+        matmul_precision=precision,
         policy=args.policy,
         preset=args.preset,
         env_overrides=overrides,

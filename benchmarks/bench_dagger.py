@@ -4,10 +4,10 @@
   python benchmarks/bench_dagger.py --num-envs 16 --steps 10 --train-steps 20   # a CPU
 
 Both rounds: the shipped teacher's env, the rollouts at its float32 matmul precision and
-the gradient steps at the process's (as a distillation runs them), the student's default
-network at --size px, the student acting (beta = 0.5: the teacher's action instead on half
-the env steps), the teacher labelling every --record-every-th state. Each phase is called once to
-compile and once timed:
+the gradient steps at the process's (as a distillation on images it collects runs them),
+the student's default network at --size px, the student acting (beta = 0.5: the teacher's
+action instead on half the env steps), the teacher labelling every --record-every-th
+state. Each phase is called once to compile and once timed:
   host collect    ``student.dagger.host.DaggerCollector.rollout``: a jitted step per control
                   step, the frames drawn by MuJoCo's OpenGL renderer (``--workers``) and
                   stacked and copied on the host: frames/s (env steps x envs / s)
@@ -143,7 +143,7 @@ def main(argv=None) -> int:
           f"{args.batch_size}, {args.size}x{args.size} px, record every {every}")  # fmt: skip
 
     # ---- today's host round: collect, then the host-gathered training steps
-    precision = teacher.matmul_precision  # the rollouts' physics, as a distillation runs them
+    precision = teacher.matmul_precision  # a distillation's, on images this teacher collects
     collector = host_dagger.DaggerCollector(env, teacher.policy_fn, net, n, precision)
     with HandCameraRenderer(env, args.size, args.size, workers=workers) as renderer:
 

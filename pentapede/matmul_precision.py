@@ -11,6 +11,7 @@ function ``traced_at`` a precision keeps it inside any program that calls it.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 from collections.abc import Callable
 
@@ -19,16 +20,23 @@ from collections.abc import Callable
 MATMUL_PRECISIONS = ("default", "high", "highest")
 
 
+def at(precision: str | None) -> contextlib.AbstractContextManager:
+    """A context in which dots are traced at ``precision``; None leaves the caller's (and
+    JAX_DEFAULT_MATMUL_PRECISION's), where ``jax.default_matmul_precision(None)`` would
+    reset it to JAX's default."""
+    if precision is None:
+        return contextlib.nullcontext()
+    import jax  # here: a script's --help reads MATMUL_PRECISIONS without loading JAX
+
+    return jax.default_matmul_precision(precision)
+
+
 def traced_at(precision: str | None, fn: Callable) -> Callable:
     """``fn`` with every dot it traces at ``precision`` (None: at the caller's)."""
-    if precision is None:
-        return fn
 
     @functools.wraps(fn)
     def wrapped(*args, **kwargs):
-        import jax  # here: a script's --help reads MATMUL_PRECISIONS without loading JAX
-
-        with jax.default_matmul_precision(precision):
+        with at(precision):
             return fn(*args, **kwargs)
 
     return wrapped

@@ -116,7 +116,7 @@ def main(argv=None) -> int:
     try:
         overrides = check_env_overrides(args.policy_dir, env_overrides)
         import teacher
-        from student.collect import Collector, checkpoint_hash, collect
+        from student.collect import Collector, checkpoint_hash, collect, precision_for
 
         policy = teacher.load_policy(args.policy_dir)
         env = policy.make_env(**overrides)
@@ -125,7 +125,8 @@ def main(argv=None) -> int:
         return cli.refuse(PROG, err)
     except (OSError, RuntimeError) as err:  # a missing, corrupt or mismatched checkpoint
         return cli.refuse(PROG, err, cli.FAILED)
-    collector = Collector(env, policy.policy_fn, cfg, policy.matmul_precision)
+    precision = precision_for(args.out, policy.matmul_precision)  # a resume keeps its own
+    collector = Collector(env, policy.policy_fn, cfg, precision)
     try:
         manifest = collect(
             args.out, collector, checkpoint_hash(args.policy_dir), overrides, args.policy_dir

@@ -92,9 +92,9 @@ def main(argv=None) -> int:
         return cli.refuse(PROG, err)
     except (OSError, RuntimeError) as err:  # a missing, corrupt or mismatched checkpoint
         return cli.refuse(PROG, err, cli.FAILED)
-    import jax
+    from pentapede import matmul_precision
 
-    with jax.default_matmul_precision(policy.matmul_precision):  # a teacher's own physics
+    with matmul_precision.at(policy.matmul_precision):  # the policy's own physics
         if is_student:
             from student.video import write_student_video
 

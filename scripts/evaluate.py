@@ -59,9 +59,8 @@ import sys
 import time
 from pathlib import Path
 
-from pentapede import atomic_files, cli
+from pentapede import atomic_files, cli, matmul_precision
 from pentapede import reference as reference_lib
-from pentapede.matmul_precision import MATMUL_PRECISIONS
 from pentapede.reference import MIN_REFERENCE_EPISODES, REFERENCE
 
 # Why a printed metric has no value (JSON null), each in its own words.
@@ -120,7 +119,7 @@ def parse_args(argv=None):
     )
     p.add_argument(
         "--matmul-precision",
-        choices=MATMUL_PRECISIONS,
+        choices=matmul_precision.MATMUL_PRECISIONS,
         help="JAX's float32 matmul precision of the episodes (default: a teacher's own "
         "train.matmul_precision; a student's, its dataset's; a student saved before it named "
         "one: JAX_DEFAULT_MATMUL_PRECISION, else 'default', which a GPU computes in TF32)",
@@ -275,15 +274,13 @@ def run(
     """The metrics of ``episodes`` seeded episodes of a `load`-ed policy, printed; ``frames``:
     a student's renderer and image randomization (``main``'s); ``precision``: JAX's float32
     matmul precision of the episodes (None: the policy's own, ``policy.matmul_precision``)."""
-    import jax
-
     from pentapede import evaluation
 
     policy_dir, kind, policy, env = loaded
     precision = precision or policy.matmul_precision
     t0 = time.perf_counter()
     keys = (*TASK_KEYS, *SAFETY_KEYS, *GAIT_KEYS)
-    with jax.default_matmul_precision(precision):  # its provenance names it
+    with matmul_precision.at(precision):  # its provenance names it
         if kind == "teacher":
             log_fn(f"evaluating {policy_dir} on {episodes} episodes (seed {seed})")
             metrics = evaluation.evaluate(env, lambda s: policy(s.obs), episodes, seed)

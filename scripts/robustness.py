@@ -84,10 +84,10 @@ def main(argv=None) -> int:
     except RuntimeError as e:  # a missing, corrupt or mismatched checkpoint
         return cli.refuse(PROG, e, cli.FAILED)
     t0 = time.perf_counter()
-    import jax
+    from pentapede import matmul_precision
 
     for line in lines:  # a teacher in the physics it was trained in (its matmul precision)
-        with jax.default_matmul_precision(line["policy"].matmul_precision):
+        with matmul_precision.at(line["policy"].matmul_precision):
             sweep_policy(line, args, result)
     result["wall_seconds"] = round(result.get("wall_seconds", 0.0) + time.perf_counter() - t0, 1)
     save(result, args.out, with_plot=True)

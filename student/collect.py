@@ -171,6 +171,17 @@ class Collector:
         return out
 
 
+def precision_for(out_dir: str | Path, teacher_precision: str) -> str:
+    """JAX's float32 matmul precision a collection into ``out_dir`` runs at: the teacher's,
+    or that of the dataset already there (one collected before manifests named it ran at
+    JAX's default), so that a resumed dataset stays one physics and no shard is lost."""
+    try:
+        manifest = json.loads((Path(out_dir) / dataset.MANIFEST).read_text())
+    except (OSError, ValueError):  # nothing there yet, or a manifest collect() refuses itself
+        return teacher_precision
+    return dataset.matmul_precision(manifest)
+
+
 def collect(
     out_dir: str | Path,
     collector: Collector,
@@ -235,7 +246,10 @@ def collect(
 
     todo = [i for i in range(cfg.num_shards) if i not in done]
     if done:
-        progress_fn(f"collect: resuming, {len(done)} shard(s) done, {len(todo)} to go")
+        progress_fn(
+            f"collect: resuming, {len(done)} shard(s) done, {len(todo)} to go (matmul "
+            f"precision {collector.matmul_precision})"
+        )
     own = renderer is None and bool(todo) and cfg.renderer == "gl"
     if own:
         workers = cfg.workers or default_workers()

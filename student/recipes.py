@@ -184,9 +184,8 @@ def run_recipe(
 
     images, student_dir = out / "images", out / "student"
     had = _shards(images)
-    collector = collect_lib.Collector(
-        env, teacher_policy.policy_fn, rec.collect, teacher_policy.matmul_precision
-    )
+    precision = collect_lib.precision_for(images, teacher_policy.matmul_precision)
+    collector = collect_lib.Collector(env, teacher_policy.policy_fn, rec.collect, precision)
     manifest = collect_lib.collect(
         images, collector, digest, overrides, str(teacher_dir), progress_fn=log_fn,
         max_minutes=left(),

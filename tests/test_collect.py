@@ -172,7 +172,8 @@ def test_resume_refuses_another_teacher_or_env(collector, collected, tmp_path):
 def test_the_rollout_runs_at_the_teachers_matmul_precision(collector, collected, tmp_path):
     """The teacher's float32 matmul precision (a GPU's TF32 default moves MJX's physics): the
     rollout's dots are traced at it, the manifest names it and a resume at another is
-    refused; a manifest from before it named one ran at JAX's default."""
+    refused; a manifest from before it named one ran at JAX's default, and is resumed at
+    that."""
     assert collected[1]["matmul_precision"] == "default"
     assert dataset.matmul_precision(dataset.read_manifest(collected[0])) == "default"
     highest = collect_lib.Collector(collector.env, stand_in_teacher, CONFIG, "highest")
@@ -185,6 +186,9 @@ def test_the_rollout_runs_at_the_teachers_matmul_precision(collector, collected,
     old = json.loads((out / dataset.MANIFEST).read_text())
     del old["matmul_precision"]
     (out / dataset.MANIFEST).write_text(json.dumps(old))
+    # the scripts go on with a dataset at its own precision, a new one at the teacher's
+    assert collect_lib.precision_for(out, "highest") == "default"
+    assert collect_lib.precision_for(tmp_path / "new", "highest") == "highest"
     resumed = collect_lib.collect(out, collector, "f" * 64, OVERRIDES, progress_fn=lambda _: None)
     assert resumed["shards"] == collected[1]["shards"]  # nothing collected again
     assert resumed["matmul_precision"] == "default"

@@ -19,12 +19,10 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-import jax
-
 from experiments.cells import Cell, ExperimentError, Table, cell_config
 from experiments.curves import downsample_curve, run_wall_s, time_to_level
 from experiments.run_states import CALLS, DIVERGED, Layout, RunState, run_state, table_states
-from pentapede import atomic_files, provenance
+from pentapede import atomic_files, matmul_precision, provenance
 from teacher import checkpoint, population, population_configs, report
 from teacher import config as config_lib
 
@@ -63,7 +61,7 @@ def make_evaluator(table: Table) -> Callable[[Path], dict]:
         policy.check_env(env)
         t0 = time.perf_counter()
         arrays = (policy.params, policy.obs_stats)
-        with jax.default_matmul_precision(policy.matmul_precision):  # its training's
+        with matmul_precision.at(policy.matmul_precision):  # its training's
             metrics = evaluation.evaluate(
                 env, act_fn, table.eval_episodes, table.eval_seed, params=arrays
             )

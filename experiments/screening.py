@@ -25,10 +25,9 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-import jax
 import jax.numpy as jnp
 
-from pentapede import atomic_files, evaluation, provenance
+from pentapede import atomic_files, evaluation, matmul_precision, provenance
 from teacher import checkpoint, policy, population, population_configs, presets
 from teacher import config as config_lib
 from teacher.config import phase_env_overrides
@@ -259,7 +258,7 @@ def evaluate_variants(screen: Screen, out: Path, log_fn=print) -> dict[str, dict
             mine = {name: jnp.broadcast_to(v, shape) for name, v in own.items()}
             return states.replace(info={**states.info, "reward_scales": mine})
 
-        with jax.default_matmul_precision(teacher.matmul_precision):  # as it was trained
+        with matmul_precision.at(teacher.matmul_precision):  # as it was trained
             metrics = evaluation.evaluate(
                 env,
                 act,

@@ -38,9 +38,8 @@ def parse_args(argv=None):
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    from pentapede import episode_outcomes
+    from pentapede import episode_outcomes, matmul_precision
     from pentapede.config import make_config, parse_overrides
-    from pentapede.matmul_precision import traced_at
     from teacher import checkpoint, policy
 
     try:
@@ -54,8 +53,10 @@ def main(argv=None) -> int:
     except checkpoint.CheckpointError as e:
         return cli.refuse(PROG, e, cli.FAILED)
 
-    outcomes = traced_at(teacher.matmul_precision, episode_outcomes.outcomes)  # as trained
-    raw = outcomes(env, lambda state: teacher(state.obs), args.episodes, args.seed)
+    with matmul_precision.at(teacher.matmul_precision):  # as it was trained
+        raw = episode_outcomes.outcomes(
+            env, lambda state: teacher(state.obs), args.episodes, args.seed
+        )
     table = episode_outcomes.summarize(raw, env.config.ctrl_dt)
     table.update(
         policy=args.policy,

@@ -48,9 +48,8 @@ def parse_args(argv=None):
 def main(argv=None) -> int:
     args = parse_args(argv)
     import pentapede
-    from pentapede import reward_breakdown
+    from pentapede import matmul_precision, reward_breakdown
     from pentapede.config import make_config, parse_overrides
-    from pentapede.matmul_precision import traced_at
     from teacher import checkpoint, policy, presets
     from teacher.config import phase_env_overrides
 
@@ -83,8 +82,8 @@ def main(argv=None) -> int:
 
     act = reward_breakdown.noisy(act_fn, args.noise_log_std)
     precision = None if teacher is None else teacher.matmul_precision  # as it was trained
-    breakdown = traced_at(precision, reward_breakdown.breakdown)
-    result = breakdown(env, act, args.num_envs, args.steps, args.seed)
+    with matmul_precision.at(precision):
+        result = reward_breakdown.breakdown(env, act, args.num_envs, args.steps, args.seed)
     result.update(
         matmul_precision=precision,
         policy=args.policy,

@@ -176,10 +176,9 @@ def precision_for(out_dir: str | Path, teacher_precision: str) -> str:
     or that of the dataset already there (one collected before manifests named it ran at
     JAX's default), so that a resumed dataset stays one physics and no shard is lost."""
     try:
-        manifest = json.loads((Path(out_dir) / dataset.MANIFEST).read_text())
-    except (OSError, ValueError):  # nothing there yet, or a manifest collect() refuses itself
+        return dataset.matmul_precision(dataset.read_manifest(out_dir))
+    except dataset.DatasetError:  # nothing there yet, or a manifest collect() refuses itself
         return teacher_precision
-    return dataset.matmul_precision(manifest)
 
 
 def collect(

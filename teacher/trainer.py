@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import PartitionSpec as P
 
-from pentapede import evaluation
+from pentapede import evaluation, matmul_precision
 from pentapede.config import make_config as make_env_config
 from pentapede.vec_env import from_integration_state, integration_state
 from teacher import acting, checkpoint, distributed, ppo, report
@@ -51,7 +51,7 @@ def under_matmul_precision(train_fn: Callable) -> Callable:
         members = [cfgs] if one else list(cfgs)
         # no member: train_fn refuses the empty population in its own words
         precision = members[0].train.matmul_precision if members else None
-        with jax.default_matmul_precision(precision):
+        with matmul_precision.at(precision):
             return train_fn(cfgs if one else members, *args, **kwargs)
 
     return wrapped

@@ -48,7 +48,7 @@ def parse_args(argv=None):
 def main(argv=None) -> int:
     args = parse_args(argv)
     import pentapede
-    from pentapede import matmul_precision, reward_breakdown
+    from pentapede import matmul_precision, provenance, reward_breakdown
     from pentapede.config import make_config, parse_overrides
     from teacher import checkpoint, policy, presets
     from teacher.config import phase_env_overrides
@@ -85,7 +85,7 @@ def main(argv=None) -> int:
     with matmul_precision.at(precision):
         result = reward_breakdown.breakdown(env, act, args.num_envs, args.steps, args.seed)
     result.update(
-        matmul_precision=precision,
+        matmul_precision=provenance.device(precision)["matmul_precision"],  # stand: the process's
         policy=args.policy,
         preset=args.preset,
         env_overrides=overrides,

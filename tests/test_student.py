@@ -274,8 +274,8 @@ def test_init_from_a_saved_student(distilled, dataset_dir, tmp_path):
     # whose file changed is refused.
     moved, chunk = tmp_path / "moved", policy.load_student(out)
 
-    def resave(dagger_data):  # the config inside student.msgpack is the one read
-        config = {**chunk.config, "dagger_data": dagger_data}
+    def resave(dagger_data, **config):  # the config inside student.msgpack is the one read
+        config = {**chunk.config, "dagger_data": dagger_data, **config}
         policy.save_checkpoint(moved, chunk.params, chunk.normalizer, config)
 
     resave([{"path": str(tmp_path / "gone.npz"), "sha256": digest}])
@@ -290,6 +290,13 @@ def test_init_from_a_saved_student(distilled, dataset_dir, tmp_path):
     with pytest.raises(train_lib.DistillError, match="is not the saved one"):
         train_lib.distill(
             dataset_dir, tmp_path / "fourth", network_overrides=NET, train_cfg=cfg,
+            log_fn=None, init_from=moved,
+        )  # fmt: skip
+    # Rounds rolled out at another precision than the dataset's ("default") are refused.
+    resave([{"path": str(round_1), "sha256": digest}], matmul_precision="highest")
+    with pytest.raises(train_lib.DistillError, match="precision 'highest', this run's at"):
+        train_lib.distill(
+            dataset_dir, tmp_path / "fifth", network_overrides=NET, train_cfg=cfg,
             log_fn=None, init_from=moved,
         )  # fmt: skip
     with pytest.raises(train_lib.DistillError, match="is not this run's"):

@@ -173,7 +173,8 @@ def prior_dagger_rounds(
     its config's ``dagger_data`` (or, for a student saved before that key, the rounds in its
     metrics.jsonl, files under its ``dagger/``). A round whose file is gone (a student
     shipped without its data) is left out with a warning; one whose sha256 differs, or a
-    student labelled by another teacher than the dataset's, is refused. Returns the rounds
+    student labelled by another teacher than the dataset's or rolled out at another matmul
+    precision (one its config names), is refused. Returns the rounds
     found and how many rounds the student went through (later rounds are numbered on)."""
     config, directory = initial.config, initial.directory
     if "dagger_data" in config:
@@ -196,6 +197,14 @@ def prior_dagger_rounds(
         raise DistillError(
             f"--init-from {directory}: its DAgger rounds were labelled by teacher "
             f"{teacher[:12]}..., the dataset by {labelled_by[:12]}..."
+        )
+    rolled_at, this_run = initial.matmul_precision, dataset_lib.matmul_precision(manifest)
+    if rolled_at is not None and rolled_at != this_run:
+        raise DistillError(
+            f"--init-from {directory}: its DAgger rounds were rolled out at float32 matmul "
+            f"precision {rolled_at!r}, this run's at the dataset's {this_run!r}: one aggregate "
+            "would mix two physics; go on with a dataset collected at its precision, or train "
+            "a new student"
         )
     found = []
     for entry in entries:

@@ -19,7 +19,7 @@ import tempfile
 import warnings
 from pathlib import Path
 
-from pentapede import xla_cpu
+from pentapede import atomic_files, xla_cpu
 
 BAD_INPUT = 2  # a bad argument or config value: nothing was written
 FAILED = 1  # a fault on the way (missing or corrupt input, a disk that refuses writes)
@@ -182,6 +182,17 @@ def _writable(folder: Path) -> bool:
     os.close(fd)
     os.unlink(name)
     return True
+
+
+def write_printed_json(prog: str, path: str | os.PathLike, obj) -> int:
+    """Write ``obj`` (the figures the script has printed) as JSON at ``path``, atomically;
+    0, or a one-line refusal and `FAILED` when the disk refuses (the figures stay on stdout)."""
+    try:
+        atomic_files.write_json(path, obj)
+    except OSError as e:
+        return refuse(prog, f"cannot write {path}: {e.strerror or e}; the figures are printed "
+                      "above", FAILED)  # fmt: skip
+    return 0
 
 
 def disk_fault(err: BaseException) -> bool:

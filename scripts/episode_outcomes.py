@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import sys
 
-from pentapede import atomic_files, cli
+from pentapede import cli
 
 PROG = "episode_outcomes.py"
 
@@ -65,13 +65,7 @@ def main(argv=None) -> int:
         matmul_precision=teacher.matmul_precision,
     )
     print(episode_outcomes.format_tables(table))
-    if args.json:
-        try:
-            atomic_files.write_json(args.json, table)
-        except OSError as e:
-            return cli.refuse(PROG, f"cannot write {args.json}: {e.strerror or e}; the tables "
-                              "are printed above", cli.FAILED)  # fmt: skip
-    return 0
+    return cli.write_printed_json(PROG, args.json, table) if args.json else 0
 
 
 if __name__ == "__main__":

@@ -59,7 +59,7 @@ import sys
 import time
 from pathlib import Path
 
-from pentapede import atomic_files, cli, matmul_precision
+from pentapede import cli, matmul_precision
 from pentapede import reference as reference_lib
 from pentapede.reference import MIN_REFERENCE_EPISODES, REFERENCE
 
@@ -211,11 +211,8 @@ def main(argv=None) -> int:
         precision=args.matmul_precision,
     )
     if args.json:
-        try:
-            atomic_files.write_json(args.json, metrics)
-        except OSError as e:
-            return cli.refuse(PROG, f"cannot write {args.json}: {e.strerror or e}; the figures "
-                              "are printed above", cli.FAILED)  # fmt: skip
+        if cli.write_printed_json(PROG, args.json, metrics):
+            return cli.FAILED
         say(f"wrote {args.json}")
     if args.reference:
         drawn = {"renderer": None, "randomization": None}  # a teacher sees no frames

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import sys
 
-from pentapede import atomic_files, cli
+from pentapede import cli
 
 PROG = "reward_terms.py"
 
@@ -95,13 +95,7 @@ def main(argv=None) -> int:
         noise_log_std=args.noise_log_std,
     )
     print(reward_breakdown.format_table(result))
-    if args.json:
-        try:
-            atomic_files.write_json(args.json, result)
-        except OSError as e:
-            return cli.refuse(PROG, f"cannot write {args.json}: {e.strerror or e}; the table is "
-                              "printed above", cli.FAILED)  # fmt: skip
-    return 0
+    return cli.write_printed_json(PROG, args.json, result) if args.json else 0
 
 
 if __name__ == "__main__":

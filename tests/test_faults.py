@@ -372,7 +372,7 @@ def test_a_full_disk_at_the_last_write_keeps_the_result_on_the_screen(tmp_path):
     assert proc.returncode == cli.FAILED, proc.stderr[-2000:]
     line = proc.stderr.strip().splitlines()[-1]
     assert "Traceback" not in proc.stderr and line.startswith("reward_terms.py: cannot write")
-    assert "File too large; the table is printed above" in line, line
+    assert "File too large; the figures are printed above" in line, line
     assert "| alive |" in proc.stdout or "| position |" in proc.stdout
     assert not out.exists() and not list(tmp_path.glob(".terms.json.*"))
 

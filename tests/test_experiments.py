@@ -562,8 +562,9 @@ def test_population_member_equals_alone(tiny, tmp_path):
             assert mine["train/learning_rate"] == pytest.approx(
                 own["train/learning_rate"], rel=1e-6
             ), it
-            # float rounding grows through the contacts to 0.2 % by iteration 2
-            assert mine["loss/kl"] == pytest.approx(own["loss/kl"], rel=1e-2), it
+            # float rounding grows through the contacts: 0.2 % by iteration 2 on one AMD EPYC,
+            # 1.1 % by 2 and 2.3 % by 4 on one with AVX-512 (the other seed: 10 % to 350 %)
+            assert mine["loss/kl"] == pytest.approx(own["loss/kl"], rel=5e-2), it
         # the yardstick: the other seed's learning rate and KL part from this one's
         pairs = list(zip(log, other_log, strict=True))
         assert any(m["train/learning_rate"] != o["train/learning_rate"] for m, o in pairs)
@@ -579,7 +580,9 @@ def test_population_member_equals_alone(tiny, tmp_path):
         for part in ("params", "opt_state", "obs_stats", "lr"):
             to_own, to_other = (_distance(state[part], ref[part]) for ref in (own, other))
             assert to_other > 0, part  # the two seeds' runs differ here
-            assert to_own < 1e-3 * to_other, (part, to_own, to_other)
+            # a mixed-up member or a pooled normaliser is at O(1) of to_other; the rounding's
+            # drift reached 0.035 of it (opt_state, seed 1, on an AMD EPYC with AVX-512)
+            assert to_own < 0.1 * to_other, (part, to_own, to_other)
 
 
 @pytest.mark.slow

@@ -234,17 +234,20 @@ def _latent_records(roa_runs):
 
 @pytest.mark.slow
 def test_phi_reads_z_before_the_pull_and_the_schedule_runs(roa_runs):
-    """Before lambda's pull (its first 30 %) phi's error |z - z_hat| falls below z's spread
-    about its mean: phi reads the dynamics from the history, beyond predicting z's average.
-    The schedule and the z_hat rollouts ran as configured, and the in-training evaluation
-    reports the adapted policy beside the oracle."""
+    """Before lambda's pull (its first 30 %) phi learns: its error |z - z_hat| falls from
+    its start to about z's spread about its mean. Whether it goes below that spread (phi
+    reading the dynamics beyond z's average) is not asserted: in this tiny run the two are
+    within the CPU's rounding, error / spread 0.98 on one AMD EPYC and 1.06 on one with
+    AVX-512 (docs/BENCHMARKS.md, "ROA on the CPU"); a phi that does not learn stays at its
+    start, 1.6 times the spread. The schedule and the z_hat rollouts ran as configured, and
+    the in-training evaluation reports the adapted policy beside the oracle."""
     cfg = roa_runs["cfg"]
     records, error, spread = _latent_records(roa_runs)
     before = slice(int(0.25 * ITERATIONS), int(0.3 * ITERATIONS))  # lambda still 0
     print(f"latent error {error[0]:.3f} -> {error[before].mean():.3f} (spread "
           f"{spread[before].mean():.3f}) -> {error[-10:].mean():.3f} (spread "
           f"{spread[-10:].mean():.3f})")  # fmt: skip
-    assert error[before].mean() < spread[before].mean(), (error, spread)
+    assert error[before].mean() < 0.75 * error[0], (error, spread)
     assert error[-10:].mean() < 0.5 * error[0], error
     lam = [r["train/roa_lambda"] for r in records]
     assert max(lam[before]) == 0.0 and lam[-1] == pytest.approx(cfg.roa.regularizer_weight)

@@ -174,8 +174,8 @@ def prior_dagger_rounds(
     metrics.jsonl, files under its ``dagger/``). A round whose file is gone (a student
     shipped without its data) is left out with a warning; one whose sha256 differs, or a
     student labelled by another teacher than the dataset's or rolled out at another matmul
-    precision (one its config names), is refused. Returns the rounds
-    found and how many rounds the student went through (later rounds are numbered on)."""
+    precision (one its config names), is refused. Returns the rounds found and how many
+    rounds the student went through (later rounds are numbered on)."""
     config, directory = initial.config, initial.directory
     if "dagger_data" in config:
         entries = [dict(e) for e in config["dagger_data"]]

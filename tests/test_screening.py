@@ -166,7 +166,13 @@ def test_a_tiny_screen_ranks_its_variants_and_each_computes_what_it_computes_alo
         assert [r["iteration"] for r in mine] == [r["iteration"] for r in own] == [1, 2, 3, 4]
         for m, o in zip(mine, own, strict=True):
             assert m["train/learning_rate"] == pytest.approx(o["train/learning_rate"], rel=1e-6)
-            assert m["loss/kl"] == pytest.approx(o["loss/kl"], rel=1e-2)
+        # the KL's rounding drift against the other variant's gap, at their largest: 8.4 %
+        # against 98 % measured (variant 1, iteration 4, XLA held to AVX2 on an AMD EPYC)
+        drift, gap = (
+            max(abs(m["loss/kl"] / o["loss/kl"] - 1) for m, o in zip(mine, ref, strict=True))
+            for ref in (own, other)
+        )
+        assert drift < 0.25 * gap, (k, drift, gap)
         for key in ("loss/total", "train/reward", "train/in_view"):  # one rollout: drift only
             assert mine[0][key] == pytest.approx(own[0][key], rel=1e-3), key
         assert any(m["train/reward"] != o["train/reward"] for m, o in zip(mine, other, strict=True))
@@ -179,7 +185,8 @@ def test_a_tiny_screen_ranks_its_variants_and_each_computes_what_it_computes_alo
                 _distance(state[part], ref_own[part]),
                 _distance(state[part], ref_other[part]),
             )
-            assert to_own < 1e-3 * to_other, (k, part, to_own, to_other)
+            # the rounding's drift reached 0.0066 of to_other (params, variant 1, AVX2)
+            assert to_own < 0.1 * to_other, (k, part, to_own, to_other)
 
 
 @pytest.mark.slow

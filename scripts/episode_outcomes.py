@@ -39,15 +39,12 @@ def parse_args(argv=None):
 def main(argv=None) -> int:
     args = parse_args(argv)
     from pentapede import episode_outcomes, matmul_precision
-    from pentapede.config import make_config, parse_overrides
+    from pentapede.config import parse_overrides
     from teacher import checkpoint, policy
 
     try:
         overrides = parse_overrides(args.env)
-        make_config(**overrides)  # a bad value is refused before anything loads
-        teacher = policy.load_policy(args.policy)
-        env = teacher.make_env(**overrides)
-        teacher.check_env(env)
+        teacher, env = policy.load_with_env(args.policy, overrides)
     except (ValueError, FileNotFoundError) as e:
         return cli.refuse(PROG, e)
     except checkpoint.CheckpointError as e:

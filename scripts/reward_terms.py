@@ -47,22 +47,16 @@ def parse_args(argv=None):
 
 def main(argv=None) -> int:
     args = parse_args(argv)
-    import pentapede
     from pentapede import matmul_precision, provenance, reward_breakdown
-    from pentapede.config import make_config, parse_overrides
+    from pentapede.config import parse_overrides
     from teacher import checkpoint, policy, presets
     from teacher.config import phase_env_overrides
 
     try:
         overrides = parse_overrides(args.env)
-        make_config(**overrides)  # a bad value is refused before anything loads
-        teacher = None if args.policy == "stand" else policy.load_policy(args.policy)
-        base = {} if teacher is None else dict(teacher.env_overrides)
-        if args.preset:
-            base.update(phase_env_overrides(presets.PRESETS[args.preset](), 2))
-        env = pentapede.make_env(**{**base, **overrides})
-        if teacher is not None:
-            teacher.check_env(env)
+        terms = phase_env_overrides(presets.PRESETS[args.preset](), 2) if args.preset else {}
+        directory = None if args.policy == "stand" else args.policy
+        teacher, env = policy.load_with_env(directory, overrides, base=terms)
     except (ValueError, FileNotFoundError) as e:
         return cli.refuse(PROG, e)
     except checkpoint.CheckpointError as e:

@@ -1,4 +1,5 @@
-"""Load a trained teacher from its run directory alone: `load_policy(DIR)`."""
+"""Load a trained teacher from its run directory alone: `load_policy(DIR)`, or with its env
+checked: `load_with_env(DIR, overrides)`."""
 
 import dataclasses
 from collections.abc import Callable
@@ -137,3 +138,21 @@ def load_policy(
     if env is not None:
         policy.check_env(env)
     return policy
+
+
+def load_with_env(
+    directory: str | Path | None, overrides: dict[str, Any], base: dict[str, Any] | None = None
+) -> tuple[TeacherPolicy | None, Any]:
+    """(teacher, env): the teacher of a run directory (None for ``directory`` None) and
+    pentapede.make_env of its own overrides, then ``base``, then ``overrides``, checked to fit
+    it. ``overrides`` are validated before anything loads (a bad value: ValueError)."""
+    import pentapede
+    from pentapede.config import make_config
+
+    make_config(**overrides)
+    teacher = None if directory is None else load_policy(directory)
+    own = {} if teacher is None else teacher.env_overrides
+    env = pentapede.make_env(**{**own, **(base or {}), **overrides})
+    if teacher is not None:
+        teacher.check_env(env)
+    return teacher, env

@@ -53,6 +53,25 @@ def _reach(runs: list[dict], key: str) -> dict:
     return out
 
 
+def _resumes(cells: list[dict]) -> dict[str, list[str]]:
+    """The done runs' resumes (calls that went on from a checkpoint) by what their envs did
+    (calls.jsonl's ``resumed_envs``: restored, restarted, or not recorded by older calls),
+    each as ``cell seeds at iteration N``."""
+    seeds: dict[tuple[str, str, int], list[int]] = {}
+    for cell in cells:
+        for r in cell["runs"]:
+            if r["state"] != "done":
+                continue
+            for c in r["run"]["calls"]:
+                if c["from_iteration"] > 0:
+                    key = (c.get("resumed_envs", "not recorded"), cell["name"], c["from_iteration"])
+                    seeds.setdefault(key, []).append(r["seed"])
+    out: dict[str, list[str]] = {}
+    for (what, name, it), ss in seeds.items():
+        out.setdefault(what, []).append(f"{name} {', '.join(map(str, ss))} at {it}")
+    return out
+
+
 def collect(table: Table, layout: Layout) -> dict:
     """What docs/experiments.json holds."""
     states = {(s.cell, s.seed): s for s in table_states(table, layout)}
@@ -135,6 +154,7 @@ def collect(table: Table, layout: Layout) -> dict:
             "diverged": n_failed,
             "complete": n_done + n_failed == len(table.cells) * len(table.seeds),
             "trained_on": trained_on,
+            "resumes": _resumes(cells),
         },
         "cells": cells,
         "hypotheses": tests,

@@ -91,6 +91,24 @@ def _verdict_text(h: dict) -> str:
     return v
 
 
+RESUMED = {  # resumed_envs: what it means for the run
+    "restored": "envs restored (exact)",
+    "restarted": "envs restarted with fresh episodes (not exact; the curves dip there)",
+    "not recorded": "not recorded (by the calls before calls.jsonl logged it)",
+}
+
+
+def _resumes_line(resumes: dict[str, list[str]]) -> str:
+    """The bullet on the done runs' resumes: which went on exactly and which restarted."""
+    if not resumes:
+        return "- Resumes (a call going on from another's checkpoint): none."
+    lines = ["- Resumes (a call going on from another's checkpoint; cell, seeds, at iteration):"]
+    for what, meaning in RESUMED.items():
+        if what in resumes:
+            lines.append(f"  - {meaning}: " + "; ".join(f"`{p}`" for p in resumes[what]) + ".")
+    return "\n".join(lines)
+
+
 def markdown(doc: dict, png_name: str = "experiments.png") -> str:
     t, st = doc["table"], doc["status"]
     n = len(t["seeds"])
@@ -123,6 +141,7 @@ def markdown(doc: dict, png_name: str = "experiments.png") -> str:
         "- Trained on: "
         + ("; ".join(st["trained_on"]) if st["trained_on"] else "nothing yet")
         + ".",
+        _resumes_line(st["resumes"]),
         "",
         "## The table",
         "",
@@ -294,6 +313,8 @@ def markdown(doc: dict, png_name: str = "experiments.png") -> str:
         "a fresh one after `--unpack`, goes on from there: a resume is exact when the env state",
         "came along and the population size is the same (the same program; XLA's float",
         "rounding depends on the batch's shape), else the envs restart with fresh episodes.",
+        "Each call's line in the run's `calls.jsonl` says which (`resumed_envs`: restored or",
+        "restarted), and the Resumes bullet above lists them.",
         "The memory cells' env states never come along: with the 16-step history a run's is",
         "21.6 kB an env (2.4 kB without), 507 MiB for three seeds of 8,192 envs, more than",
         "the 4 x `--pack-mb` (default 55: a pack and the repo must fit a device call's 64 MiB)",

@@ -29,9 +29,16 @@ from teacher import config as config_lib
 
 # ------------------------------------------------------------------ evaluate and ship
 def record_call(
-    run_dir: Path, cfg: config_lib.Config, size: int, start: int, end: int, wall_s: float
+    run_dir: Path,
+    cfg: config_lib.Config,
+    size: int,
+    start: int,
+    end: int,
+    wall_s: float,
+    resumed_envs: str | None = None,
 ):
-    """One line of calls.jsonl: who trained iterations start to end of this run, on what."""
+    """One line of calls.jsonl: who trained iterations start to end of this run, on what;
+    ``resumed_envs``, a resume's (TrainResult's: restored or restarted; None: not known)."""
     line = {
         "population": size,
         "from_iteration": start,
@@ -39,6 +46,8 @@ def record_call(
         "wall_s": round(wall_s, 3),
         **provenance.device(cfg.train.matmul_precision),  # what the training ran under
     }
+    if start > 0 and resumed_envs is not None:
+        line["resumed_envs"] = resumed_envs
     report.append_metrics(run_dir / CALLS, line)
 
 
@@ -209,7 +218,7 @@ def _train_cell(table, layout, cell, size, budget, max_iterations, log_fn) -> bo
             wall = time.monotonic() - t0
             for d, c, r in zip(dirs, cfgs, results, strict=True):
                 end = int(r.counters["iteration"])
-                record_call(d, c, len(group), group[0].iteration, end, wall)
+                record_call(d, c, len(group), group[0].iteration, end, wall, r.resumed_envs)
             if results[0].stopped_early and max_iterations is None:
                 return False  # out of time
         else:

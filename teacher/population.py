@@ -244,6 +244,7 @@ class _Population:
                 ts = checkpoint.restore_into(ts, saved[k].training_state, "training state", dirs[k])
             members.append(jax.device_get(ts))
         self.ts = ppo.replicate(stack(members), self.mesh)
+        self.resumed_envs = [None] * self.size  # per member, as TrainResult.resumed_envs
         if saved:
             self.env_state = self._restored_env_state()
             for d in dirs:
@@ -282,6 +283,7 @@ class _Population:
                 key = jax.random.fold_in(key, it)
                 saved.append(None)
             keys.append(key)
+        self.resumed_envs = ["restarted" if s is None else "restored" for s in saved]
         fresh = self.phase.reset_fn(jnp.stack(keys), member_scales(self.cfgs, number))
         if all(s is None for s in saved):
             return fresh
@@ -435,6 +437,7 @@ class _Population:
                 history=self.histories[k],
                 directory=self.dirs[k],
                 stopped_early=stopped_early,
+                resumed_envs=self.resumed_envs[k],
             )
             for k in range(self.size)
         ]

@@ -70,6 +70,9 @@ class TrainResult:
     history: list[dict]
     directory: Path | None
     stopped_early: bool
+    # a resume's envs: "restored" (its saved env state: exact) or "restarted" (none fitted:
+    # fresh episodes, not exact); None for a fresh start
+    resumed_envs: str | None = None
 
 
 def _default_env_fns() -> tuple[Callable, Callable]:
@@ -331,6 +334,7 @@ def train(
             host_env = checkpoint.load_env_state(out, shapes, counters["iteration"])
             saved_env = distributed.put(host_env, ppo.env_sharding(mesh))
             env_state = from_integration_state(saved_env, phase.reset_fn(key))
+            resumed_envs = "restored"
         except checkpoint.CheckpointError as e:
             if isinstance(e, checkpoint.CheckpointMismatchError):
                 raise
@@ -338,9 +342,11 @@ def train(
                 log_fn(f"warning: {e}; envs restart (this resume is not exact)")
             key = jax.random.fold_in(_env_key(cfg, phase.number), counters["iteration"])
             env_state = phase.reset_fn(key)
+            resumed_envs = "restarted"
         if distributed.is_main():
             checkpoint.truncate_metrics(out, counters["iteration"])
     else:
+        resumed_envs = None
         ts = template
         if init_from is not None:
             src = checkpoint.load_checkpoint(init_from)
@@ -481,6 +487,7 @@ def train(
         history=history,
         directory=out,
         stopped_early=stopped_early,
+        resumed_envs=resumed_envs,
     )
 
 

@@ -401,6 +401,11 @@ def test_tiny_table_end_to_end(tiny, capsys):
     assert any(line.startswith("K=2 it") for line in tiny["logs"])  # trained as populations
     doc = json.loads((layout.docs / "experiments.json").read_text())
     assert doc["status"] == {**doc["status"], "runs": 4, "done": 4, "complete": True}
+    assert doc["status"]["resumes"] == {}  # each run trained in one call
+    assert (
+        "- Resumes (a call going on from another's checkpoint): none."
+        in (layout.docs / "EXPERIMENTS.md").read_text()
+    )
     for cell in doc["cells"]:
         assert [r["seed"] for r in cell["runs"]] == [0, 1]
         assert cell["n"] == 2 and cell["t"] == pytest.approx(12.706204736174694)  # 1 df
@@ -607,6 +612,9 @@ def test_resume_skips_finished_and_continues_cut_run_exactly(tiny, tmp_path):
     packing.unpack(parts, fresh, log_fn=None)
     assert "training 1/4" in run_states.status_text(table, fresh)
     runner.run_table(table, fresh, population_size=2, log_fn=None)
+    for seed in table.seeds:  # b's second call went on from its env state, and says so
+        calls = (fresh.run_dir("b", seed) / run_states.CALLS).read_text().splitlines()
+        assert [json.loads(c).get("resumed_envs") for c in calls] == [None, "restored"]
     for seed in table.seeds:  # b: the whole training state, its evaluation and its log
         got = checkpoint.load_checkpoint(fresh.run_dir("b", seed)).training_state
         want = checkpoint.load_checkpoint(whole.run_dir("b", seed)).training_state
@@ -633,14 +641,21 @@ def test_resume_skips_finished_and_continues_cut_run_exactly(tiny, tmp_path):
 def test_a_population_resumed_at_the_phase_switch(tiny, tmp_path):
     """A call that stops exactly at the end of phase 1 (a GPU call's budget can end there);
     the next call switches to phase 2 before it has timed any iteration, and ends where
-    one uninterrupted call ended, bit for bit (phase 2 starts from fresh envs either way)."""
+    one uninterrupted call ended, bit for bit (phase 2 starts from fresh envs either way, so
+    a member whose env state is missing ends there too, its resume recorded as restarted)."""
     table, whole = tiny["table"], tiny["layout"]
     cfgs = [cells.cell_config(table, table.cell("a"), s) for s in table.seeds]
     dirs = [tmp_path / str(s) for s in table.seeds]
     population.train_population(cfgs, dirs, max_iterations=2, log_fn=None)
     assert {checkpoint.load_checkpoint(d).counters["phase"] for d in dirs} == {1}
+    (dirs[0] / checkpoint.ENV_STATE).unlink()  # one member's envs restart (as from a thin pack)
+    (dirs[0] / checkpoint.ENV_STATE_PREV).unlink(missing_ok=True)
     lines: list[str] = []
-    population.train_population(cfgs, dirs, resume=True, max_minutes=8, log_fn=lines.append)
+    results = population.train_population(
+        cfgs, dirs, resume=True, max_minutes=8, log_fn=lines.append
+    )
+    assert [r.resumed_envs for r in results] == ["restarted", "restored"]
+    assert sum("envs restart (this resume is not exact)" in line for line in lines) == 1
     assert any(line.startswith("phase 2 (moving ball) from env step 64") for line in lines)
     for seed, d in zip(table.seeds, dirs, strict=True):
         got = checkpoint.load_checkpoint(d).training_state

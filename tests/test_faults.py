@@ -462,6 +462,7 @@ def test_kills_lose_no_checkpoint_and_no_shard(tiny_runs, tmp_path):
     resumed = trainer.train(cfg, run, resume=True, log_fn=lines.append)
     assert [r["iteration"] for r in resumed.history] == [iteration + 1]
     assert not any("not exact" in line for line in lines), lines
+    assert resumed.resumed_envs == "restored"
 
 
 def test_an_overwrite_moves_the_old_run_aside_and_deletes_nothing(tmp_path, capsys):

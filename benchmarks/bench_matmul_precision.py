@@ -13,7 +13,10 @@ every program below is traced inside `jax.default_matmul_precision(p)`:
             states over 1 % and their contacts (and how often C's solver stopped at the
             model's iteration cap: an unconverged solve's answer depends on the arithmetic)
   eval      the policy on --episodes held-out episodes of seed --seed (pentapede.evaluation,
-            as the comparison table evaluates): return, in view, XY, falls
+            as the comparison table evaluates): return, in view, XY, falls; --repeats N
+            runs it N times (one compiled program), and says whether they agree to the bit
+            (XLA's GPU scatters and reductions need not; XLA_FLAGS=--xla_gpu_deterministic_ops=true
+            asks for ones that do)
 On a CPU every precision is the same program (XLA's CPU dots are float32 whatever the
 setting): the rows then differ only by noise, and show the float32 figures.
 The cost of each precision, the stages of the env step timed side by side:
@@ -23,6 +26,7 @@ The cost of each precision, the stages of the env step timed side by side:
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 
@@ -93,13 +97,13 @@ def accuracy(env, states: mjx.Data, ref: dict, precision: str) -> dict:
     }
 
 
-def evaluate(policy, env, precision: str, episodes: int, seed: int) -> dict:
+def evaluate(policy, env, act_fn, precision: str, episodes: int, seed: int) -> dict:
+    """The eval row; ``act_fn(state, arrays)``, one object for every call, so that a repeat
+    at a precision runs the program its first call compiled."""
     arrays = (policy.params, policy.obs_stats)
     with jax.default_matmul_precision(precision):
         t0 = time.perf_counter()
-        metrics = evaluation.evaluate(
-            env, lambda s, a: policy.apply_fn(*a, s.obs), episodes, seed, params=arrays
-        )
+        metrics = evaluation.evaluate(env, act_fn, episodes, seed, params=arrays)
     out = {k: metrics[k] for k in EVAL_KEYS}
     out.update(episodes=episodes, seed=seed, wall_s=time.perf_counter() - t0)
     return out
@@ -113,6 +117,7 @@ def main(argv=None) -> int:
     ap.add_argument("--state-steps", type=int, default=200, help="control steps into episodes")
     ap.add_argument("--episodes", type=int, default=256, help="0: no evaluation rows")
     ap.add_argument("--seed", type=int, default=1000)
+    ap.add_argument("--repeats", type=int, default=1, help="evaluations per precision")
     ap.add_argument("--json", help="write the figures here (after every part)")
     args = ap.parse_args(argv)
     precisions = args.precisions.split(",")
@@ -122,6 +127,7 @@ def main(argv=None) -> int:
         value = getattr(args, name)
         ap.need(value >= 1, f"--{name.replace('_', '-')} must be >= 1, got {value}")
     ap.need(args.episodes >= 0, f"--episodes must be >= 0, got {args.episodes}")
+    ap.need(args.repeats >= 1, f"--repeats must be >= 1, got {args.repeats}")
     ap.need_output(args.json, "--json")
     try:
         policy = teacher.load_policy(args.policy_dir)
@@ -130,6 +136,7 @@ def main(argv=None) -> int:
     env = policy.make_env()
     policy.check_env(env)
     out = {**provenance.device(), "policy_dir": args.policy_dir, "precisions": {}}
+    out["xla_flags"] = os.environ.get("XLA_FLAGS", "")
     rows = {p: out["precisions"].setdefault(p, {}) for p in precisions}
 
     def write():
@@ -157,16 +164,28 @@ def main(argv=None) -> int:
         )
     write()
 
+    def act_fn(state, arrays):
+        return policy.apply_fn(*arrays, state.obs)
+
     for p in precisions if args.episodes else ():
-        rows[p]["eval"] = e = evaluate(policy, env, p, args.episodes, args.seed)
-        xy = "-" if e["xy_distance"] is None else f"{e['xy_distance']:.2f} m"
-        print(
-            f"  {p:8s} eval: return {e['return']:.1f}, in view {e['in_view']:.3f}, XY {xy}, "
-            f"falls {e['fall_rate']:.3f} ({e['episodes']} episodes, seed {e['seed']}, "
-            f"{e['wall_s']:.0f} s)",
-            flush=True,
-        )
-        write()
+        for i in range(args.repeats):
+            e = evaluate(policy, env, act_fn, p, args.episodes, args.seed)
+            rows[p].setdefault("eval", e)  # the first
+            repeats = rows[p].setdefault("eval_repeats", [])
+            repeats.append(e)
+            rows[p]["repeats_identical"] = all(
+                [r[k] for k in EVAL_KEYS] == [e[k] for k in EVAL_KEYS] for r in repeats
+            )
+            xy = "-" if e["xy_distance"] is None else f"{e['xy_distance']:.2f} m"
+            print(
+                f"  {p:8s} eval {i + 1}: return {e['return']:.3f}, in view {e['in_view']:.4f}, "
+                f"XY {xy}, falls {e['fall_rate']:.4f} ({e['episodes']} episodes, seed "
+                f"{e['seed']}, {e['wall_s']:.0f} s)",
+                flush=True,
+            )
+            write()
+        if args.repeats > 1:
+            print(f"  {p:8s} {args.repeats} evaluations identical: {rows[p]['repeats_identical']}")
     return 0
 
 

@@ -124,10 +124,7 @@ def collect(table: Table, layout: Layout) -> dict:
     )
     n_done = sum(r["state"] == "done" for c in cells for r in c["runs"])
     n_failed = sum(r["state"] == "diverged" for c in cells for r in c["runs"])
-    tests = [_hypothesis(h, by_name) for h in table.hypotheses]
-    for h, p_holm in zip(tests, stats.holm([h["p"] for h in tests]), strict=True):
-        h["p_holm"] = p_holm if h["p"] is not None else None
-        h["verdict"] = verdict(h, p_holm)
+    tests = tested_hypotheses(table, by_name)
     return {
         "generated_by": "scripts/run_experiments.py",
         "cells_file": table.source,
@@ -211,6 +208,16 @@ def decide(h: Hypothesis, cell: list, versus: list, p_holm: float | None = None)
     return out
 
 
+def tested_hypotheses(table: Table, cells: dict) -> list[dict]:
+    """Every hypothesis of the table tested on ``cells`` (name -> `collect`'s cell, its done
+    runs' ``metrics``), Holm-corrected over the family, with its verdict."""
+    tests = [_hypothesis(h, cells) for h in table.hypotheses]
+    for h, p_holm in zip(tests, stats.holm([h["p"] for h in tests]), strict=True):
+        h["p_holm"] = p_holm if h["p"] is not None else None
+        h["verdict"] = verdict(h, p_holm)
+    return tests
+
+
 def _hypothesis(h: Hypothesis, cells: dict) -> dict:
     def runs(name):
         return [r for r in cells[name]["runs"] if r["state"] == "done"]
@@ -262,18 +269,18 @@ def write_report(table: Table, layout: Layout) -> list[Path]:
     doc = collect(table, layout)
     layout.docs.mkdir(parents=True, exist_ok=True)
     paths = [layout.docs / n for n in ("experiments.json", "EXPERIMENTS.md", "experiments.png")]
-    atomic_write(paths[0], (json.dumps(_finite(doc), indent=1) + "\n").encode())
+    atomic_write(paths[0], (json.dumps(json_safe(doc), indent=1) + "\n").encode())
     atomic_write(paths[1], markdown(doc, paths[2].name).encode())
     plot(doc, layout, paths[2])
     return paths
 
 
-def _finite(x: Any) -> Any:
+def json_safe(x: Any) -> Any:
     """JSON-safe: non-finite floats become None."""
     if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
+        return {k: json_safe(v) for k, v in x.items()}
     if isinstance(x, list | tuple):
-        return [_finite(v) for v in x]
+        return [json_safe(v) for v in x]
     if isinstance(x, float) and not math.isfinite(x):
         return None
     return x

@@ -114,6 +114,36 @@ def test_shipped_experiment_runs_are_their_cells_and_the_docs_their_table(tmp_pa
     assert got == want, "docs/experiments.json is not its data's table"
 
 
+def test_the_table_on_other_evaluations(tmp_path, capsys):
+    """benchmarks/compare_table_evaluations.py: with the shipped evaluations themselves as
+    the other files, its second column tests the hypotheses exactly as the table does; a
+    file of another checkpoint, or of other episodes, is refused in one line."""
+    shipped = sorted((DATA / "experiments").glob("*/*/eval.json"))
+    for path in shipped:
+        cell, seed = path.parent.parent.name, path.parent.name
+        shutil.copy(path, tmp_path / f"{cell}_{seed}_copy_1000.json")
+    out = tmp_path / "compare.json"
+    argv = ["--evals", str(tmp_path), "--label", "copy", "--json", str(out)]
+    assert script("compare_table_evaluations").main(argv) == 0
+    capsys.readouterr()
+    result = json.loads(out.read_text())
+    assert len(result["cells"]) == len(shipped) // 3
+    keys = ("name", "p", "p_holm", "verdict", "cell_values", "versus_values")
+    assert [{k: h[k] for k in keys} for h in result["copy"]] == [
+        {k: h[k] for k in keys} for h in result["shipped"]
+    ]
+    one = tmp_path / f"{shipped[0].parent.parent.name}_{shipped[0].parent.name}_copy_1000.json"
+    metrics = json.loads(one.read_text())
+    metrics["provenance"]["checkpoint_sha256"] = "0" * 64
+    one.write_text(json.dumps(metrics))
+    assert script("compare_table_evaluations").main(argv) == 2
+    assert "evaluated another checkpoint than data/experiments/" in capsys.readouterr().err
+    metrics["episodes"] = 32
+    one.write_text(json.dumps(metrics))
+    assert script("compare_table_evaluations").main(argv) == 2
+    assert "32 episodes of seed 1000, the table's 256 of seed 1000" in capsys.readouterr().err
+
+
 def _shipped_part(doc: dict) -> dict:
     """experiments.json without what its unshipped runs' working folders said."""
     for cell in doc["cells"]:

@@ -42,7 +42,14 @@ from pentapede.quiet_mjx import mjx
 from teacher import checkpoint
 
 PROG = "bench_matmul_precision.py"
-EVAL_KEYS = ("return", "in_view", "xy_distance", "fall_rate", "tree_collision_rate")
+EVAL_KEYS = (
+    "return",
+    "in_view",
+    "xy_distance",
+    "fall_rate",
+    "tree_collision_rate",
+    "nan_reset_rate",
+)
 
 
 def episode_states(policy, env, count: int, steps: int, seed: int) -> mjx.Data:
@@ -179,8 +186,8 @@ def main(argv=None) -> int:
             xy = "-" if e["xy_distance"] is None else f"{e['xy_distance']:.2f} m"
             print(
                 f"  {p:8s} eval {i + 1}: return {e['return']:.3f}, in view {e['in_view']:.4f}, "
-                f"XY {xy}, falls {e['fall_rate']:.4f} ({e['episodes']} episodes, seed "
-                f"{e['seed']}, {e['wall_s']:.0f} s)",
+                f"XY {xy}, falls {e['fall_rate']:.4f}, NaN resets {e['nan_reset_rate']:.4f} "
+                f"({e['episodes']} episodes, seed {e['seed']}, {e['wall_s']:.0f} s)",
                 flush=True,
             )
             write()

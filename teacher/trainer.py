@@ -70,9 +70,7 @@ class TrainResult:
     history: list[dict]
     directory: Path | None
     stopped_early: bool
-    # a resume's envs: "restored" (its saved env state: exact) or "restarted" (none fitted:
-    # fresh episodes, not exact); None for a fresh start
-    resumed_envs: str | None = None
+    resumed_envs: str | None = None  # a resume's: "restored" (exact) or "restarted"; fresh: None
 
 
 def _default_env_fns() -> tuple[Callable, Callable]:
@@ -325,6 +323,7 @@ def train(
     template = ppo.init_training_state(
         cfg, phase.spec, jax.random.fold_in(jax.random.PRNGKey(cfg.train.seed), 0)
     )
+    resumed_envs = "restored" if saved else None  # "restarted" below if no env state fits
     if saved:
         checkpoint.check_compatible(saved.meta, phase.meta, str(out))
         ts = checkpoint.restore_into(template, saved.training_state, "training state", out)
@@ -334,7 +333,6 @@ def train(
             host_env = checkpoint.load_env_state(out, shapes, counters["iteration"])
             saved_env = distributed.put(host_env, ppo.env_sharding(mesh))
             env_state = from_integration_state(saved_env, phase.reset_fn(key))
-            resumed_envs = "restored"
         except checkpoint.CheckpointError as e:
             if isinstance(e, checkpoint.CheckpointMismatchError):
                 raise
@@ -346,7 +344,6 @@ def train(
         if distributed.is_main():
             checkpoint.truncate_metrics(out, counters["iteration"])
     else:
-        resumed_envs = None
         ts = template
         if init_from is not None:
             src = checkpoint.load_checkpoint(init_from)
@@ -497,8 +494,5 @@ def _phase1_done(cfg: config_lib.Config, counters: dict) -> bool:
         return True
     level = cfg.train.phase1_reward
     recent = counters["recent_rewards"]
-    return (
-        level is not None
-        and len(recent) >= cfg.train.phase_window
-        and (float(np.mean(recent)) >= level)
-    )
+    enough = level is not None and len(recent) >= cfg.train.phase_window
+    return enough and float(np.mean(recent)) >= level

@@ -169,6 +169,8 @@ BAD_VALUES = [
     ("run_experiments", ["--root", "{out}", "--only", "nowhere"], "--only nowhere: "),
     ("run_experiments", ["--root", "{out}", "--unpack", "{file}"], "x.json: no such file"),
     ("run_experiments", ["--root", "{out}", "--unpack", str(ROOT / "README.md")], "not a part of"),
+    ("compare_table_evaluations", ["--evals", "{out}"], "out: no such folder"),
+    ("compare_table_evaluations", ["--evals", str(ROOT / "docs"), "--label", "gpu"], "no cell has"),
     ("compare_sweeps", [str(ROOT / "README.md")], "README.md is not JSON"),
     ("compare_sweeps", [str(SWEEP), "--name", "old teacher"], "--name takes LABEL=NAME"),
     ("compare_sweeps", [str(SWEEP), "--name", "data/teachr=old"], "no line is labelled"),

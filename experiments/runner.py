@@ -46,7 +46,7 @@ def record_call(
         "wall_s": round(wall_s, 3),
         **provenance.device(cfg.train.matmul_precision),  # what the training ran under
     }
-    if start > 0 and resumed_envs is not None:
+    if resumed_envs is not None:  # a fresh start's is None
         line["resumed_envs"] = resumed_envs
     report.append_metrics(run_dir / CALLS, line)
 

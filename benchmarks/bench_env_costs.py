@@ -16,7 +16,10 @@ Stages, each a jitted ``lax.scan`` of ``--steps`` control steps of ``--num-envs`
               proprioception history (pentapede/dynamics_randomization.py)
 With ``--precisions default,highest`` every stage is also traced at the other float32 matmul
 precisions (``jax.default_matmul_precision``; TF32 is the default on an Ampere or later GPU,
-``highest`` is float32), named ``STAGE@PRECISION``, and timed in the same rounds.
+``highest`` is float32), named ``STAGE@PRECISION``, and timed in the same rounds. With
+``--ops default,deterministic`` every stage is also compiled with XLA's deterministic GPU ops
+(pentapede/deterministic_ops.py), named ``STAGE+deterministic``, timed in the same rounds
+(what an evaluation that repeats itself costs; the training case stays at XLA's own ops).
 Then ``--train-iterations`` PPO iterations of each ``--train-presets`` (teacher, and
 teacher-roa with its encoder and adaptation module) at the same number of envs and at each
 precision (train.matmul_precision; ``training@PRECISION``), interleaved round by round after
@@ -37,7 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import pentapede
-from pentapede import actuators, cli, provenance
+from pentapede import actuators, cli, deterministic_ops, provenance
 from pentapede.matmul_precision import MATMUL_PRECISIONS
 from pentapede.quiet_mjx import mjx
 from teacher import config, presets, trainer
@@ -48,9 +51,11 @@ STAGES = ("physics", "clamp", "contacts", "kinematics", "final_pose", "env", "ra
 WHOLE_STEPS = ("env", "randomized")  # stages that time VecEnv.step
 
 
-def case_name(name: str, precision: str) -> str:
-    """A stage's or training case's name in the output: NAME@PRECISION but at the default."""
-    return name if precision == "default" else f"{name}@{precision}"
+def case_name(name: str, precision: str, ops: str = "default") -> str:
+    """A stage's or training case's name in the output: NAME@PRECISION but at the default,
+    then +deterministic for XLA's deterministic ops."""
+    name = name if precision == "default" else f"{name}@{precision}"
+    return name if ops == "default" else f"{name}+{ops}"
 
 
 def stage_step(env, stage: str):
@@ -92,8 +97,11 @@ def stage_step(env, stage: str):
 class Stage:
     """A stage's batch, its compiled rollout and its timings."""
 
-    def __init__(self, env, stage: str, num_envs: int, steps: int, precision: str = "default"):
-        self.name = case_name(stage, precision)
+    def __init__(
+        self, env, stage: str, num_envs: int, steps: int, precision="default", ops="default"
+    ):
+        self.name = case_name(stage, precision, ops)
+        self.options = deterministic_ops.compiler_options(ops)
         self.n, self.steps = num_envs, steps
         vec = pentapede.VecEnv(env, num_envs)
         home = env.home_targets
@@ -132,7 +140,7 @@ class Stage:
 
     def compile(self) -> Stage:
         t0 = time.perf_counter()
-        self.run = self.lowered.compile()
+        self.run = self.lowered.compile(self.options)
         self.compile_s = time.perf_counter() - t0
         return self
 
@@ -157,6 +165,7 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--precisions", default="default", help=f"matmul precisions, of {MATMUL_PRECISIONS}"
     )
+    ap.add_argument("--ops", default="default", help=f"XLA's GPU ops, of {deterministic_ops.OPS}")
     ap.add_argument("--train-iterations", type=int, default=3, help="0: no training case")
     ap.add_argument(
         "--train-presets", nargs="+", choices=("teacher", "teacher-roa"), default=["teacher"]
@@ -172,6 +181,9 @@ def main(argv=None) -> int:
     precisions = args.precisions.split(",")
     for p in precisions:
         ap.need(p in MATMUL_PRECISIONS, f"--precisions: {p!r} is none of {MATMUL_PRECISIONS}")
+    ops_list = args.ops.split(",")
+    for o in ops_list:
+        ap.need(o in deterministic_ops.OPS, f"--ops: {o!r} is none of {deterministic_ops.OPS}")
     ap.need_output(args.json, "--json")
     cfgs = {name: sized(name, args.num_envs) for name in ("teacher", "teacher-roa")}
     batch = args.num_envs * cfgs["teacher"].train.horizon
@@ -190,11 +202,11 @@ def main(argv=None) -> int:
 
     # Trace one by one (Python), compile side by side (XLA releases the GIL).
     t0 = time.perf_counter()
-    cases = [(n, p) for p in precisions for n in args.stages]
+    cases = [(n, p, o) for o in ops_list for p in precisions for n in args.stages]
     with ThreadPoolExecutor(max_workers=len(cases)) as pool:
         jobs = [
-            pool.submit(Stage(envs[stage_env(n)], n, args.num_envs, args.steps, p).compile)
-            for n, p in cases
+            pool.submit(Stage(envs[stage_env(n)], n, args.num_envs, args.steps, p, o).compile)
+            for n, p, o in cases
         ]
         stages = [job.result() for job in jobs]
     print(

@@ -15,8 +15,10 @@ every program below is traced inside `jax.default_matmul_precision(p)`:
   eval      the policy on --episodes held-out episodes of seed --seed (pentapede.evaluation,
             as the comparison table evaluates): return, in view, XY, falls; --repeats N
             runs it N times (one compiled program), and says whether they agree to the bit
-            (XLA's GPU scatters and reductions need not; XLA_FLAGS=--xla_gpu_deterministic_ops=true
-            asks for ones that do)
+            (XLA's GPU scatters and reductions need not)
+With ``--ops default,deterministic`` every program is also compiled with XLA's deterministic
+GPU ops (pentapede/deterministic_ops.py, a compile option of each program), in rows named
+``PRECISION+deterministic``: whether TF32, or the order of the GPU's sums, moves the episodes.
 On a CPU every precision is the same program (XLA's CPU dots are float32 whatever the
 setting): the rows then differ only by noise, and show the float32 figures.
 The cost of each precision, the stages of the env step timed side by side:
@@ -36,7 +38,7 @@ import numpy as np
 
 import pentapede
 import teacher
-from pentapede import cli, evaluation, provenance
+from pentapede import cli, deterministic_ops, evaluation, provenance
 from pentapede.matmul_precision import MATMUL_PRECISIONS
 from pentapede.quiet_mjx import mjx
 from teacher import checkpoint
@@ -86,11 +88,19 @@ def reference(mj_model: mujoco.MjModel, states: mjx.Data) -> dict:
     return {k: np.asarray(v) for k, v in out.items()}
 
 
-def accuracy(env, states: mjx.Data, ref: dict, precision: str) -> dict:
-    """mjx.forward's qacc at `precision` against the float64 reference, per state; the
-    reference's contacts on the states that err by over 1 % and on the others."""
+def row_name(precision: str, ops: str) -> str:
+    """A row's name: the precision, ``+deterministic`` for XLA's deterministic ops."""
+    return precision if ops == "default" else f"{precision}+{ops}"
+
+
+def accuracy(env, states: mjx.Data, ref: dict, precision: str, ops: str) -> dict:
+    """mjx.forward's qacc at `precision` and `ops` against the float64 reference, per state;
+    the reference's contacts on the states that err by over 1 % and on the others."""
     with jax.default_matmul_precision(precision):
-        forward = jax.jit(jax.vmap(lambda d: mjx.forward(env.mjx_model, d).qacc))
+        forward = jax.jit(
+            jax.vmap(lambda d: mjx.forward(env.mjx_model, d).qacc),
+            compiler_options=deterministic_ops.compiler_options(ops),
+        )
         qacc = np.asarray(forward(states), np.float64)
     norm = np.maximum(np.linalg.norm(ref["qacc"], axis=1), 1e-9)
     err = np.linalg.norm(qacc - ref["qacc"], axis=1) / norm
@@ -104,13 +114,13 @@ def accuracy(env, states: mjx.Data, ref: dict, precision: str) -> dict:
     }
 
 
-def evaluate(policy, env, act_fn, precision: str, episodes: int, seed: int) -> dict:
+def evaluate(policy, env, act_fn, precision: str, ops: str, episodes: int, seed: int) -> dict:
     """The eval row; ``act_fn(state, arrays)``, one object for every call, so that a repeat
-    at a precision runs the program its first call compiled."""
+    of a row runs the program its first call compiled."""
     arrays = (policy.params, policy.obs_stats)
     with jax.default_matmul_precision(precision):
         t0 = time.perf_counter()
-        metrics = evaluation.evaluate(env, act_fn, episodes, seed, params=arrays)
+        metrics = evaluation.evaluate(env, act_fn, episodes, seed, params=arrays, ops=ops)
     out = {k: metrics[k] for k in EVAL_KEYS}
     out.update(episodes=episodes, seed=seed, wall_s=time.perf_counter() - t0)
     return out
@@ -120,6 +130,7 @@ def main(argv=None) -> int:
     ap = cli.Parser(__doc__, prog=PROG)
     ap.add_argument("policy_dir", help="a teacher's run or shipped directory")
     ap.add_argument("--precisions", default="default,highest", help=f"of {MATMUL_PRECISIONS}")
+    ap.add_argument("--ops", default="default", help=f"XLA's GPU ops, of {deterministic_ops.OPS}")
     ap.add_argument("--states", type=int, default=256, help="states for the accuracy rows")
     ap.add_argument("--state-steps", type=int, default=200, help="control steps into episodes")
     ap.add_argument("--episodes", type=int, default=256, help="0: no evaluation rows")
@@ -130,6 +141,9 @@ def main(argv=None) -> int:
     precisions = args.precisions.split(",")
     for p in precisions:
         ap.need(p in MATMUL_PRECISIONS, f"--precisions: {p!r} is none of {MATMUL_PRECISIONS}")
+    ops_list = args.ops.split(",")
+    for o in ops_list:
+        ap.need(o in deterministic_ops.OPS, f"--ops: {o!r} is none of {deterministic_ops.OPS}")
     for name in ("states", "state_steps"):
         value = getattr(args, name)
         ap.need(value >= 1, f"--{name.replace('_', '-')} must be >= 1, got {value}")
@@ -144,7 +158,8 @@ def main(argv=None) -> int:
     policy.check_env(env)
     out = {**provenance.device(), "policy_dir": args.policy_dir, "precisions": {}}
     out["xla_flags"] = os.environ.get("XLA_FLAGS", "")
-    rows = {p: out["precisions"].setdefault(p, {}) for p in precisions}
+    cases = [(p, o) for o in ops_list for p in precisions]
+    rows = {case: out["precisions"].setdefault(row_name(*case), {}) for case in cases}
 
     def write():
         if args.json:
@@ -160,13 +175,14 @@ def main(argv=None) -> int:
     print(
         f"  C MuJoCo's solver stopped at its {cap} iterations in {at_cap} of {args.states} states"
     )
-    for p in precisions:
-        rows[p]["accuracy"] = accuracy(env, states, ref, p)
-        a = rows[p]["accuracy"]
+    for case in cases:
+        rows[case]["accuracy"] = accuracy(env, states, ref, *case)
+        a = rows[case]["accuracy"]
         print(
-            f"  {p:8s} qacc vs C MuJoCo (float64): median {a['qacc_rel_error_p50']:.2e}, p90 "
-            f"{a['qacc_rel_error_p90']:.2e}, p99 {a['qacc_rel_error_p99']:.2e}; over 1 % in "
-            f"{a['states_over_1pc']} of {a['states']} states",
+            f"  {row_name(*case):22s} qacc vs C MuJoCo (float64): median "
+            f"{a['qacc_rel_error_p50']:.2e}, p90 {a['qacc_rel_error_p90']:.2e}, p99 "
+            f"{a['qacc_rel_error_p99']:.2e}; over 1 % in {a['states_over_1pc']} of "
+            f"{a['states']} states",
             flush=True,
         )
     write()
@@ -174,25 +190,26 @@ def main(argv=None) -> int:
     def act_fn(state, arrays):
         return policy.apply_fn(*arrays, state.obs)
 
-    for p in precisions if args.episodes else ():
+    for case in cases if args.episodes else ():
+        row, name = rows[case], row_name(*case)
         for i in range(args.repeats):
-            e = evaluate(policy, env, act_fn, p, args.episodes, args.seed)
-            rows[p].setdefault("eval", e)  # the first
-            repeats = rows[p].setdefault("eval_repeats", [])
+            e = evaluate(policy, env, act_fn, *case, args.episodes, args.seed)
+            row.setdefault("eval", e)  # the first
+            repeats = row.setdefault("eval_repeats", [])
             repeats.append(e)
-            rows[p]["repeats_identical"] = all(
+            row["repeats_identical"] = all(
                 [r[k] for k in EVAL_KEYS] == [e[k] for k in EVAL_KEYS] for r in repeats
             )
             xy = "-" if e["xy_distance"] is None else f"{e['xy_distance']:.2f} m"
             print(
-                f"  {p:8s} eval {i + 1}: return {e['return']:.3f}, in view {e['in_view']:.4f}, "
+                f"  {name:22s} eval {i + 1}: return {e['return']:.3f}, in view {e['in_view']:.4f}, "
                 f"XY {xy}, falls {e['fall_rate']:.4f}, NaN resets {e['nan_reset_rate']:.4f} "
                 f"({e['episodes']} episodes, seed {e['seed']}, {e['wall_s']:.0f} s)",
                 flush=True,
             )
             write()
         if args.repeats > 1:
-            print(f"  {p:8s} {args.repeats} evaluations identical: {rows[p]['repeats_identical']}")
+            print(f"  {name:22s} {args.repeats} evaluations identical: {row['repeats_identical']}")
     return 0
 
 

@@ -71,8 +71,9 @@ def make_evaluator(table: Table) -> Callable[[Path], dict]:
         t0 = time.perf_counter()
         arrays = (policy.params, policy.obs_stats)
         with matmul_precision.at(policy.matmul_precision):  # its training's
+            # XLA's own GPU ops, as the table's first 24 runs were evaluated: its cells alike
             metrics = evaluation.evaluate(
-                env, act_fn, table.eval_episodes, table.eval_seed, params=arrays
+                env, act_fn, table.eval_episodes, table.eval_seed, params=arrays, ops="default"
             )
             metrics.update(
                 seed=table.eval_seed,

@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pentapede import deterministic_ops
 from pentapede.env import PentapedeEnv
 
 SETTLE_SECONDS = 5.0  # xy_distance counts only after this much of an episode
@@ -112,6 +113,7 @@ def evaluate(
     observer=None,
     params=None,
     first_state_fn=None,
+    ops: str = "deterministic",
 ) -> dict:
     """Run ``episodes`` seeded episodes batched and return the metrics dict.
 
@@ -142,6 +144,11 @@ def evaluate(
     ``first_state_fn``: applied to the batch of first states before the episodes run, e.g.
     to give them chosen dynamics (``dynamics_randomization.fix_dynamics``, the robustness
     sweep): the same seeded episodes, another robot.
+
+    ``ops``: XLA's GPU ops of the episodes' programs (``pentapede.deterministic_ops``):
+    deterministic by default, so that an evaluation on a GPU repeats itself to the bit;
+    "default" for XLA's own (faster, and what the comparison table's evaluations ran on).
+    The metrics name it (``gpu_ops``).
     """
     if episodes < 1:
         raise ValueError(f"evaluate: episodes must be >= 1, got {episodes}")
@@ -150,19 +157,21 @@ def evaluate(
     if params is not None and not jittable:
         raise ValueError("evaluate: params go with the jitted episode (jittable=True)")
 
+    options = deterministic_ops.compiler_options(ops)
     keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
-    first = None if first_state_fn is None else first_state_fn(_reset_fn(env)(keys))
+    first = None if first_state_fn is None else first_state_fn(_reset_fn(env, ops)(keys))
     if jittable:
-        run = _episode_fn(env, act_fn) if params is not None else _make_episode_fn(env, act_fn)
+        cached = params is not None
+        run = (_episode_fn if cached else _make_episode_fn)(env, act_fn, ops)
         sums = run(keys, params, first)
     else:
-        state = _reset_fn(env)(keys) if first is None else first
+        state = _reset_fn(env, ops)(keys) if first is None else first
         sums = initial_sums(episodes)
         horizon = env.config.episode_steps
         update = _accumulate(env)
         step = jax.vmap(env.step)
 
-        @jax.jit
+        @functools.partial(jax.jit, compiler_options=options)
         def advance(state, sums, action, t):
             state = step(state, action)
             return state, update(sums, state, t)
@@ -176,7 +185,7 @@ def evaluate(
                 progress_fn(t + 1, horizon)
             if not np.asarray(sums["alive"]).any():
                 break
-    metrics = summarize(sums)
+    metrics = {**summarize(sums), "gpu_ops": ops}
     if observer is not None:
         metrics.update(observer.summary())
     return metrics
@@ -211,23 +220,27 @@ def episode_sums(env: PentapedeEnv, act_fn, keys: jax.Array, params=None, first_
     return sums
 
 
-def _make_episode_fn(env: PentapedeEnv, act_fn):
-    """jitted (keys [B], params, first_state) -> the sums of a whole episode per key."""
-    return jax.jit(lambda keys, params, first: episode_sums(env, act_fn, keys, params, first))
+def _make_episode_fn(env: PentapedeEnv, act_fn, ops: str):
+    """jitted (keys [B], params, first_state) -> the sums of a whole episode per key, its
+    program compiled with ``ops``."""
+    return jax.jit(
+        lambda keys, params, first: episode_sums(env, act_fn, keys, params, first),
+        compiler_options=deterministic_ops.compiler_options(ops),
+    )
 
 
 @functools.lru_cache(maxsize=4)
-def _episode_fn(env: PentapedeEnv, act_fn):
+def _episode_fn(env: PentapedeEnv, act_fn, ops: str):
     """`_make_episode_fn`, kept for callers that pass the same env and act_fn with other
     params: they skip the trace (seconds for MJX) as well as the compile."""
-    return _make_episode_fn(env, act_fn)
+    return _make_episode_fn(env, act_fn, ops)
 
 
 @functools.lru_cache(maxsize=4)
-def _reset_fn(env: PentapedeEnv):
+def _reset_fn(env: PentapedeEnv, ops: str):
     """The jitted batched reset of ``env``, compiled once for the evaluations of one env
     that start from their own first states (a robustness sweep's cells) or run in Python."""
-    return jax.jit(jax.vmap(env.reset))
+    return jax.jit(jax.vmap(env.reset), compiler_options=deterministic_ops.compiler_options(ops))
 
 
 def update_keys():

@@ -35,7 +35,8 @@ if TYPE_CHECKING:  # the scripts read FACTORS before they import JAX
 SHOWN = ("return", "fall_rate", "in_view", "tree_collision_rate", "arm_hit_rate")
 RATES = ("fall_rate", "tree_collision_rate", "arm_hit_rate")  # shares of episodes
 KEPT = (*SHOWN, "return_std", "in_view_std", "xy_distance", "settled_share",
-        "falls_per_1000_steps", "episode_length", "joint_speed_within_limit")  # fmt: skip
+        "falls_per_1000_steps", "episode_length", "joint_speed_within_limit",
+        "gpu_ops")  # fmt: skip
 Z95 = 1.959964  # the normal quantile of a two-sided 95 % interval
 SHARES = ("in_view",)  # means of a per-episode share of steps: their interval stays in [0, 1]
 

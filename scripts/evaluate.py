@@ -15,7 +15,11 @@ substeps at the motor's torque bound), mechanical_power (W, legs), action_rate.
 A teacher's episodes run at its own training's float32 matmul precision
 (train.matmul_precision: float32 for new runs, JAX's default for runs saved before the field,
 which a GPU computes in TF32); a student's at its dataset's, the teacher's that drove it;
-``--matmul-precision`` sets another.
+``--matmul-precision`` sets another. Its programs are compiled with XLA's deterministic GPU
+ops (pentapede/deterministic_ops.py), so that an evaluation on a GPU repeats itself to the
+bit (with XLA's own ops one compiled evaluation gave 42, 15 and 47 falls of 256 in three
+runs on an H100: docs/BENCHMARKS.md); ``--gpu-ops default`` takes XLA's own, as the
+comparison table's evaluations ran. The JSON names them (``gpu_ops``).
 
 An ROA teacher (``--preset teacher-roa``, teacher/roa.py) acts on a latent of its dynamics:
 ``--latent oracle`` (the default) takes it from the encoder of the privileged extrinsics,
@@ -59,7 +63,7 @@ import sys
 import time
 from pathlib import Path
 
-from pentapede import cli, matmul_precision
+from pentapede import cli, deterministic_ops, matmul_precision
 from pentapede import reference as reference_lib
 from pentapede.reference import MIN_REFERENCE_EPISODES, REFERENCE
 
@@ -125,6 +129,12 @@ def parse_args(argv=None):
         "one: JAX_DEFAULT_MATMUL_PRECISION, else 'default', which a GPU computes in TF32)",
     )
     p.add_argument(
+        "--gpu-ops",
+        choices=deterministic_ops.OPS,
+        help="XLA's GPU ops of the episodes (default deterministic: an evaluation repeats to "
+        "the bit; 'default': XLA's own, faster; a CPU repeats either way)",
+    )
+    p.add_argument(
         "--reference",
         action="store_true",
         help=f"write POLICY_DIR/{REFERENCE} (see above)",
@@ -148,12 +158,14 @@ def parse_args(argv=None):
                 ("--renderer", args.renderer),
                 ("--image-randomization", None if args.image_randomization == "none" else 1),
                 ("--matmul-precision", args.matmul_precision),
+                ("--gpu-ops", args.gpu_ops),
             )
             if value is not None
         ]
         p.need(not given, f"--check-reference evaluates as the reference says; leave out {given}")
     args.episodes = 256 if args.episodes is None else args.episodes
     args.seed = 1000 if args.seed is None else args.seed
+    args.gpu_ops = args.gpu_ops or "deterministic"
     p.need(args.episodes >= 1, f"--episodes must be >= 1, got {args.episodes}")
     p.need(args.seed >= 0, f"--seed must be >= 0, got {args.seed}")
     p.need(args.workers >= 0, f"--workers must be >= 0, got {args.workers}")
@@ -209,6 +221,7 @@ def main(argv=None) -> int:
         args.workers,
         frames=frames,
         precision=args.matmul_precision,
+        ops=args.gpu_ops,
     )
     if args.json:
         if cli.write_printed_json(PROG, args.json, metrics):
@@ -267,10 +280,12 @@ def run(
     log_fn=say,
     frames=None,
     precision: str | None = None,
+    ops: str = "deterministic",
 ) -> dict:
     """The metrics of ``episodes`` seeded episodes of a `load`-ed policy, printed; ``frames``:
     a student's renderer and image randomization (``main``'s); ``precision``: JAX's float32
-    matmul precision of the episodes (None: the policy's own, ``policy.matmul_precision``)."""
+    matmul precision of the episodes (None: the policy's own, ``policy.matmul_precision``);
+    ``ops``: XLA's GPU ops of their programs (``pentapede.deterministic_ops``)."""
     from pentapede import evaluation
 
     policy_dir, kind, policy, env = loaded
@@ -280,12 +295,12 @@ def run(
     with matmul_precision.at(precision):  # its provenance names it
         if kind == "teacher":
             log_fn(f"evaluating {policy_dir} on {episodes} episodes (seed {seed})")
-            metrics = evaluation.evaluate(env, lambda s: policy(s.obs), episodes, seed)
+            metrics = evaluation.evaluate(env, lambda s: policy(s.obs), episodes, seed, ops=ops)
             metrics.update(policy="teacher", latent=policy.latent)
         else:
             frames = frames or {}
             metrics = _evaluate_student(
-                policy, env, episodes, seed, workers, policy_dir, log_fn, **frames
+                policy, env, episodes, seed, workers, policy_dir, log_fn, ops, **frames
             )
             keys += ("ball_in_picture", "ball_position_rmse", "ball_alpha_accuracy")
         metrics.update(
@@ -306,7 +321,16 @@ def metric_line(key: str, value: float | None) -> str:
 
 
 def _evaluate_student(
-    student, env, episodes, seed, workers, policy_dir, log_fn, renderer=None, randomization="none"
+    student,
+    env,
+    episodes,
+    seed,
+    workers,
+    policy_dir,
+    log_fn,
+    ops,
+    renderer=None,
+    randomization="none",
 ) -> dict:
     """Closed-loop evaluation of a vision student: render, act, score the ball head."""
     from pentapede import evaluation
@@ -330,7 +354,14 @@ def _evaluate_student(
     actor = ClosedLoopStudent(student, env, workers, frames, randomization)
     try:
         metrics = evaluation.evaluate(
-            env, actor, episodes, seed, jittable=False, progress_fn=progress, observer=actor
+            env,
+            actor,
+            episodes,
+            seed,
+            jittable=False,
+            progress_fn=progress,
+            observer=actor,
+            ops=ops,
         )
     finally:
         frames.close()

@@ -38,6 +38,7 @@ def test_metrics_of_a_robot_holding_still(still_env):
 
     assert metrics["episodes"] == EPISODES
     assert metrics["episode_length"] == steps
+    assert metrics["gpu_ops"] == "deterministic"  # compiled with XLA's option (a CPU accepts it)
     assert metrics["fall_rate"] == 0.0
     assert metrics["tree_collision_rate"] == 0.0
     assert metrics["in_view"] == pytest.approx(alpha.mean(), abs=0.02)
@@ -90,6 +91,11 @@ def test_python_loop_matches_jitted_scan(still_env):
 def test_zero_episodes_is_an_error(still_env):
     with pytest.raises(ValueError, match="episodes must be >= 1"):
         evaluation.evaluate(still_env, hold_home(still_env), 0, seed=0)
+
+
+def test_unknown_gpu_ops_are_an_error(still_env):
+    with pytest.raises(ValueError, match="ops must be one of"):
+        evaluation.evaluate(still_env, hold_home(still_env), 2, seed=0, ops="exact")
 
 
 def test_percentile_of_histogram():

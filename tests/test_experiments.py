@@ -412,6 +412,7 @@ def test_tiny_table_end_to_end(tiny, capsys):
         for r in cell["runs"]:
             assert set(cells.METRICS) <= set(r["metrics"])
             assert r["metrics"]["episodes"] == 2 and r["metrics"]["seed"] == 1000
+            assert r["metrics"]["gpu_ops"] == "default"  # as the shipped table's were evaluated
             assert r["run"]["env_steps"] == 128 and r["run"]["calls"][0]["population"] == 2
             # the run's wall time is its calls' (one here), not the last logged time_s
             assert r["run"]["wall_s"] == r["run"]["calls"][0]["wall_s"]

@@ -230,7 +230,7 @@ def main(argv=None) -> int:
             whole = out["stages"]["env"]["us_per_env_step"]
             versus += f", {100 * (us / whole - 1):+6.1f}% vs env"
         print(
-            f"  {s.name:10s} {rate:12,.0f} env steps/s  {us:8.3f} us/env-step  {versus}", flush=True
+            f"  {s.name:22s} {rate:12,.0f} env steps/s  {us:8.3f} us/env-step  {versus}", flush=True
         )
         s.state = None
     write()

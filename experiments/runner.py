@@ -211,7 +211,8 @@ def _train_cell(table, layout, cell, size, budget, max_iterations, log_fn) -> bo
                         _mark_diverged(d, str(e))
                     else:
                         end = checkpoint.load_checkpoint(d).counters["iteration"]
-                        record_call(d, cfgs[k], len(group), group[0].iteration, end, wall)
+                        resumed = e.resumed_envs[k]
+                        record_call(d, cfgs[k], len(group), group[0].iteration, end, wall, resumed)
                 break  # regroup the others
             except trainer.TrainingDiverged as e:
                 _mark_diverged(dirs[0], str(e))

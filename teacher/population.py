@@ -47,11 +47,13 @@ from teacher.schedules import mixing_beta, penalty_weight
 
 class PopulationDiverged(trainer.TrainingDiverged):
     """Some members went non-finite. The others were checkpointed at this iteration;
-    `members` are the indices of those that diverged (their last good checkpoint stays)."""
+    `members` are the indices of those that diverged (their last good checkpoint stays);
+    `resumed_envs` is every member's, as TrainResult.resumed_envs says it."""
 
-    def __init__(self, message: str, members: list[int]):
+    def __init__(self, message: str, members: list[int], resumed_envs: list[str | None]):
         super().__init__(message)
         self.members = members
+        self.resumed_envs = resumed_envs
 
 
 def member_sharding(mesh: Mesh) -> NamedSharding:
@@ -415,7 +417,7 @@ class _Population:
                         report.append_metrics(d / checkpoint.METRICS, record)
             if bad:
                 self._save(final=True, skip=list(bad))
-                raise PopulationDiverged("; ".join(bad.values()), sorted(bad))
+                raise PopulationDiverged("; ".join(bad.values()), sorted(bad), self.resumed_envs)
             self._log(self._progress(records, dt, iter_times))
             it = self.counters["iteration"]
             if it % cfg.train.checkpoint_every == 0:

@@ -789,32 +789,36 @@ def test_the_script_refuses_bad_files_in_one_line(tiny, tmp_path, capsys):
 
 @pytest.mark.slow
 def test_a_diverged_member_leaves_the_others_call_records(tiny, tmp_path, monkeypatch):
-    """Seed 1 of cell a goes non-finite at iteration 1 (a fault injected into the real
-    population's records): it is marked diverged, seed 0 was checkpointed there, keeps the
-    call that trained it in calls.jsonl, and trains on alone."""
+    """Both seeds of cell a train an iteration; in the next call, which resumes them, seed 1
+    goes non-finite at iteration 2 (a fault injected into the real population's records): it
+    is marked diverged, seed 0 was checkpointed there, keeps the call that trained it in
+    calls.jsonl, with how its envs resumed, and trains on alone."""
+    table, layout = tiny["table"], run_states.Layout.under(tmp_path)
+    runner.run_table(table, layout, population_size=2, max_iterations=1, only=["a"],
+                          log_fn=None)  # fmt: skip
     real = population._Population._records
 
     def records(self, metrics, dt):
         out, bad = real(self, metrics, dt)
-        if self.counters["iteration"] == 1:
-            bad[1] = "seed 1: non-finite train/reward at iteration 1 (injected)"
+        if self.counters["iteration"] == 2:
+            bad[1] = "seed 1: non-finite train/reward at iteration 2 (injected)"
         return out, bad
 
     monkeypatch.setattr(population._Population, "_records", records)
-    table, layout = tiny["table"], run_states.Layout.under(tmp_path)
     runner.run_table(table, layout, population_size=2, max_iterations=1, only=["a"],
                           log_fn=None)  # fmt: skip
     states = {s.seed: s for s in run_states.table_states(table, layout) if s.cell == "a"}
     assert states[1].state == "diverged" and "(injected)" in states[1].note
-    assert states[0].label == "training 2/4"  # 1 in the population, 1 alone after it
+    assert states[0].label == "training 3/4"  # 2 in the population, 1 alone after it
     calls = [
         json.loads(x) for x in (layout.run_dir("a", 0) / "calls.jsonl").read_text().splitlines()
     ]
-    assert [(c["population"], c["from_iteration"], c["to_iteration"]) for c in calls] == [
-        (2, 0, 1),
-        (1, 1, 2),
-    ]
-    assert not (layout.run_dir("a", 1) / "calls.jsonl").exists()
+    assert [
+        (c["population"], c["from_iteration"], c["to_iteration"], c.get("resumed_envs"))
+        for c in calls
+    ] == [(2, 0, 1, None), (2, 1, 2, "restored"), (1, 2, 3, "restored")]
+    seed1 = (layout.run_dir("a", 1) / "calls.jsonl").read_text().splitlines()
+    assert [json.loads(x)["to_iteration"] for x in seed1] == [1]  # not the diverged call
     assert "a/1 diverged: seed 1: non-finite" in run_states.status_text(table, layout)
 
 

@@ -93,7 +93,7 @@ def _verdict_text(h: dict) -> str:
 
 RESUMED = {  # resumed_envs: what it means for the run
     "restored": "envs restored (exact)",
-    "restarted": "envs restarted with fresh episodes (not exact; the curves dip there)",
+    "restarted": "envs restarted (not exact: every env begins a fresh episode there)",
     "not recorded": "not recorded (by the calls before calls.jsonl logged it)",
 }
 

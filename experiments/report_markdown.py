@@ -133,7 +133,9 @@ def markdown(doc: dict, png_name: str = "experiments.png") -> str:
         f"- Seeds {', '.join(map(str, t['seeds']))} ({n} runs per cell). Evaluation: the same "
         f"{t['eval_episodes']} held-out episodes (seed {t['eval_seed']}) for every policy, "
         "deterministic (the policy's mean), each episode to its end (`pentapede.evaluation`, "
-        "as `scripts/evaluate.py`).",
+        "as `scripts/evaluate.py --gpu-ops default`: XLA's own GPU ops, on which a GPU's "
+        "evaluation does not repeat itself to the bit; the same checkpoints evaluated again "
+        "on a CPU: `benchmarks/compare_table_evaluations.py`, `docs/BENCHMARKS.md`).",
         "- Intervals: Student-t 95 % over a cell's done runs, mean ± t(0.975, n-1) s/√n, n",
         "  the runs done, shown on each row with its t (4.30 at n = 3, 12.71 at n = 2): wide,",
         "  as they should be. Values that are all equal get no interval (a zero spread over",

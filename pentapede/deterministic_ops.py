@@ -4,8 +4,9 @@ XLA's GPU scatters and reductions may add in any order, so one compiled program 
 repeat itself, and MJX's contact dynamics grow those last bits into other trajectories. On
 one H100 at TF32, three runs of one compiled evaluation of ``open-eih/1`` gave 42, 15 and
 47 falls of 256 episodes; compiled with ``xla_gpu_deterministic_ops`` (then set through
-XLA_FLAGS) it gave 0 falls three times, bit for bit, which is what this project's CPU and
-float32 give (benchmarks/bench_matmul_precision.py --ops; docs/BENCHMARKS.md).
+XLA_FLAGS) it gave 0 falls three times, bit for bit, as the CPU does (float32 with XLA's
+own ops: 0, 0 and 1). benchmarks/bench_matmul_precision.py --ops measures it; the figures
+are in docs/BENCHMARKS.md.
 
 Here it is a compile option of each program rather than XLA_FLAGS, which hold for the
 whole process: one benchmark can time both kinds side by side, and a process that trains

@@ -19,7 +19,7 @@ import tempfile
 import warnings
 from pathlib import Path
 
-from pentapede import atomic_files, xla_cpu
+from pentapede import atomic_files, provenance, xla_cpu
 
 BAD_INPUT = 2  # a bad argument or config value: nothing was written
 FAILED = 1  # a fault on the way (missing or corrupt input, a disk that refuses writes)
@@ -45,13 +45,16 @@ class Parser(argparse.ArgumentParser):
 
     ``need(ok, message)`` refuses a parsed value the same way, ``need_output`` an output
     path that cannot be written. Made before JAX starts, it sets XLA's fast CPU option
-    (``pentapede.xla_cpu``), and it keeps JAX's warning about a compilation-cache entry it
-    could not write (a full disk) off stderr: the cache only saves a later start's compile,
-    and the script's own writes report such a disk in their one line (JAX then compiles anew).
+    (``pentapede.xla_cpu``), reads once the code's commit that the command's figures will
+    name (``pentapede.provenance.commit``), and it keeps JAX's warning about a
+    compilation-cache entry it could not write (a full disk) off stderr: the cache only saves
+    a later start's compile, and the script's own writes report such a disk in their one
+    line (JAX then compiles anew).
     """
 
     def __init__(self, description: str | None = None, **kwargs):
         xla_cpu.use_fast_cpu_flags()
+        provenance.commit()  # the code this command runs, before it runs (a git call, ms)
         warnings.filterwarnings(
             "ignore", "Error (reading|writing) persistent compilation cache entry"
         )

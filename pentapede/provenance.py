@@ -2,7 +2,10 @@
 
 Every evaluation file (``scripts/evaluate.py``'s JSON, a policy's ``reference.json``)
 carries ``describe(...)``'s block:
-  commit             the code's git commit (``-dirty`` when the code has changes);
+  commit             the code's git commit (``-dirty`` when the code has changes), read once
+                     per process, when its command starts (``pentapede.cli.Parser``): a
+                     figure written hours later names the code that computed it, not a
+                     commit made since;
   model_hash         sha256 of the compiled model (``model_hash``): the robot version;
   renderer           what drew the policy's frames (None for a policy that sees no image);
   checkpoint_sha256  sha256 of the file that holds the policy's parameters;
@@ -16,6 +19,7 @@ A figure whose model hash is not the current model's was measured on another rob
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import subprocess
 from pathlib import Path
@@ -35,9 +39,10 @@ IN_VIEW = (
 )
 
 
+@functools.cache
 def commit() -> str:
     """The code's git commit (with ``-dirty`` if the code has changes; data/ does not count),
-    or ``unknown``."""
+    or ``unknown``: the first call's, for the rest of the process."""
     git = ["git", "-C", str(ROOT)]
     try:
         head = subprocess.run([*git, "rev-parse", "HEAD"], capture_output=True, text=True)

@@ -226,9 +226,14 @@ def main(argv=None) -> int:
         base = base or us
         out["stages"][s.name] = {"env_steps_per_s": rate, "us_per_env_step": us}
         versus = f"{100 * (us / base - 1):+6.1f}% vs {stages[0].name}"
-        if s.name == "randomized" and "env" in out["stages"] and stages[0].name != "env":
-            whole = out["stages"]["env"]["us_per_env_step"]
-            versus += f", {100 * (us / whole - 1):+6.1f}% vs env"
+        env_case = s.name.replace("randomized", "env", 1)  # the same precision and ops
+        if (
+            s.name.startswith("randomized")
+            and env_case in out["stages"]
+            and env_case != stages[0].name
+        ):
+            whole = out["stages"][env_case]["us_per_env_step"]
+            versus += f", {100 * (us / whole - 1):+6.1f}% vs {env_case}"
         print(
             f"  {s.name:22s} {rate:12,.0f} env steps/s  {us:8.3f} us/env-step  {versus}", flush=True
         )

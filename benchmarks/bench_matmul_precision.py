@@ -97,10 +97,7 @@ def accuracy(env, states: mjx.Data, ref: dict, precision: str, ops: str) -> dict
     """mjx.forward's qacc at `precision` and `ops` against the float64 reference, per state;
     the reference's contacts on the states that err by over 1 % and on the others."""
     with jax.default_matmul_precision(precision):
-        forward = jax.jit(
-            jax.vmap(lambda d: mjx.forward(env.mjx_model, d).qacc),
-            compiler_options=deterministic_ops.compiler_options(ops),
-        )
+        forward = deterministic_ops.jit(jax.vmap(lambda d: mjx.forward(env.mjx_model, d).qacc), ops)
         qacc = np.asarray(forward(states), np.float64)
     norm = np.maximum(np.linalg.norm(ref["qacc"], axis=1), 1e-9)
     err = np.linalg.norm(qacc - ref["qacc"], axis=1) / norm

@@ -227,7 +227,8 @@ def train(
 
 def evaluate_variants(screen: Screen, out: Path, log_fn=print) -> dict[str, dict]:
     """Each variant's figures on ``eval_seed`` (its ``eval_<seed>.json``, written once per
-    checkpoint: a file of the same checkpoint's sha256 is read back)."""
+    checkpoint: a file of the same checkpoint's sha256 and of deterministic GPU ops is read
+    back; one from before evaluations named their ops ran XLA's own, and is made again)."""
     cfgs = configs(screen)
     shared = population_configs.shared_config(cfgs)
     import pentapede
@@ -248,7 +249,8 @@ def evaluate_variants(screen: Screen, out: Path, log_fn=print) -> dict[str, dict
         sha = provenance.sha256_file(d / checkpoint.CHECKPOINT)
         if path.is_file():
             saved = json.loads(path.read_text())
-            if saved.get("provenance", {}).get("checkpoint_sha256") == sha:
+            same_ops = saved.get("gpu_ops", "default") == "deterministic"  # as evaluated below
+            if saved.get("provenance", {}).get("checkpoint_sha256") == sha and same_ops:
                 results[variant.name] = saved
                 continue
         own = {name: v[k] for name, v in scales.items()}

@@ -4,9 +4,9 @@ XLA's GPU scatters and reductions may add in any order, so one compiled program 
 repeat itself, and MJX's contact dynamics grow those last bits into other trajectories. On
 one H100 at TF32, three runs of one compiled evaluation of ``open-eih/1`` gave 42, 15 and
 47 falls of 256 episodes; compiled with ``xla_gpu_deterministic_ops`` (then set through
-XLA_FLAGS) it gave 0 falls three times, bit for bit, as the CPU does (float32 with XLA's
-own ops: 0, 0 and 1). benchmarks/bench_matmul_precision.py --ops measures it; the figures
-are in docs/BENCHMARKS.md.
+XLA_FLAGS) it gave the same figures three times, to the bit (no fall).
+benchmarks/bench_matmul_precision.py --ops measures it; the figures are in
+docs/BENCHMARKS.md.
 
 Here it is a compile option of each program rather than XLA_FLAGS, which hold for the
 whole process: one benchmark can time both kinds side by side, and a process that trains
@@ -15,6 +15,8 @@ programs repeat themselves anyway.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 # "default": XLA's own GPU ops; "deterministic": ones that repeat to the bit.
 OPS = ("default", "deterministic")
@@ -25,3 +27,10 @@ def compiler_options(ops: str) -> dict | None:
     if ops not in OPS:
         raise ValueError(f"ops must be one of {OPS}, got {ops!r}")
     return {"xla_gpu_deterministic_ops": True} if ops == "deterministic" else None
+
+
+def jit(fn: Callable, ops: str, **kwargs) -> Callable:
+    """``jax.jit(fn, **kwargs)`` whose program is compiled with ``ops``."""
+    import jax  # here: a script's --help reads OPS without loading JAX
+
+    return jax.jit(fn, compiler_options=compiler_options(ops), **kwargs)

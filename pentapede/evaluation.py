@@ -148,7 +148,8 @@ def evaluate(
     ``ops``: XLA's GPU ops of the episodes' programs (``pentapede.deterministic_ops``):
     deterministic by default, so that an evaluation on a GPU repeats itself to the bit;
     "default" for XLA's own (faster, and what the comparison table's evaluations ran on).
-    The metrics name it (``gpu_ops``).
+    The metrics name it (``gpu_ops``). Programs of ``act_fn``'s own, compiled apart (a
+    student's network and renderer in the Python loop), keep theirs.
     """
     if episodes < 1:
         raise ValueError(f"evaluate: episodes must be >= 1, got {episodes}")
@@ -157,7 +158,8 @@ def evaluate(
     if params is not None and not jittable:
         raise ValueError("evaluate: params go with the jitted episode (jittable=True)")
 
-    options = deterministic_ops.compiler_options(ops)
+    if ops not in deterministic_ops.OPS:
+        raise ValueError(f"evaluate: ops must be one of {deterministic_ops.OPS}, got {ops!r}")
     keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
     first = None if first_state_fn is None else first_state_fn(_reset_fn(env, ops)(keys))
     if jittable:
@@ -171,10 +173,11 @@ def evaluate(
         update = _accumulate(env)
         step = jax.vmap(env.step)
 
-        @functools.partial(jax.jit, compiler_options=options)
         def advance(state, sums, action, t):
             state = step(state, action)
             return state, update(sums, state, t)
+
+        advance = deterministic_ops.jit(advance, ops)
 
         for t in range(horizon):
             action = jnp.asarray(act_fn(state))
@@ -223,9 +226,8 @@ def episode_sums(env: PentapedeEnv, act_fn, keys: jax.Array, params=None, first_
 def _make_episode_fn(env: PentapedeEnv, act_fn, ops: str):
     """jitted (keys [B], params, first_state) -> the sums of a whole episode per key, its
     program compiled with ``ops``."""
-    return jax.jit(
-        lambda keys, params, first: episode_sums(env, act_fn, keys, params, first),
-        compiler_options=deterministic_ops.compiler_options(ops),
+    return deterministic_ops.jit(
+        lambda keys, params, first: episode_sums(env, act_fn, keys, params, first), ops
     )
 
 
@@ -240,7 +242,7 @@ def _episode_fn(env: PentapedeEnv, act_fn, ops: str):
 def _reset_fn(env: PentapedeEnv, ops: str):
     """The jitted batched reset of ``env``, compiled once for the evaluations of one env
     that start from their own first states (a robustness sweep's cells) or run in Python."""
-    return jax.jit(jax.vmap(env.reset), compiler_options=deterministic_ops.compiler_options(ops))
+    return deterministic_ops.jit(jax.vmap(env.reset), ops)
 
 
 def update_keys():

@@ -15,11 +15,13 @@ substeps at the motor's torque bound), mechanical_power (W, legs), action_rate.
 A teacher's episodes run at its own training's float32 matmul precision
 (train.matmul_precision: float32 for new runs, JAX's default for runs saved before the field,
 which a GPU computes in TF32); a student's at its dataset's, the teacher's that drove it;
-``--matmul-precision`` sets another. Its programs are compiled with XLA's deterministic GPU
-ops (pentapede/deterministic_ops.py), so that an evaluation on a GPU repeats itself to the
-bit (with XLA's own ops one compiled evaluation gave 42, 15 and 47 falls of 256 in three
-runs on an H100: docs/BENCHMARKS.md); ``--gpu-ops default`` takes XLA's own, as the
-comparison table's evaluations ran. The JSON names them (``gpu_ops``).
+``--matmul-precision`` sets another. The episodes' programs are compiled with XLA's
+deterministic GPU ops (pentapede/deterministic_ops.py), so that an evaluation on a GPU
+repeats itself: with XLA's own ops one compiled TF32 evaluation gave 42, 15 and 47 falls of
+256 in three runs on an H100, with deterministic ones the same figures three times
+(docs/BENCHMARKS.md). A student's own network and renderer are compiled apart, on XLA's own
+ops. ``--gpu-ops default`` takes XLA's own, as the comparison table's evaluations ran. The
+JSON names them (``gpu_ops``).
 
 An ROA teacher (``--preset teacher-roa``, teacher/roa.py) acts on a latent of its dynamics:
 ``--latent oracle`` (the default) takes it from the encoder of the privileged extrinsics,

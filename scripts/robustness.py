@@ -106,6 +106,7 @@ def start(args, overrides: dict, argv: list[str]) -> dict:
         "seed": args.seed,
         "env": overrides,
         "cells": robustness.cells(chosen),
+        "gpu_ops": "deterministic",  # pentapede.evaluation's (an older sweep's: XLA's own)
     }))  # fmt: skip
     path = Path(args.out + ".json")
     if path.is_file():

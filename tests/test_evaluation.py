@@ -1,12 +1,14 @@
 """The evaluation's metrics on scripted policies whose answers are known."""
 
+import inspect
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import pentapede
-from pentapede import evaluation
+from pentapede import deterministic_ops, evaluation
 
 EPISODES = 6
 
@@ -91,6 +93,21 @@ def test_python_loop_matches_jitted_scan(still_env):
 def test_zero_episodes_is_an_error(still_env):
     with pytest.raises(ValueError, match="episodes must be >= 1"):
         evaluation.evaluate(still_env, hold_home(still_env), 0, seed=0)
+
+
+def test_every_evaluation_program_is_compiled_with_its_ops(monkeypatch):
+    """The episodes' programs are made by deterministic_ops.jit, which hands jax.jit the
+    option: a program jitted in evaluation.py by hand would run on XLA's own GPU ops."""
+    source = inspect.getsource(evaluation)
+    assert "jax.jit" not in source and source.count("deterministic_ops.jit(") == 3
+    seen = []
+    monkeypatch.setattr(jax, "jit", lambda fn, **kwargs: seen.append(kwargs) or fn)
+    deterministic_ops.jit(abs, "deterministic")
+    deterministic_ops.jit(abs, "default", donate_argnums=0)
+    assert seen == [
+        {"compiler_options": {"xla_gpu_deterministic_ops": True}},
+        {"compiler_options": None, "donate_argnums": 0},
+    ]
 
 
 def test_unknown_gpu_ops_are_an_error(still_env):

@@ -564,21 +564,17 @@ def test_population_member_equals_alone(tiny, tmp_path):
         assert [r["iteration"] for r in log] == [r["iteration"] for r in ref] == [1, 2, 3, 4]
         other_log = alone[1 - seed].history
         for mine, own in zip(log, ref, strict=True):  # every iteration
+            it = mine["iteration"]
             assert mine["train/learning_rate"] == pytest.approx(
                 own["train/learning_rate"], rel=1e-6
-            ), mine["iteration"]
-        # the yardstick: the other seed's learning rate parts from this one's
+            ), it
+            # float rounding grows through the contacts: 0.2 % by iteration 2 on one AMD EPYC,
+            # 1.1 % by 2 and 2.3 % by 4 on one with AVX-512 (the other seed: 10 % to 350 %)
+            assert mine["loss/kl"] == pytest.approx(own["loss/kl"], rel=5e-2), it
+        # the yardstick: the other seed's learning rate and KL part from this one's
         pairs = list(zip(log, other_log, strict=True))
         assert any(m["train/learning_rate"] != o["train/learning_rate"] for m, o in pairs)
-        # the KL's rounding drift against the other seed's gap, at their largest (as
-        # test_screening holds it): float rounding grows through the contacts, 0.2 % by
-        # iteration 2 on one AMD EPYC, 2.3 % by 4 on one with AVX-512; the other seed 10 % to
-        # 350 %
-        drift, gap = (
-            max(abs(m["loss/kl"] / o["loss/kl"] - 1) for m, o in zip(log, other, strict=True))
-            for other in (ref, other_log)
-        )
-        assert drift < 0.25 * gap, (seed, drift, gap)
+        assert any(abs(m["loss/kl"] / o["loss/kl"] - 1) > 0.1 for m, o in pairs)
         # one rollout: float drift only (rel 1.2e-4 measured on loss/total on an AMD EPYC,
         # where the population's program rounds the physics of its [2, 8] batch otherwise)
         for key in ("loss/total", "loss/value", "train/reward", "train/in_view"):

@@ -54,8 +54,7 @@ WHOLE_STEPS = ("env", "randomized")  # stages that time VecEnv.step
 def case_name(name: str, precision: str, ops: str = "default") -> str:
     """A stage's or training case's name in the output: NAME@PRECISION but at the default,
     then +deterministic for XLA's deterministic ops."""
-    name = name if precision == "default" else f"{name}@{precision}"
-    return name if ops == "default" else f"{name}+{ops}"
+    return deterministic_ops.named(name if precision == "default" else f"{name}@{precision}", ops)
 
 
 def stage_step(env, stage: str):
@@ -178,12 +177,8 @@ def main(argv=None) -> int:
     ap.need(
         args.train_iterations >= 0, f"--train-iterations must be >= 0, got {args.train_iterations}"
     )
-    precisions = args.precisions.split(",")
-    for p in precisions:
-        ap.need(p in MATMUL_PRECISIONS, f"--precisions: {p!r} is none of {MATMUL_PRECISIONS}")
-    ops_list = args.ops.split(",")
-    for o in ops_list:
-        ap.need(o in deterministic_ops.OPS, f"--ops: {o!r} is none of {deterministic_ops.OPS}")
+    precisions = ap.need_names(args.precisions, MATMUL_PRECISIONS, "--precisions")
+    ops_list = ap.need_names(args.ops, deterministic_ops.OPS, "--ops")
     ap.need_output(args.json, "--json")
     cfgs = {name: sized(name, args.num_envs) for name in ("teacher", "teacher-roa")}
     batch = args.num_envs * cfgs["teacher"].train.horizon

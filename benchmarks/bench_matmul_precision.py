@@ -88,11 +88,6 @@ def reference(mj_model: mujoco.MjModel, states: mjx.Data) -> dict:
     return {k: np.asarray(v) for k, v in out.items()}
 
 
-def row_name(precision: str, ops: str) -> str:
-    """A row's name: the precision, ``+deterministic`` for XLA's deterministic ops."""
-    return precision if ops == "default" else f"{precision}+{ops}"
-
-
 def accuracy(env, states: mjx.Data, ref: dict, precision: str, ops: str) -> dict:
     """mjx.forward's qacc at `precision` and `ops` against the float64 reference, per state;
     the reference's contacts on the states that err by over 1 % and on the others."""
@@ -135,12 +130,8 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=1, help="evaluations per precision")
     ap.add_argument("--json", help="write the figures here (after every part)")
     args = ap.parse_args(argv)
-    precisions = args.precisions.split(",")
-    for p in precisions:
-        ap.need(p in MATMUL_PRECISIONS, f"--precisions: {p!r} is none of {MATMUL_PRECISIONS}")
-    ops_list = args.ops.split(",")
-    for o in ops_list:
-        ap.need(o in deterministic_ops.OPS, f"--ops: {o!r} is none of {deterministic_ops.OPS}")
+    precisions = ap.need_names(args.precisions, MATMUL_PRECISIONS, "--precisions")
+    ops_list = ap.need_names(args.ops, deterministic_ops.OPS, "--ops")
     for name in ("states", "state_steps"):
         value = getattr(args, name)
         ap.need(value >= 1, f"--{name.replace('_', '-')} must be >= 1, got {value}")
@@ -156,7 +147,8 @@ def main(argv=None) -> int:
     out = {**provenance.device(), "policy_dir": args.policy_dir, "precisions": {}}
     out["xla_flags"] = os.environ.get("XLA_FLAGS", "")
     cases = [(p, o) for o in ops_list for p in precisions]
-    rows = {case: out["precisions"].setdefault(row_name(*case), {}) for case in cases}
+    names = {case: deterministic_ops.named(*case) for case in cases}  # precision[+ops]
+    rows = {case: out["precisions"].setdefault(names[case], {}) for case in cases}
 
     def write():
         if args.json:
@@ -176,7 +168,7 @@ def main(argv=None) -> int:
         rows[case]["accuracy"] = accuracy(env, states, ref, *case)
         a = rows[case]["accuracy"]
         print(
-            f"  {row_name(*case):22s} qacc vs C MuJoCo (float64): median "
+            f"  {names[case]:22s} qacc vs C MuJoCo (float64): median "
             f"{a['qacc_rel_error_p50']:.2e}, p90 {a['qacc_rel_error_p90']:.2e}, p99 "
             f"{a['qacc_rel_error_p99']:.2e}; over 1 % in {a['states_over_1pc']} of "
             f"{a['states']} states",
@@ -188,7 +180,7 @@ def main(argv=None) -> int:
         return policy.apply_fn(*arrays, state.obs)
 
     for case in cases if args.episodes else ():
-        row, name = rows[case], row_name(*case)
+        row, name = rows[case], names[case]
         for i in range(args.repeats):
             e = evaluate(policy, env, act_fn, *case, args.episodes, args.seed)
             row.setdefault("eval", e)  # the first

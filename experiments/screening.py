@@ -32,6 +32,7 @@ from teacher import checkpoint, policy, population, population_configs, presets
 from teacher import config as config_lib
 from teacher.config import phase_env_overrides
 
+EVAL_OPS = "deterministic"  # XLA GPU ops of the variants' evaluation (pentapede.deterministic_ops)
 RANKED = (  # the figures of the ranking table, each a key of pentapede.evaluation's summary
     "xy_distance",
     "settled_share",
@@ -249,7 +250,7 @@ def evaluate_variants(screen: Screen, out: Path, log_fn=print) -> dict[str, dict
         sha = provenance.sha256_file(d / checkpoint.CHECKPOINT)
         if path.is_file():
             saved = json.loads(path.read_text())
-            same_ops = saved.get("gpu_ops", "default") == "deterministic"  # as evaluated below
+            same_ops = saved.get("gpu_ops", "default") == EVAL_OPS
             if saved.get("provenance", {}).get("checkpoint_sha256") == sha and same_ops:
                 results[variant.name] = saved
                 continue
@@ -268,6 +269,7 @@ def evaluate_variants(screen: Screen, out: Path, log_fn=print) -> dict[str, dict
                 screen.eval_seed,
                 params=(teacher.params, teacher.obs_stats),
                 first_state_fn=first,
+                ops=EVAL_OPS,
             )
             metrics.update(
                 variant=variant.name,

@@ -68,6 +68,13 @@ class Parser(argparse.ArgumentParser):
         if not ok:
             self.error(message)
 
+    def need_names(self, text: str, allowed: tuple[str, ...], flag: str) -> list[str]:
+        """The names of a comma-separated ``text``, each refused unless one of ``allowed``."""
+        names = text.split(",")
+        for name in names:
+            self.need(name in allowed, f"{flag}: {name!r} is none of {allowed}")
+        return names
+
     def need_output(self, path, flag: str, directory: bool = False) -> None:
         """Refuse an output file (or directory) that cannot be written; None passes."""
         if path is not None:

@@ -29,6 +29,11 @@ def compiler_options(ops: str) -> dict | None:
     return {"xla_gpu_deterministic_ops": True} if ops == "deterministic" else None
 
 
+def named(name: str, ops: str) -> str:
+    """``name`` of a case run with ``ops``: as it is with XLA's own, ``name+deterministic``."""
+    return name if ops == "default" else f"{name}+{ops}"
+
+
 def jit(fn: Callable, ops: str, **kwargs) -> Callable:
     """``jax.jit(fn, **kwargs)`` whose program is compiled with ``ops``."""
     import jax  # here: a script's --help reads OPS without loading JAX

@@ -158,8 +158,6 @@ def evaluate(
     if params is not None and not jittable:
         raise ValueError("evaluate: params go with the jitted episode (jittable=True)")
 
-    if ops not in deterministic_ops.OPS:
-        raise ValueError(f"evaluate: ops must be one of {deterministic_ops.OPS}, got {ops!r}")
     keys = jax.random.split(jax.random.PRNGKey(seed), episodes)
     first = None if first_state_fn is None else first_state_fn(_reset_fn(env, ops)(keys))
     if jittable:

@@ -4,9 +4,16 @@ XLA's GPU scatters and reductions may add in any order, so one compiled program 
 repeat itself, and MJX's contact dynamics grow those last bits into other trajectories. On
 one H100 at TF32, three runs of one compiled evaluation of ``open-eih/1`` gave 42, 15 and
 47 falls of 256 episodes; compiled with ``xla_gpu_deterministic_ops`` (then set through
-XLA_FLAGS) it gave the same figures three times, to the bit (no fall).
+XLA_FLAGS) it gave the same figures three times, to the bit (no fall); on one H200 this
+module's compile option gave the same figures again, to the last digit.
 benchmarks/bench_matmul_precision.py --ops measures it; the figures are in
 docs/BENCHMARKS.md.
+
+A deterministic program's dots are not TF32: at JAX's default precision its accelerations
+err like float32's (on the H200, median 3.0e-4 against float32's 2.3e-4 and TF32's 1.5e-2),
+so a TF32-trained policy's deterministic evaluation runs near float32 arithmetic, whatever
+precision it names. The env step costs twice XLA's own (bench_env_costs.py --ops: 245 k
+against 505 k env steps/s at 8192 envs), which is why training keeps XLA's own ops.
 
 Here it is a compile option of each program rather than XLA_FLAGS, which hold for the
 whole process: one benchmark can time both kinds side by side, and a process that trains

@@ -3,7 +3,9 @@
 On an Ampere or later GPU JAX's default computes float32 dots in TF32, which moves MJX's
 physics (benchmarks/bench_matmul_precision.py: falls 5 of 256 against 0). So a teacher's
 episodes run at the precision it trained at (``train.matmul_precision``), and so do the
-episodes a student learns in and is scored in: its dataset's (student/collect.py).
+episodes a student learns in and is scored in: its dataset's (student/collect.py). A program
+compiled with XLA's deterministic ops (pentapede/deterministic_ops.py, as evaluations are)
+computes its dots near float32 at "default" too (measured on an H200).
 
 A dot's precision is fixed when it is traced (``jax.default_matmul_precision``), so a
 function ``traced_at`` a precision keeps it inside any program that calls it.

@@ -19,8 +19,8 @@ which a GPU computes in TF32); a student's at its dataset's, the teacher's that 
 deterministic GPU ops (pentapede/deterministic_ops.py), so that an evaluation on a GPU
 repeats itself: with XLA's own ops one compiled TF32 evaluation gave 42, 15 and 47 falls of
 256 in three runs on an H100, with deterministic ones the same figures three times
-(docs/BENCHMARKS.md). Their dots then compute near float32, not TF32, whatever the matmul
-precision (measured on an H200), so only ``--gpu-ops default`` runs a policy at TF32.
+(docs/BENCHMARKS.md). Their dots then compute near float32, not TF32, at the default matmul
+precision too (measured on an H200), so only ``--gpu-ops default`` runs a policy at TF32.
 A student's own network and renderer are compiled apart, on XLA's own
 ops. ``--gpu-ops default`` takes XLA's own, as the comparison table's evaluations ran. The
 JSON names them (``gpu_ops``).

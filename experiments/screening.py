@@ -27,12 +27,11 @@ from typing import Any
 
 import jax.numpy as jnp
 
-from pentapede import atomic_files, evaluation, matmul_precision, provenance
+from pentapede import atomic_files, deterministic_ops, evaluation, matmul_precision, provenance
 from teacher import checkpoint, policy, population, population_configs, presets
 from teacher import config as config_lib
 from teacher.config import phase_env_overrides
 
-EVAL_OPS = "deterministic"  # XLA GPU ops of the variants' evaluation (pentapede.deterministic_ops)
 RANKED = (  # the figures of the ranking table, each a key of pentapede.evaluation's summary
     "xy_distance",
     "settled_share",
@@ -250,7 +249,7 @@ def evaluate_variants(screen: Screen, out: Path, log_fn=print) -> dict[str, dict
         sha = provenance.sha256_file(d / checkpoint.CHECKPOINT)
         if path.is_file():
             saved = json.loads(path.read_text())
-            same_ops = saved.get("gpu_ops", "default") == EVAL_OPS
+            same_ops = saved.get("gpu_ops", "default") == deterministic_ops.EVALUATION
             if saved.get("provenance", {}).get("checkpoint_sha256") == sha and same_ops:
                 results[variant.name] = saved
                 continue
@@ -269,7 +268,7 @@ def evaluate_variants(screen: Screen, out: Path, log_fn=print) -> dict[str, dict
                 screen.eval_seed,
                 params=(teacher.params, teacher.obs_stats),
                 first_state_fn=first,
-                ops=EVAL_OPS,
+                ops=deterministic_ops.EVALUATION,
             )
             metrics.update(
                 variant=variant.name,

@@ -12,8 +12,9 @@ docs/BENCHMARKS.md.
 A deterministic program's dots are not TF32: at JAX's default precision its accelerations
 err like float32's (on the H200, median 3.0e-4 against float32's 2.3e-4 and TF32's 1.5e-2),
 so a TF32-trained policy's deterministic evaluation runs near float32 arithmetic (measured
-at "default" and "highest", not "high"). The env step costs twice XLA's own (bench_env_costs.py --ops: 244 k
-against 505 k env steps/s at 8192 envs), which is why training keeps XLA's own ops.
+at "default" and "highest", not "high"). The env step costs twice XLA's own
+(bench_env_costs.py --ops: 244 k against 505 k env steps/s at 8192 envs), which is why
+training keeps XLA's own ops.
 
 Here it is a compile option of each program rather than XLA_FLAGS, which hold for the
 whole process: one benchmark can time both kinds side by side, and a process that trains
@@ -27,6 +28,7 @@ from collections.abc import Callable
 
 # "default": XLA's own GPU ops; "deterministic": ones that repeat to the bit.
 OPS = ("default", "deterministic")
+EVALUATION = "deterministic"  # an evaluation's (pentapede.evaluation), unless told otherwise
 
 
 def compiler_options(ops: str) -> dict | None:

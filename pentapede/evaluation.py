@@ -113,7 +113,7 @@ def evaluate(
     observer=None,
     params=None,
     first_state_fn=None,
-    ops: str = "deterministic",
+    ops: str = deterministic_ops.EVALUATION,
 ) -> dict:
     """Run ``episodes`` seeded episodes batched and return the metrics dict.
 

@@ -169,7 +169,7 @@ def parse_args(argv=None):
         p.need(not given, f"--check-reference evaluates as the reference says; leave out {given}")
     args.episodes = 256 if args.episodes is None else args.episodes
     args.seed = 1000 if args.seed is None else args.seed
-    args.gpu_ops = args.gpu_ops or "deterministic"
+    args.gpu_ops = args.gpu_ops or deterministic_ops.EVALUATION
     p.need(args.episodes >= 1, f"--episodes must be >= 1, got {args.episodes}")
     p.need(args.seed >= 0, f"--seed must be >= 0, got {args.seed}")
     p.need(args.workers >= 0, f"--workers must be >= 0, got {args.workers}")
@@ -284,7 +284,7 @@ def run(
     log_fn=say,
     frames=None,
     precision: str | None = None,
-    ops: str = "deterministic",
+    ops: str = deterministic_ops.EVALUATION,
 ) -> dict:
     """The metrics of ``episodes`` seeded episodes of a `load`-ed policy, printed; ``frames``:
     a student's renderer and image randomization (``main``'s); ``precision``: JAX's float32

@@ -98,7 +98,7 @@ def main(argv=None) -> int:
 def start(args, overrides: dict, argv: list[str]) -> dict:
     """The sweep so far: OUT.json when it holds these settings, else a new one (refused when
     OUT.json holds a sweep with other settings)."""
-    from pentapede import robustness
+    from pentapede import deterministic_ops, robustness
 
     chosen = robustness.factors(args.factors)
     settings = json.loads(json.dumps({  # as JSON holds it: tuples as lists
@@ -106,7 +106,7 @@ def start(args, overrides: dict, argv: list[str]) -> dict:
         "seed": args.seed,
         "env": overrides,
         "cells": robustness.cells(chosen),
-        "gpu_ops": "deterministic",  # pentapede.evaluation's (an older sweep's: XLA's own)
+        "gpu_ops": deterministic_ops.EVALUATION,  # the cells' (an older sweep's: XLA's own)
     }))  # fmt: skip
     path = Path(args.out + ".json")
     if path.is_file():

@@ -215,7 +215,8 @@ class PentapedeEnv:
             info["final_obs"] = obs
         zero = jnp.zeros(())
         terms = {k: zero for k in rewards.term_names(cfg)}
-        sim = {k: zero for k in SIMULATION_SIGNALS} | {"tree_clearance": jnp.full((), FAR)}
+        far = jnp.full((), FAR, jnp.float32)  # not weakly typed: the step's type, one program
+        sim = {k: zero for k in SIMULATION_SIGNALS} | {"tree_clearance": far}
         metrics = self._metrics(aux, terms, sim, prev_action, prev_action, zero, zero, zero)
         metrics["reward_clipped"] = zero
         metrics["episode/return"] = zero

@@ -168,15 +168,7 @@ def evaluate(
         state = _reset_fn(env, ops)(keys) if first is None else first
         sums = initial_sums(episodes)
         horizon = env.config.episode_steps
-        update = _accumulate(env)
-        step = jax.vmap(env.step)
-
-        def advance(state, sums, action, t):
-            state = step(state, action)
-            return state, update(sums, state, t)
-
-        advance = deterministic_ops.jit(advance, ops)
-
+        advance = _advance_fn(env, ops)
         for t in range(horizon):
             action = jnp.asarray(act_fn(state))
             if observer is not None:
@@ -234,6 +226,20 @@ def _episode_fn(env: PentapedeEnv, act_fn, ops: str):
     """`_make_episode_fn`, kept for callers that pass the same env and act_fn with other
     params: they skip the trace (seconds for MJX) as well as the compile."""
     return _make_episode_fn(env, act_fn, ops)
+
+
+@functools.lru_cache(maxsize=4)
+def _advance_fn(env: PentapedeEnv, ops: str):
+    """The jitted (state, sums, action, t) -> (state, sums) of an evaluation run in Python
+    (a policy that is not jittable), compiled once per env: not again at each evaluation."""
+    update = _accumulate(env)
+    step = jax.vmap(env.step)
+
+    def advance(state, sums, action, t):
+        state = step(state, action)
+        return state, update(sums, state, t)
+
+    return deterministic_ops.jit(advance, ops)
 
 
 @functools.lru_cache(maxsize=4)

@@ -88,6 +88,10 @@ def test_python_loop_matches_jitted_scan(still_env):
         assert looped[key] == jitted[key], key
     for key in ("return", "xy_distance"):
         assert looped[key] == pytest.approx(jitted[key], rel=3e-3), key
+    # Another Python-loop evaluation of the env (and its first step) runs the program the
+    # first step of the first one compiled.
+    evaluation.evaluate(env, policy, EPISODES, seed=5, jittable=False)
+    assert evaluation._advance_fn(env, deterministic_ops.EVALUATION)._cache_size() == 1
 
 
 def test_zero_episodes_is_an_error(still_env):
